@@ -1,0 +1,407 @@
+//! GeoTIFF heightfields.
+//!
+//! Read: one band of int8/16/32, uint8/16/32, float32 or float64; stripped or
+//! tiled; uncompressed, LZW, deflate or PackBits; predictors 1, 2 and 3;
+//! ModelPixelScale + ModelTiepoint or ModelTransformation; geographic and
+//! projected EPSG codes; PixelIsArea and PixelIsPoint (shifted to corners as GDAL
+//! does); the `GDAL_NODATA` tag. Write: float32 (default) or int16, deflate
+//! (with the horizontal predictor for int16), LZW or none, with the same tags.
+
+use std::io::{Cursor, Seek, Write};
+use std::path::Path;
+
+use tiff::decoder::{Decoder, DecodingResult, Limits};
+use tiff::encoder::{TiffEncoder, colortype};
+use tiff::tags::Tag;
+
+use super::{Compression, SampleType, WriteOptions};
+use crate::error::{Error, Result};
+use crate::heightfield::{Crs, GeoRef, Heightfield, check_size, metres_per_degree};
+
+const KEY_MODEL_TYPE: u16 = 1024;
+const KEY_RASTER_TYPE: u16 = 1025;
+const KEY_GEOGRAPHIC_TYPE: u16 = 2048;
+const KEY_GEOG_ANGULAR_UNITS: u16 = 2054;
+const KEY_PROJECTED_TYPE: u16 = 3072;
+const KEY_PROJ_LINEAR_UNITS: u16 = 3076;
+const MODEL_PROJECTED: u16 = 1;
+const MODEL_GEOGRAPHIC: u16 = 2;
+const RASTER_PIXEL_IS_AREA: u16 = 1;
+const RASTER_PIXEL_IS_POINT: u16 = 2;
+const USER_DEFINED: u16 = 32767;
+
+/// Nodata value written for voids.
+pub const NODATA_OUT: f64 = -32768.0;
+
+fn compression_name(code: u16) -> String {
+    match code {
+        2 => "CCITT Huffman".into(),
+        3 => "CCITT fax 3".into(),
+        4 => "CCITT fax 4".into(),
+        6 => "old-style JPEG".into(),
+        7 => "JPEG".into(),
+        34712 => "JPEG 2000".into(),
+        34887 => "LERC".into(),
+        34925 => "LZMA".into(),
+        50000 => "ZSTD".into(),
+        50001 => "WebP".into(),
+        c => format!("method {c}"),
+    }
+}
+
+fn map_tiff_err(path: &Path, e: tiff::TiffError) -> Error {
+    use tiff::TiffError as T;
+    match e {
+        T::UnsupportedError(u) => Error::unsupported(path, format!("TIFF feature ({u})")),
+        T::LimitsExceeded => Error::limits(path, "TIFF data exceeds the size limit"),
+        T::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            Error::decode(path, "truncated TIFF: the file ends before its data does")
+        }
+        T::IoError(io) => Error::decode(path, format!("invalid TIFF: {io}")),
+        T::FormatError(f) => Error::decode(path, format!("invalid TIFF: {f}")),
+        other => Error::decode(path, format!("invalid TIFF: {other}")),
+    }
+}
+
+/// The values of one GeoKey directory.
+#[derive(Default)]
+struct GeoKeys {
+    model_type: Option<u16>,
+    raster_type: Option<u16>,
+    geographic_type: Option<u16>,
+    projected_type: Option<u16>,
+    linear_units: Option<u16>,
+}
+
+fn parse_geokeys(dir: &[u16]) -> GeoKeys {
+    let mut keys = GeoKeys::default();
+    if dir.len() < 4 {
+        return keys;
+    }
+    let n = dir[3] as usize;
+    for k in 0..n {
+        let Some(e) = dir.get(4 + 4 * k..8 + 4 * k) else {
+            break;
+        };
+        // Only SHORT values stored inline (location 0) are needed here.
+        if e[1] != 0 {
+            continue;
+        }
+        let v = Some(e[3]);
+        match e[0] {
+            KEY_MODEL_TYPE => keys.model_type = v,
+            KEY_RASTER_TYPE => keys.raster_type = v,
+            KEY_GEOGRAPHIC_TYPE => keys.geographic_type = v,
+            KEY_PROJECTED_TYPE => keys.projected_type = v,
+            KEY_PROJ_LINEAR_UNITS => keys.linear_units = v,
+            _ => {}
+        }
+    }
+    keys
+}
+
+fn tag_f64s<R: std::io::Read + Seek>(d: &mut Decoder<R>, tag: Tag) -> Option<Vec<f64>> {
+    d.find_tag(tag).ok().flatten()?.into_f64_vec().ok()
+}
+
+/// Reads the bytes of a GeoTIFF named `path`.
+pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
+    let err = |e| map_tiff_err(path, e);
+    let mut limits = Limits::default();
+    limits.decoding_buffer_size = (crate::heightfield::MAX_CELLS as usize) * 8;
+    limits.intermediate_buffer_size = 1 << 30;
+    limits.ifd_value_size = 64 << 20;
+    let mut d = Decoder::new(Cursor::new(bytes)).map_err(err)?.with_limits(limits);
+    let (w, h) = d.dimensions().map_err(err)?;
+    check_size(w as u64, h as u64).map_err(|r| Error::limits(path, r))?;
+    let compression = d
+        .find_tag_unsigned::<u16>(Tag::Compression)
+        .map_err(err)?
+        .unwrap_or(1);
+    if !matches!(compression, 1 | 5 | 8 | 32946 | 32773) {
+        return Err(Error::unsupported(
+            path,
+            format!("compression {}", compression_name(compression)),
+        ));
+    }
+    let spp = d
+        .find_tag_unsigned::<u16>(Tag::SamplesPerPixel)
+        .map_err(err)?
+        .unwrap_or(1);
+    if spp != 1 {
+        return Err(Error::unsupported(
+            path,
+            format!("a TIFF with {spp} samples per pixel (a heightfield has one band)"),
+        ));
+    }
+    let nodata: Option<f64> = d
+        .find_tag(Tag::GdalNodata)
+        .ok()
+        .flatten()
+        .and_then(|v| v.into_string().ok())
+        .and_then(|s| {
+            let s = s.trim_matches(char::from(0)).trim();
+            if s.eq_ignore_ascii_case("nan") {
+                Some(f64::NAN)
+            } else {
+                s.parse().ok()
+            }
+        });
+    let keys = d
+        .find_tag(Tag::GeoKeyDirectoryTag)
+        .ok()
+        .flatten()
+        .and_then(|v| v.into_u16_vec().ok())
+        .map(|v| parse_geokeys(&v))
+        .unwrap_or_default();
+    let scale = tag_f64s(&mut d, Tag::ModelPixelScaleTag);
+    let tiepoint = tag_f64s(&mut d, Tag::ModelTiepointTag);
+    let matrix = tag_f64s(&mut d, Tag::ModelTransformationTag);
+
+    let (w, h) = (w as usize, h as usize);
+    let decoded = d.read_image().map_err(err)?;
+    let (data, voids) = to_f32(decoded, nodata, w * h).map_err(|r| Error::decode(path, r))?;
+
+    // Georeferencing.
+    let transform = match (&matrix, &scale, &tiepoint) {
+        (Some(m), _, _) if m.len() >= 16 => Some([m[3], m[0], m[1], m[7], m[4], m[5]]),
+        (_, Some(s), Some(t)) if s.len() >= 2 && t.len() >= 6 => {
+            Some([t[3] - t[0] * s[0], s[0], 0.0, t[4] + t[1] * s[1], 0.0, -s[1]])
+        }
+        _ => None,
+    };
+    let pixel_is_point = keys.raster_type == Some(RASTER_PIXEL_IS_POINT);
+    let crs = match keys.model_type {
+        Some(MODEL_GEOGRAPHIC) => Some(Crs {
+            epsg: keys
+                .geographic_type
+                .filter(|&c| c != USER_DEFINED)
+                .map(u32::from),
+            geographic: true,
+        }),
+        Some(MODEL_PROJECTED) => Some(Crs {
+            epsg: keys
+                .projected_type
+                .filter(|&c| c != USER_DEFINED)
+                .map(u32::from),
+            geographic: false,
+        }),
+        _ => None,
+    };
+    let georef = transform.map(|mut t| {
+        if pixel_is_point {
+            t[0] -= 0.5 * (t[1] + t[2]);
+            t[3] -= 0.5 * (t[4] + t[5]);
+        }
+        GeoRef {
+            crs,
+            transform: t,
+            pixel_is_point,
+        }
+    });
+    let cell = match &georef {
+        Some(g) if g.is_geographic() => {
+            let (_, lat) = g.centre(w, h);
+            g.transform[5].abs().max(g.transform[4].abs()) * metres_per_degree(lat).0
+        }
+        Some(g) => {
+            let unit = match keys.linear_units {
+                Some(9002) => 0.3048,
+                Some(9003) => 1200.0 / 3937.0,
+                _ => 1.0,
+            };
+            (g.transform[4].hypot(g.transform[5])) * unit
+        }
+        None => 1.0,
+    };
+    let cell = if cell.is_finite() && cell > 0.0 {
+        cell
+    } else {
+        return Err(Error::decode(path, "the geotransform has a zero or invalid cell size"));
+    };
+    Heightfield::new(w, h, data, cell)?
+        .with_georef(georef)
+        .with_voids(voids)
+}
+
+/// Converts decoded samples to elevations and a void mask.
+fn to_f32(
+    decoded: DecodingResult,
+    nodata: Option<f64>,
+    n: usize,
+) -> std::result::Result<(Vec<f32>, Vec<bool>), String> {
+    fn conv<T: Copy>(
+        v: Vec<T>,
+        n: usize,
+        f: impl Fn(T) -> f64,
+        nodata: Option<f64>,
+    ) -> std::result::Result<(Vec<f32>, Vec<bool>), String> {
+        if v.len() < n {
+            return Err(format!("image data holds {} of {n} samples", v.len()));
+        }
+        let mut voids = Vec::with_capacity(n);
+        let data = v[..n]
+            .iter()
+            .map(|&x| {
+                let x = f(x);
+                let void = x.is_nan()
+                    || nodata.is_some_and(|nd| x == nd || (x as f32) == (nd as f32));
+                voids.push(void);
+                x as f32
+            })
+            .collect();
+        Ok((data, voids))
+    }
+    use DecodingResult as D;
+    match decoded {
+        D::U8(v) => conv(v, n, f64::from, nodata),
+        D::I8(v) => conv(v, n, f64::from, nodata),
+        D::U16(v) => conv(v, n, f64::from, nodata),
+        D::I16(v) => conv(v, n, f64::from, nodata),
+        D::U32(v) => conv(v, n, f64::from, nodata),
+        D::I32(v) => conv(v, n, f64::from, nodata),
+        D::F32(v) => conv(v, n, f64::from, nodata),
+        D::F64(v) => conv(v, n, |x| x, nodata),
+        D::F16(_) => Err("float16 samples are not supported".into()),
+        D::U64(_) | D::I64(_) => Err("64-bit integer samples are not supported".into()),
+    }
+}
+
+/// The GeoKey directory for `georef`.
+fn geokey_directory(georef: &GeoRef) -> Vec<u16> {
+    let mut keys: Vec<[u16; 4]> = Vec::new();
+    let raster = if georef.pixel_is_point {
+        RASTER_PIXEL_IS_POINT
+    } else {
+        RASTER_PIXEL_IS_AREA
+    };
+    match georef.crs {
+        Some(crs) => {
+            let code = crs
+                .epsg
+                .and_then(|c| u16::try_from(c).ok())
+                .unwrap_or(USER_DEFINED);
+            if crs.geographic {
+                keys.push([KEY_MODEL_TYPE, 0, 1, MODEL_GEOGRAPHIC]);
+                keys.push([KEY_RASTER_TYPE, 0, 1, raster]);
+                keys.push([KEY_GEOGRAPHIC_TYPE, 0, 1, code]);
+                keys.push([KEY_GEOG_ANGULAR_UNITS, 0, 1, 9102]);
+            } else {
+                keys.push([KEY_MODEL_TYPE, 0, 1, MODEL_PROJECTED]);
+                keys.push([KEY_RASTER_TYPE, 0, 1, raster]);
+                keys.push([KEY_PROJECTED_TYPE, 0, 1, code]);
+                keys.push([KEY_PROJ_LINEAR_UNITS, 0, 1, 9001]);
+            }
+        }
+        None => keys.push([KEY_RASTER_TYPE, 0, 1, raster]),
+    }
+    let mut dir = vec![1, 1, 0, keys.len() as u16];
+    for k in keys {
+        dir.extend_from_slice(&k);
+    }
+    dir
+}
+
+/// Writes a GeoTIFF.
+pub fn write(hf: &Heightfield, path: &Path, options: &WriteOptions) -> Result<()> {
+    super::write_atomic(path, |w| encode(hf, w, options, path))
+}
+
+/// Encodes a GeoTIFF into any seekable writer.
+pub fn encode<W: Write + Seek>(
+    hf: &Heightfield,
+    w: W,
+    options: &WriteOptions,
+    path: &Path,
+) -> Result<()> {
+    let err = |e: tiff::TiffError| Error::encode(path, e.to_string());
+    let compression = match options.compression {
+        Compression::None => tiff::encoder::Compression::Uncompressed,
+        Compression::Deflate => tiff::encoder::Compression::Deflate(Default::default()),
+        Compression::Lzw => tiff::encoder::Compression::Lzw,
+    };
+    let predict = options.sample_type == SampleType::Int16 && options.compression != Compression::None;
+    let predictor = if predict {
+        tiff::tags::Predictor::Horizontal
+    } else {
+        tiff::tags::Predictor::None
+    };
+    let mut enc = TiffEncoder::new(w)
+        .map_err(err)?
+        .with_compression(compression)
+        .with_predictor(predictor);
+    let (width, height) = (hf.width() as u32, hf.height() as u32);
+    let bytes_per_row = hf.width() * 4;
+    let rows_per_strip = ((256 * 1024) / bytes_per_row).clamp(1, hf.height()) as u32;
+    let has_voids = hf.void_count() > 0;
+
+    macro_rules! write_image {
+        ($ct:ty, $data:expr) => {{
+            let mut img = enc.new_image::<$ct>(width, height).map_err(err)?;
+            img.rows_per_strip(rows_per_strip).map_err(err)?;
+            write_geotags(img.encoder(), hf, has_voids).map_err(err)?;
+            img.write_data($data).map_err(err)?;
+        }};
+    }
+    match options.sample_type {
+        SampleType::Float32 => {
+            let data: Vec<f32> = hf
+                .data()
+                .iter()
+                .map(|&v| if v.is_nan() { NODATA_OUT as f32 } else { v })
+                .collect();
+            write_image!(colortype::Gray32Float, &data)
+        }
+        SampleType::Int16 => {
+            let data: Vec<i16> = hf
+                .data()
+                .iter()
+                .map(|&v| {
+                    if v.is_nan() {
+                        NODATA_OUT as i16
+                    } else {
+                        v.round().clamp(-32767.0, 32767.0) as i16
+                    }
+                })
+                .collect();
+            write_image!(colortype::GrayI16, &data)
+        }
+    }
+    Ok(())
+}
+
+fn write_geotags<W: Write + Seek, K: tiff::encoder::TiffKind>(
+    dir: &mut tiff::encoder::DirectoryEncoder<'_, W, K>,
+    hf: &Heightfield,
+    has_voids: bool,
+) -> tiff::TiffResult<()> {
+    dir.write_tag(Tag::Software, concat!("styledem ", env!("CARGO_PKG_VERSION")))?;
+    if let Some(g) = hf.georef() {
+        let t = g.transform;
+        if g.is_north_up() {
+            let (mut x, mut y) = (t[0], t[3]);
+            if g.pixel_is_point {
+                x += 0.5 * t[1];
+                y += 0.5 * t[5];
+            }
+            dir.write_tag(Tag::ModelPixelScaleTag, &[t[1], -t[5], 0.0][..])?;
+            dir.write_tag(Tag::ModelTiepointTag, &[0.0, 0.0, 0.0, x, y, 0.0][..])?;
+        } else {
+            let mut t = t;
+            if g.pixel_is_point {
+                t[0] += 0.5 * (t[1] + t[2]);
+                t[3] += 0.5 * (t[4] + t[5]);
+            }
+            let m = [
+                t[1], t[2], 0.0, t[0], t[4], t[5], 0.0, t[3], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                1.0,
+            ];
+            dir.write_tag(Tag::ModelTransformationTag, &m[..])?;
+        }
+        dir.write_tag(Tag::GeoKeyDirectoryTag, &geokey_directory(g)[..])?;
+    }
+    if has_voids {
+        dir.write_tag(Tag::GdalNodata, format!("{NODATA_OUT}").as_str())?;
+    }
+    Ok(())
+}

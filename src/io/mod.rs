@@ -1,0 +1,163 @@
+//! Reading and writing heightfields. The format follows the file extension:
+//!
+//! | extension | format | read | write |
+//! |---|---|---|---|
+//! | `.tif`, `.tiff` | GeoTIFF | int8–32, uint8–32, float32/64 | float32, int16 |
+//! | `.hgt` | SRTM tile (1201² or 3601², position from the name) | yes | yes |
+//! | `.asc` | ESRI ASCII grid | yes | yes |
+//! | `.png` | 16-bit grayscale PNG + JSON sidecar | yes | yes |
+//! | `.r16`, `.raw` | RAW 16-bit little-endian + JSON sidecar | yes | yes |
+//!
+//! Every write goes to a temporary file in the target directory that is then
+//! renamed over the target, so a failed write never leaves a half-written file.
+
+pub mod asc;
+pub mod geotiff;
+pub mod hgt;
+pub mod png16;
+pub mod preview;
+pub mod raw16;
+pub mod sidecar;
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::error::{Error, Result};
+use crate::heightfield::Heightfield;
+
+/// A heightfield file format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    GeoTiff,
+    Hgt,
+    Asc,
+    Png16,
+    Raw16,
+}
+
+impl Format {
+    /// The format named by a path's extension.
+    pub fn from_path(path: &Path) -> Result<Format> {
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .unwrap_or_default();
+        Ok(match ext.as_str() {
+            "tif" | "tiff" => Format::GeoTiff,
+            "hgt" => Format::Hgt,
+            "asc" => Format::Asc,
+            "png" => Format::Png16,
+            "r16" | "raw" => Format::Raw16,
+            "" => {
+                return Err(Error::unsupported(
+                    path,
+                    "a file without an extension (use .tif, .hgt, .asc, .png, .r16 or .raw)",
+                ));
+            }
+            other => {
+                return Err(Error::unsupported(
+                    path,
+                    format!("the extension .{other} (use .tif, .hgt, .asc, .png, .r16 or .raw)"),
+                ));
+            }
+        })
+    }
+}
+
+/// Sample type for GeoTIFF output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SampleType {
+    #[default]
+    Float32,
+    Int16,
+}
+
+/// Compression for GeoTIFF output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Compression {
+    None,
+    #[default]
+    Deflate,
+    Lzw,
+}
+
+/// Options for [`write`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct WriteOptions {
+    pub sample_type: SampleType,
+    pub compression: Compression,
+}
+
+/// Reads a heightfield, choosing the format from the extension.
+pub fn read(path: &Path) -> Result<Heightfield> {
+    let format = Format::from_path(path)?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    match format {
+        Format::GeoTiff => geotiff::read_bytes(&bytes, path),
+        Format::Hgt => hgt::read_bytes(&bytes, path),
+        Format::Asc => asc::read_bytes(&bytes, path),
+        Format::Png16 => png16::read_bytes(&bytes, path, sidecar::read_optional(path)?),
+        Format::Raw16 => raw16::read_bytes(&bytes, path, sidecar::read_optional(path)?),
+    }
+}
+
+/// Writes a heightfield, choosing the format from the extension.
+pub fn write(hf: &Heightfield, path: &Path, options: &WriteOptions) -> Result<()> {
+    match Format::from_path(path)? {
+        Format::GeoTiff => geotiff::write(hf, path, options),
+        Format::Hgt => hgt::write(hf, path),
+        Format::Asc => asc::write(hf, path),
+        Format::Png16 => png16::write(hf, path),
+        Format::Raw16 => raw16::write(hf, path),
+    }
+}
+
+/// Writes a file atomically: `body` writes into a temporary file beside
+/// `path`, which is flushed and renamed over `path` only when `body` succeeds.
+pub fn write_atomic(
+    path: &Path,
+    body: impl FnOnce(&mut BufWriter<File>) -> Result<()>,
+) -> Result<()> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| Error::encode(path, "the output path has no file name"))?;
+    let tmp = dir.join(format!(
+        ".{}.tmp.{}.{}",
+        name.to_string_lossy(),
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let result = (|| {
+        let file = File::create(&tmp).map_err(|e| Error::io(path, e))?;
+        let mut w = BufWriter::with_capacity(1 << 20, file);
+        body(&mut w)?;
+        w.flush().map_err(|e| Error::io(path, e))?;
+        let file = w.into_inner().map_err(|e| Error::io(path, e.into_error()))?;
+        file.sync_data().map_err(|e| Error::io(path, e))?;
+        drop(file);
+        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// Refuses to write a format that cannot hold voids when the heightfield has some.
+pub(crate) fn require_no_voids(hf: &Heightfield, path: &Path, format: &str) -> Result<()> {
+    match hf.void_count() {
+        0 => Ok(()),
+        n => Err(Error::encode(
+            path,
+            format!("{format} cannot store the {n} void cells; fill them first (convert --fill-voids)"),
+        )),
+    }
+}

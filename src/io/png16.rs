@@ -1,0 +1,114 @@
+//! 16-bit grayscale PNG heightmaps with a JSON sidecar (see [`super::sidecar`]).
+//! 8-bit grayscale PNGs are read too (a painted sketch); without a sidecar a
+//! code is read as that many metres with 1 m cells.
+
+use std::io::Cursor;
+use std::path::Path;
+
+use super::sidecar::{self, Sidecar};
+use crate::error::{Error, Result};
+use crate::heightfield::{Heightfield, check_size};
+
+/// Decodes a grayscale PNG into its codes (8-bit codes are widened to 0..255).
+pub fn decode_gray(bytes: &[u8], path: &Path) -> Result<(usize, usize, Vec<u16>, png::BitDepth)> {
+    let mut decoder = png::Decoder::new_with_limits(
+        Cursor::new(bytes),
+        png::Limits {
+            bytes: (crate::heightfield::MAX_CELLS as usize).saturating_mul(2),
+        },
+    );
+    decoder.set_transformations(png::Transformations::IDENTITY);
+    let header = decoder
+        .read_header_info()
+        .map_err(|e| Error::decode(path, format!("invalid PNG: {e}")))?;
+    let (w, h) = (header.width as usize, header.height as usize);
+    let (color, depth) = (header.color_type, header.bit_depth);
+    check_size(w as u64, h as u64).map_err(|r| Error::limits(path, r))?;
+    if color != png::ColorType::Grayscale {
+        return Err(Error::unsupported(
+            path,
+            format!("PNG colour type {color:?} (heightmaps are single-channel grayscale)"),
+        ));
+    }
+    if !matches!(depth, png::BitDepth::Eight | png::BitDepth::Sixteen) {
+        return Err(Error::unsupported(path, format!("PNG bit depth {depth:?}")));
+    }
+    let mut reader = decoder
+        .read_info()
+        .map_err(|e| Error::decode(path, format!("invalid PNG: {e}")))?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| Error::limits(path, "PNG too large"))?;
+    let mut buf = vec![0u8; size];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| Error::decode(path, format!("invalid PNG: {e}")))?;
+    let buf = &buf[..info.buffer_size()];
+    let codes: Vec<u16> = match depth {
+        png::BitDepth::Sixteen => buf
+            .chunks_exact(2)
+            .map(|c| u16::from_be_bytes([c[0], c[1]]))
+            .collect(),
+        _ => buf.iter().map(|&b| b as u16).collect(),
+    };
+    if codes.len() != w * h {
+        return Err(Error::decode(path, "PNG image data is truncated"));
+    }
+    Ok((w, h, codes, depth))
+}
+
+/// Reads a PNG heightmap (bytes of `path`), using its sidecar when given.
+pub fn read_bytes(bytes: &[u8], path: &Path, sc: Option<Sidecar>) -> Result<Heightfield> {
+    let (w, h, codes, _) = decode_gray(bytes, path)?;
+    from_codes(w, h, &codes, sc, path)
+}
+
+/// Builds a heightfield from 16-bit codes and an optional sidecar.
+pub(crate) fn from_codes(
+    w: usize,
+    h: usize,
+    codes: &[u16],
+    sc: Option<Sidecar>,
+    path: &Path,
+) -> Result<Heightfield> {
+    let sc = sc.unwrap_or_else(|| sidecar::default_for(w, h));
+    if (sc.width, sc.height) != (w, h) {
+        return Err(Error::decode(
+            &sidecar::sidecar_path(path),
+            format!(
+                "sidecar says {}×{} but the heightmap is {w}×{h}",
+                sc.width, sc.height
+            ),
+        ));
+    }
+    Ok(
+        Heightfield::new(w, h, sidecar::dequantise(codes, &sc), sc.cell_size_m)?
+            .with_georef(sc.georef),
+    )
+}
+
+/// Writes a 16-bit PNG and its sidecar.
+pub fn write(hf: &Heightfield, path: &Path) -> Result<()> {
+    super::require_no_voids(hf, path, "16-bit PNG")?;
+    let (codes, sc) = sidecar::quantise(hf);
+    let mut bytes = Vec::with_capacity(codes.len() * 2);
+    for c in &codes {
+        bytes.extend_from_slice(&c.to_be_bytes());
+    }
+    super::write_atomic(path, |w| {
+        let mut enc = png::Encoder::new(w, hf.width() as u32, hf.height() as u32);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        enc.set_compression(png::Compression::Fast);
+        let mut writer = enc
+            .write_header()
+            .map_err(|e| Error::encode(path, e.to_string()))?;
+        writer
+            .write_image_data(&bytes)
+            .map_err(|e| Error::encode(path, e.to_string()))?;
+        writer
+            .finish()
+            .map_err(|e| Error::encode(path, e.to_string()))
+    })?;
+    sidecar::write(path, &sc)
+}

@@ -1,0 +1,19 @@
+//! styledem: author terrains as reproducible dataflow graphs.
+//!
+//! - [`heightfield`]: the grid of elevations every operation works on.
+//! - [`io`]: GeoTIFF, SRTM `.hgt`, ESRI ASCII, 16-bit PNG and RAW in and out,
+//!   and the hillshade preview.
+//! - [`terrain`]: terrain operations (resampling, void filling).
+//! - [`graph`]: the graph engine; [`nodes`]: the node kinds.
+//!
+//! The library never prints; errors are [`Error`], grouped by cause.
+
+pub mod error;
+pub mod graph;
+pub mod heightfield;
+pub mod io;
+pub mod nodes;
+pub mod terrain;
+
+pub use error::{Error, Result};
+pub use heightfield::{Crs, GeoRef, Heightfield};

@@ -1,0 +1,242 @@
+//! The `styledem` command line. A thin layer over the library: parse the
+//! arguments, call the library, print, and map errors to exit code 2.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use styledem::heightfield::Heightfield;
+use styledem::io::{self, Compression, Format, SampleType, WriteOptions};
+use styledem::terrain;
+
+#[derive(Parser)]
+#[command(
+    name = "styledem",
+    version,
+    about = "Author terrains as reproducible dataflow graphs",
+    long_about = "styledem reads and writes real elevation data (GeoTIFF, SRTM .hgt, ESRI ASCII, \
+16-bit PNG, RAW), renders hillshade previews, and builds terrain graphs.\n\n\
+Errors in input files print one line naming the file and exit with code 2."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print a heightfield's size, cell size, CRS, elevation range and voids.
+    Info {
+        /// A heightfield file (.tif, .hgt, .asc, .png, .r16, .raw).
+        file: PathBuf,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Convert between formats (chosen by the extensions), optionally
+    /// resampling to square metric cells and filling voids.
+    Convert {
+        /// Input heightfield.
+        input: PathBuf,
+        /// Output heightfield (.tif, .hgt, .asc, .png, .r16, .raw).
+        output: PathBuf,
+        /// Resample to square cells of this many metres (bicubic when
+        /// enlarging, area-averaging when shrinking).
+        #[arg(long, value_name = "M")]
+        cell_size: Option<f64>,
+        /// Resample a geographic grid to square metric cells at its own
+        /// north–south cell size.
+        #[arg(long, conflicts_with = "cell_size")]
+        square: bool,
+        /// Fill voids (membrane inpainting) before writing.
+        #[arg(long)]
+        fill_voids: bool,
+        /// GeoTIFF sample type.
+        #[arg(long = "type", value_enum, default_value_t = TypeArg::Float32)]
+        sample_type: TypeArg,
+        /// GeoTIFF compression.
+        #[arg(long, value_enum, default_value_t = CompressionArg::Deflate)]
+        compression: CompressionArg,
+        /// Also write a hillshade preview PNG.
+        #[arg(long, value_name = "PNG")]
+        preview: Option<PathBuf>,
+    },
+    /// Render a hillshade preview PNG (multi-directional hillshade over a
+    /// hypsometric colour ramp).
+    Preview {
+        /// Input heightfield.
+        input: PathBuf,
+        /// Output PNG.
+        output: PathBuf,
+        /// Shrink so that neither side exceeds this many pixels.
+        #[arg(long, value_name = "PIXELS")]
+        max_size: Option<usize>,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum TypeArg {
+    Float32,
+    Int16,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum CompressionArg {
+    Deflate,
+    Lzw,
+    None,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Info { file, json } => info(&file, json),
+        Command::Convert {
+            input,
+            output,
+            cell_size,
+            square,
+            fill_voids,
+            sample_type,
+            compression,
+            preview,
+        } => {
+            // Refuse an unknown output format before reading anything.
+            Format::from_path(&output)?;
+            let mut hf = io::read(&input)?;
+            if fill_voids {
+                let n = terrain::fill_voids(&mut hf)?;
+                if n > 0 {
+                    eprintln!("filled {n} void cells");
+                }
+            }
+            if let Some(c) = cell_size {
+                hf = terrain::resample_to_cell_size(&hf, c)?;
+            } else if square {
+                hf = terrain::to_square_cells(&hf, None)?;
+            }
+            let options = WriteOptions {
+                sample_type: match sample_type {
+                    TypeArg::Float32 => SampleType::Float32,
+                    TypeArg::Int16 => SampleType::Int16,
+                },
+                compression: match compression {
+                    CompressionArg::Deflate => Compression::Deflate,
+                    CompressionArg::Lzw => Compression::Lzw,
+                    CompressionArg::None => Compression::None,
+                },
+            };
+            io::write(&hf, &output, &options)?;
+            if let Some(p) = preview {
+                io::preview::write(&hf, &p, None)?;
+            }
+            Ok(())
+        }
+        Command::Preview {
+            input,
+            output,
+            max_size,
+        } => {
+            let hf = io::read(&input)?;
+            io::preview::write(&hf, &output, max_size)?;
+            Ok(())
+        }
+    }
+}
+
+fn info(file: &std::path::Path, json: bool) -> anyhow::Result<()> {
+    let format = Format::from_path(file)?;
+    let hf = io::read(file)?;
+    let s = hf.stats();
+    let (dx, dy) = hf.ground_cell_size();
+    let georef = hf.georef();
+    if json {
+        let v = serde_json::json!({
+            "file": file.display().to_string(),
+            "format": format!("{format:?}"),
+            "width": hf.width(),
+            "height": hf.height(),
+            "cell_size_m": hf.cell_size(),
+            "ground_cell_size_m": [dx, dy],
+            "square_cells": hf.has_square_cells(),
+            "epsg": georef.and_then(|g| g.crs).and_then(|c| c.epsg),
+            "geographic": georef.is_some_and(|g| g.is_geographic()),
+            "geotransform": georef.map(|g| g.transform),
+            "pixel_is_point": georef.is_some_and(|g| g.pixel_is_point),
+            "min_m": finite(s.min as f64),
+            "max_m": finite(s.max as f64),
+            "mean_m": finite(s.mean),
+            "voids": s.voids,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!("file        {}", file.display());
+    println!("format      {format:?}");
+    println!("size        {} × {} cells", hf.width(), hf.height());
+    print_cells(&hf, dx, dy);
+    match georef {
+        Some(g) => {
+            let crs = match g.crs {
+                Some(c) => format!(
+                    "{} ({})",
+                    c.epsg.map_or("user-defined".to_string(), |e| format!("EPSG:{e}")),
+                    if c.geographic { "geographic" } else { "projected" }
+                ),
+                None => "unknown".to_string(),
+            };
+            println!("crs         {crs}");
+            let t = g.transform;
+            println!(
+                "transform   [{}, {}, {}, {}, {}, {}]{}",
+                t[0],
+                t[1],
+                t[2],
+                t[3],
+                t[4],
+                t[5],
+                if g.pixel_is_point { " (PixelIsPoint)" } else { "" }
+            );
+        }
+        None => println!("crs         none (not georeferenced)"),
+    }
+    if s.valid > 0 {
+        println!(
+            "elevation   min {:.2} m, max {:.2} m, mean {:.2} m",
+            s.min, s.max, s.mean
+        );
+    } else {
+        println!("elevation   every cell is void");
+    }
+    println!(
+        "voids       {} cells ({:.3} %)",
+        s.voids,
+        100.0 * s.voids as f64 / hf.len() as f64
+    );
+    Ok(())
+}
+
+fn print_cells(hf: &Heightfield, dx: f64, dy: f64) {
+    if hf.has_square_cells() {
+        println!("cell size   {:.3} m", dx);
+    } else {
+        println!(
+            "cell size   {dx:.3} m east–west × {dy:.3} m north–south (not square: \
+             convert --square or --cell-size M makes square metric cells)"
+        );
+    }
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
