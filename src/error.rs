@@ -19,8 +19,12 @@ pub enum Error {
     Decode { path: PathBuf, reason: String },
 
     /// The file uses a feature this tool does not read or write.
-    #[error("{}: {what} is not supported", path.display())]
-    Unsupported { path: PathBuf, what: String },
+    #[error("{}: {what} is not supported{}", path.display(), hint.as_deref().map(|h| format!(" ({h})")).unwrap_or_default())]
+    Unsupported {
+        path: PathBuf,
+        what: String,
+        hint: Option<String>,
+    },
 
     /// The file claims a size beyond what this tool will allocate.
     #[error("{}: {reason}", path.display())]
@@ -55,6 +59,19 @@ impl Error {
         Error::Unsupported {
             path: path.to_path_buf(),
             what: what.into(),
+            hint: None,
+        }
+    }
+
+    pub(crate) fn unsupported_with_hint(
+        path: &Path,
+        what: impl Into<String>,
+        hint: impl Into<String>,
+    ) -> Self {
+        Error::Unsupported {
+            path: path.to_path_buf(),
+            what: what.into(),
+            hint: Some(hint.into()),
         }
     }
 

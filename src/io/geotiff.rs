@@ -49,6 +49,14 @@ fn compression_name(code: u16) -> String {
     }
 }
 
+fn check_compression(code: u16, path: &Path) -> Result<()> {
+    if matches!(code, 1 | 5 | 8 | 32946 | 32773) {
+        Ok(())
+    } else {
+        Err(Error::unsupported(path, format!("compression {}", compression_name(code))))
+    }
+}
+
 fn map_tiff_err(path: &Path, e: tiff::TiffError) -> Error {
     use tiff::TiffError as T;
     match e {
@@ -104,9 +112,57 @@ fn tag_f64s<R: std::io::Read + Seek>(d: &mut Decoder<R>, tag: Tag) -> Option<Vec
     d.find_tag(tag).ok().flatten()?.into_f64_vec().ok()
 }
 
+/// Inline SHORT/LONG/LONG8 values of `tags` in the first IFD, read straight
+/// from the bytes, so that size and compression are checked before the TIFF
+/// decoder (which validates and allocates) sees the file.
+fn peek_first_ifd(bytes: &[u8], tags: &[u16]) -> Vec<Option<u64>> {
+    let mut out = vec![None; tags.len()];
+    let le = match bytes.get(..2) {
+        Some(b"II") => true,
+        Some(b"MM") => false,
+        _ => return out,
+    };
+    let rd = |off: usize, n: usize| -> Option<u64> {
+        let b = bytes.get(off..off.checked_add(n)?)?;
+        let mut v = 0u64;
+        for i in 0..n {
+            let byte = if le { b[n - 1 - i] } else { b[i] };
+            v = (v << 8) | byte as u64;
+        }
+        Some(v)
+    };
+    let Some(magic) = rd(2, 2) else { return out };
+    let big = magic == 43;
+    let (ifd, count_size, entry_size, value_off) = if big {
+        (rd(8, 8), 8, 20, 12)
+    } else {
+        (rd(4, 4), 2, 12, 8)
+    };
+    let Some(ifd) = ifd.and_then(|v| usize::try_from(v).ok()) else { return out };
+    let Some(n) = rd(ifd, count_size) else { return out };
+    for k in 0..n.min(4096) as usize {
+        let e = ifd + count_size + k * entry_size;
+        let (Some(tag), Some(ty)) = (rd(e, 2), rd(e + 2, 2)) else { break };
+        let width = match ty {
+            3 => 2,
+            4 => 4,
+            16 => 8,
+            _ => continue,
+        };
+        if let Some(i) = tags.iter().position(|&t| t as u64 == tag) {
+            out[i] = rd(e + value_off, width);
+        }
+    }
+    out
+}
+
 /// Reads the bytes of a GeoTIFF named `path`.
 pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
     let err = |e| map_tiff_err(path, e);
+    if let [Some(w), Some(h), compression] = peek_first_ifd(bytes, &[256, 257, 259])[..] {
+        check_size(w, h).map_err(|r| Error::limits(path, r))?;
+        check_compression(compression.unwrap_or(1) as u16, path)?;
+    }
     let mut limits = Limits::default();
     limits.decoding_buffer_size = (crate::heightfield::MAX_CELLS as usize) * 8;
     limits.intermediate_buffer_size = 1 << 30;
@@ -118,12 +174,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
         .find_tag_unsigned::<u16>(Tag::Compression)
         .map_err(err)?
         .unwrap_or(1);
-    if !matches!(compression, 1 | 5 | 8 | 32946 | 32773) {
-        return Err(Error::unsupported(
-            path,
-            format!("compression {}", compression_name(compression)),
-        ));
-    }
+    check_compression(compression, path)?;
     let spp = d
         .find_tag_unsigned::<u16>(Tag::SamplesPerPixel)
         .map_err(err)?

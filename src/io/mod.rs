@@ -27,6 +27,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 
+const FORMATS_HINT: &str = "use .tif, .hgt, .asc, .png, .r16 or .raw";
+
 /// A heightfield file format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
@@ -52,15 +54,17 @@ impl Format {
             "png" => Format::Png16,
             "r16" | "raw" => Format::Raw16,
             "" => {
-                return Err(Error::unsupported(
+                return Err(Error::unsupported_with_hint(
                     path,
-                    "a file without an extension (use .tif, .hgt, .asc, .png, .r16 or .raw)",
+                    "a file without an extension",
+                    FORMATS_HINT,
                 ));
             }
             other => {
-                return Err(Error::unsupported(
+                return Err(Error::unsupported_with_hint(
                     path,
-                    format!("the extension .{other} (use .tif, .hgt, .asc, .png, .r16 or .raw)"),
+                    format!("extension .{other}"),
+                    FORMATS_HINT,
                 ));
             }
         })

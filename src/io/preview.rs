@@ -12,7 +12,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
-use crate::terrain::resample_to_size;
+use crate::terrain::{resample_to_size, to_square_cells};
 
 /// Hypsometric ramp stops: (position in 0..1 of the elevation range, RGB).
 const RAMP: [(f32, [f32; 3]); 6] = [
@@ -120,9 +120,18 @@ pub fn render(hf: &Heightfield) -> Vec<u8> {
     rgb
 }
 
-/// Writes the preview PNG of `hf`, shrunk (area-averaged) so that neither side
+/// Writes the preview PNG of `hf` (with square cells), shrunk (area-averaged) so that neither side
 /// exceeds `max_size` pixels when given.
 pub fn write(hf: &Heightfield, path: &Path, max_size: Option<usize>) -> Result<()> {
+    // A geographic grid is shown with square ground cells, so the picture has
+    // the terrain's true proportions.
+    let squared;
+    let hf = if hf.has_square_cells() {
+        hf
+    } else {
+        squared = to_square_cells(hf, None)?;
+        &squared
+    };
     let small;
     let hf = match max_size {
         Some(m) if m > 0 && hf.width().max(hf.height()) > m => {

@@ -1,0 +1,176 @@
+//! The command line end to end: info, convert and preview on real data, and
+//! bad input giving one clear line and exit code 2, never a panic.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use styledem::heightfield::Heightfield;
+use styledem::io::{self, Compression, SampleType, WriteOptions};
+
+fn styledem(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_styledem"))
+        .args(args)
+        .output()
+        .expect("styledem runs")
+}
+
+fn os(s: &str) -> &std::ffi::OsStr {
+    std::ffi::OsStr::new(s)
+}
+
+/// Runs a command that must fail on bad input: exit 2, one line naming the
+/// file and containing `expect`.
+fn assert_bad_input(args: &[&std::ffi::OsStr], file: &Path, expect: &str) {
+    let out = styledem(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+    let name = file.file_name().unwrap().to_string_lossy();
+    assert!(err.contains(&*name), "names the file: {err}");
+    assert!(err.contains(expect), "expected {expect:?} in: {err}");
+}
+
+/// A small uncompressed little-endian float32 TIFF and the offsets of its IFD entries.
+fn small_tiff(dir: &Path) -> (std::path::PathBuf, Vec<u8>) {
+    let path = dir.join("small.tif");
+    let hf = Heightfield::filled(8, 8, 100.0, 1.0).unwrap();
+    io::write(&hf, &path, &WriteOptions { sample_type: SampleType::Float32, compression: Compression::None }).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    (path, bytes)
+}
+
+/// Sets the value of a SHORT or LONG entry `tag` in the first IFD of a classic
+/// little-endian TIFF.
+fn patch_tag(bytes: &mut [u8], tag: u16, value: u32) {
+    assert_eq!(&bytes[..2], b"II");
+    let ifd = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
+    let n = u16::from_le_bytes(bytes[ifd..ifd + 2].try_into().unwrap()) as usize;
+    for k in 0..n {
+        let e = ifd + 2 + 12 * k;
+        if u16::from_le_bytes(bytes[e..e + 2].try_into().unwrap()) == tag {
+            let ty = u16::from_le_bytes(bytes[e + 2..e + 4].try_into().unwrap());
+            match ty {
+                3 => bytes[e + 8..e + 10].copy_from_slice(&(value as u16).to_le_bytes()),
+                4 => bytes[e + 8..e + 12].copy_from_slice(&value.to_le_bytes()),
+                _ => panic!("tag {tag} has type {ty}"),
+            }
+            return;
+        }
+    }
+    panic!("tag {tag} not found");
+}
+
+#[test]
+fn info_convert_and_preview_on_a_real_tile() {
+    let Some(tile) = common::srtm_tile("N36W114.tif") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let out = styledem(&[os("info"), tile.as_os_str()]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("1201 × 1201") && text.contains("EPSG:4326"), "{text}");
+    assert!(text.contains("not square"), "{text}");
+
+    // Square 90 m cells, then 540 m, with a preview.
+    let sq = dir.path().join("sq.tif");
+    let png = dir.path().join("sq.png");
+    let out = styledem(&[os("convert"), tile.as_os_str(), sq.as_os_str(), os("--square"), os("--fill-voids"), os("--preview"), png.as_os_str()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let hf = io::read(&sq).unwrap();
+    assert!(hf.has_square_cells() && hf.void_count() == 0);
+    let (dx, _) = hf.ground_cell_size();
+    assert!((dx - 92.5).abs() < 1.0, "{dx}");
+    let coarse = dir.path().join("coarse.asc");
+    let out = styledem(&[os("convert"), tile.as_os_str(), coarse.as_os_str(), os("--cell-size"), os("540")]);
+    assert!(out.status.success());
+    let c = io::read(&coarse).unwrap();
+    assert!((c.ground_cell_size().1 - 540.0).abs() < 0.01);
+    assert!((c.height() as f64 - 1201.0 * 92.5 / 540.0).abs() < 2.0);
+
+    let out = styledem(&[os("info"), os("--json"), sq.as_os_str()]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["square_cells"], true);
+    assert_eq!(v["voids"], 0);
+
+    let prev = dir.path().join("p.png");
+    let out = styledem(&[os("preview"), tile.as_os_str(), prev.as_os_str(), os("--max-size"), os("300")]);
+    assert!(out.status.success());
+    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&prev).unwrap()));
+    let info = dec.read_info().unwrap().info().clone();
+    // Shown with square ground cells: narrower east–west by cos(36.5°).
+    assert_eq!((info.height, info.color_type), (300, png::ColorType::Rgb));
+    let want = 300.0 * 36.5f64.to_radians().cos();
+    assert!((info.width as f64 - want).abs() <= 2.0, "{}", info.width);
+}
+
+#[test]
+fn bad_files_give_one_line_and_exit_code_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let info = |p: &Path, expect: &str| assert_bad_input(&[os("info"), p.as_os_str()], p, expect);
+
+    info(&d.join("missing.tif"), "No such file");
+    let garbage = d.join("garbage.tif");
+    std::fs::write(&garbage, b"this is not a tiff at all").unwrap();
+    info(&garbage, "invalid TIFF");
+    let xyz = d.join("terrain.xyz");
+    std::fs::write(&xyz, b"1 2 3").unwrap();
+    info(&xyz, "extension .xyz is not supported");
+
+    let (_, bytes) = small_tiff(d);
+    let jpeg = d.join("jpeg.tif");
+    let mut b = bytes.clone();
+    patch_tag(&mut b, 259, 7);
+    std::fs::write(&jpeg, &b).unwrap();
+    info(&jpeg, "compression JPEG is not supported");
+
+    let huge = d.join("huge.tif");
+    let mut b = bytes.clone();
+    patch_tag(&mut b, 256, 65535);
+    patch_tag(&mut b, 257, 65535);
+    std::fs::write(&huge, &b).unwrap();
+    info(&huge, "exceeds the limit");
+
+    let truncated = d.join("truncated.tif");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 3]).unwrap();
+    let out = styledem(&[os("info"), truncated.as_os_str()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1);
+
+    let asc = d.join("huge.asc");
+    std::fs::write(&asc, "ncols 65536\nnrows 32768\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n").unwrap();
+    info(&asc, "exceeds the limit");
+    let short_asc = d.join("short.asc");
+    std::fs::write(&short_asc, "ncols 3\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n4\n").unwrap();
+    info(&short_asc, "truncated");
+
+    let hgt = d.join("N10E010.hgt");
+    std::fs::write(&hgt, vec![0u8; 1000]).unwrap();
+    info(&hgt, "neither an SRTM3");
+    let noname = d.join("tile.hgt");
+    std::fs::write(&noname, vec![0u8; 1201 * 1201 * 2]).unwrap();
+    info(&noname, "position from its name");
+
+    let raw = d.join("h.r16");
+    std::fs::write(&raw, vec![0u8; 100]).unwrap();
+    std::fs::write(
+        d.join("h.r16.json"),
+        r#"{"format":"styledem-heightmap","version":1,"width":4294967295,"height":4294967295,"min_m":0,"max_m":1,"cell_size_m":1}"#,
+    )
+    .unwrap();
+    info(&raw, "exceeds the limit");
+
+    let png = d.join("bad.png");
+    std::fs::write(&png, b"\x89PNG\r\n\x1a\nnonsense").unwrap();
+    info(&png, "invalid PNG");
+}
+
+#[test]
+fn convert_refuses_an_unknown_output_before_reading() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.jpg");
+    let input = dir.path().join("missing.tif");
+    assert_bad_input(&[os("convert"), input.as_os_str(), out.as_os_str()], &out, "not supported");
+}

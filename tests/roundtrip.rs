@@ -1,0 +1,194 @@
+//! Round trips through every format keep values and georeferencing.
+
+mod common;
+
+use std::path::Path;
+
+use styledem::heightfield::{Crs, GeoRef, Heightfield};
+use styledem::io::{self, Compression, SampleType, WriteOptions};
+
+fn terrain(w: usize, h: usize, geo: GeoRef) -> Heightfield {
+    let data = (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w) as f32, (i / w) as f32);
+            400.0 + 300.0 * (x * 0.07).sin() * (y * 0.05).cos() + 0.37 * x - 0.11 * y
+        })
+        .collect();
+    Heightfield::new(w, h, data, 30.0)
+        .unwrap()
+        .with_georef(Some(geo))
+}
+
+fn utm() -> GeoRef {
+    GeoRef {
+        crs: Some(Crs::from_epsg(32611)),
+        transform: [376313.5, 30.0, 0.0, 3807917.25, 0.0, -30.0],
+        pixel_is_point: false,
+    }
+}
+
+fn assert_georef_eq(a: &Heightfield, b: &Heightfield) {
+    let (ga, gb) = (a.georef().unwrap(), b.georef().unwrap());
+    assert_eq!(ga.crs, gb.crs);
+    assert_eq!(ga.pixel_is_point, gb.pixel_is_point);
+    for (x, y) in ga.transform.iter().zip(gb.transform) {
+        assert!((x - y).abs() <= 1e-9 * x.abs().max(1.0), "{x} vs {y}");
+    }
+    assert!((a.cell_size() - b.cell_size()).abs() < 1e-9);
+}
+
+fn roundtrip(hf: &Heightfield, path: &Path, opts: &WriteOptions) -> Heightfield {
+    io::write(hf, path, opts).unwrap();
+    io::read(path).unwrap()
+}
+
+#[test]
+fn geotiff_float32_is_exact_for_every_compression() {
+    let dir = tempfile::tempdir().unwrap();
+    let hf = terrain(301, 173, utm());
+    for c in [Compression::None, Compression::Deflate, Compression::Lzw] {
+        let back = roundtrip(
+            &hf,
+            &dir.path().join("a.tif"),
+            &WriteOptions { sample_type: SampleType::Float32, compression: c },
+        );
+        assert_eq!(back.data(), hf.data(), "{c:?}");
+        assert_georef_eq(&hf, &back);
+    }
+}
+
+#[test]
+fn geotiff_int16_is_exact_on_whole_metres() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut hf = terrain(257, 129, utm());
+    hf.data_mut().iter_mut().for_each(|v| *v = v.round() - 900.0);
+    for c in [Compression::None, Compression::Deflate, Compression::Lzw] {
+        let back = roundtrip(
+            &hf,
+            &dir.path().join("a.tif"),
+            &WriteOptions { sample_type: SampleType::Int16, compression: c },
+        );
+        assert_eq!(back.data(), hf.data(), "{c:?}");
+        assert_georef_eq(&hf, &back);
+    }
+}
+
+#[test]
+fn geotiff_keeps_voids_geographic_crs_and_pixel_is_point() {
+    let dir = tempfile::tempdir().unwrap();
+    let geo = GeoRef {
+        crs: Some(Crs::from_epsg(4326)),
+        transform: [-112.0, 1.0 / 1200.0, 0.0, 37.0, 0.0, -1.0 / 1200.0],
+        pixel_is_point: true,
+    };
+    let mut hf = terrain(64, 48, geo);
+    hf.set_cell_size(hf.ground_cell_size().1);
+    let mut mask = vec![false; 64 * 48];
+    mask[5] = true;
+    mask[700] = true;
+    let hf = hf.with_voids(mask.clone()).unwrap();
+    for t in [SampleType::Float32, SampleType::Int16] {
+        let back = roundtrip(
+            &hf,
+            &dir.path().join("v.tif"),
+            &WriteOptions { sample_type: t, compression: Compression::Deflate },
+        );
+        assert_eq!(back.voids().unwrap(), &mask[..]);
+        assert_georef_eq(&hf, &back);
+    }
+}
+
+#[test]
+fn rotated_transform_round_trips_through_model_transformation() {
+    let dir = tempfile::tempdir().unwrap();
+    let geo = GeoRef {
+        crs: Some(Crs::from_epsg(32633)),
+        transform: [500000.0, 10.0, 2.0, 6000000.0, 2.0, -10.0],
+        pixel_is_point: false,
+    };
+    let hf = terrain(20, 10, geo);
+    let back = roundtrip(&hf, &dir.path().join("r.tif"), &WriteOptions::default());
+    assert_eq!(back.georef().unwrap().transform, geo.transform);
+}
+
+#[test]
+fn ascii_grid_is_exact() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut hf = terrain(97, 61, utm());
+    let mut mask = vec![false; 97 * 61];
+    mask[100] = true;
+    hf = hf.with_voids(mask.clone()).unwrap();
+    let back = roundtrip(&hf, &dir.path().join("a.asc"), &WriteOptions::default());
+    for (a, b) in hf.data().iter().zip(back.data()) {
+        assert!(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()));
+    }
+    assert_eq!(back.voids().unwrap(), &mask[..]);
+    let (ga, gb) = (hf.georef().unwrap(), back.georef().unwrap());
+    assert_eq!(ga.transform, gb.transform);
+}
+
+#[test]
+fn png16_and_raw_are_within_one_quantisation_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let hf = terrain(211, 97, utm());
+    let s = hf.stats();
+    let step = (s.max - s.min) as f64 / 65535.0;
+    for name in ["h.png", "h.r16", "h.raw"] {
+        let path = dir.path().join(name);
+        let back = roundtrip(&hf, &path, &WriteOptions::default());
+        assert_eq!((back.width(), back.height()), (211, 97));
+        let worst = hf
+            .data()
+            .iter()
+            .zip(back.data())
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .fold(0.0, f64::max);
+        assert!(worst <= step * 0.5 + 1e-4, "{name}: worst {worst} step {step}");
+        assert_georef_eq(&hf, &back);
+        assert!(io::sidecar::sidecar_path(&path).exists());
+    }
+}
+
+#[test]
+fn formats_that_cannot_hold_voids_refuse_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut mask = vec![false; 16];
+    mask[3] = true;
+    let hf = Heightfield::filled(4, 4, 1.0, 1.0).unwrap().with_voids(mask).unwrap();
+    let path = dir.path().join("v.png");
+    let err = io::write(&hf, &path, &WriteOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("void"), "{err}");
+    assert!(!path.exists(), "nothing is written on error");
+}
+
+#[test]
+fn hgt_round_trips_a_real_tile() {
+    let Some(dem) = common::shared_dem() else { return };
+    let src = dem.join("samples/N50E008.hgt");
+    let hf = io::read(&src).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("N50E008.hgt");
+    io::write(&hf, &out, &WriteOptions::default()).unwrap();
+    assert_eq!(std::fs::read(&src).unwrap(), std::fs::read(&out).unwrap());
+    // And through GeoTIFF int16 back to .hgt, byte for byte.
+    let tif = dir.path().join("t.tif");
+    let back = roundtrip(
+        &hf,
+        &tif,
+        &WriteOptions { sample_type: SampleType::Int16, compression: Compression::Deflate },
+    );
+    io::write(&back, &out, &WriteOptions::default()).unwrap();
+    assert_eq!(std::fs::read(&src).unwrap(), std::fs::read(&out).unwrap());
+}
+
+#[test]
+fn failed_write_keeps_the_previous_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("N10E010.hgt");
+    std::fs::write(&path, b"previous").unwrap();
+    let hf = Heightfield::filled(10, 10, 1.0, 1.0).unwrap();
+    assert!(io::write(&hf, &path, &WriteOptions::default()).is_err());
+    assert_eq!(std::fs::read(&path).unwrap(), b"previous");
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    assert_eq!(leftovers.len(), 1, "no temporary file is left behind");
+}
