@@ -5,16 +5,19 @@
 //! ModelPixelScale + ModelTiepoint or ModelTransformation; geographic and
 //! projected EPSG codes; PixelIsArea and PixelIsPoint (shifted to corners as GDAL
 //! does); the `GDAL_NODATA` tag. Write: float32 (default) or int16, deflate
-//! (with the horizontal predictor for int16), LZW or none, with the same tags.
+//! (default) or LZW with the horizontal (int16) or floating-point (float32)
+//! predictor, or uncompressed; strips compressed in parallel
+//! ([`super::tiff_encode`]); the same tags.
 
 use std::io::{Cursor, Seek, Write};
 use std::path::Path;
 
+use rayon::prelude::*;
 use tiff::decoder::{Decoder, DecodingResult, Limits};
-use tiff::encoder::{TiffEncoder, colortype};
 use tiff::tags::Tag;
 
-use super::{Compression, SampleType, WriteOptions};
+use super::tiff_encode::{self, Grid, Samples, TagValue};
+use super::{SampleType, WriteOptions};
 use crate::error::{Error, Result};
 use crate::heightfield::{Crs, GeoRef, Heightfield, check_size, metres_per_degree};
 
@@ -29,6 +32,9 @@ const MODEL_GEOGRAPHIC: u16 = 2;
 const RASTER_PIXEL_IS_AREA: u16 = 1;
 const RASTER_PIXEL_IS_POINT: u16 = 2;
 const USER_DEFINED: u16 = 32767;
+
+/// The largest expansion of the supported compressions (LZW: about 1365:1).
+const MAX_EXPANSION: u64 = 1400;
 
 /// Nodata value written for voids.
 pub const NODATA_OUT: f64 = -32768.0;
@@ -156,18 +162,38 @@ fn peek_first_ifd(bytes: &[u8], tags: &[u16]) -> Vec<Option<u64>> {
     out
 }
 
-/// Reads the bytes of a GeoTIFF named `path`.
-pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
-    let err = |e| map_tiff_err(path, e);
-    if let [Some(w), Some(h), compression] = peek_first_ifd(bytes, &[256, 257, 259])[..] {
-        check_size(w, h).map_err(|r| Error::limits(path, r))?;
-        check_compression(compression.unwrap_or(1) as u16, path)?;
-    }
+/// Decoder limits: a whole image up to `MAX_CELLS` float64 samples.
+fn decoder_limits() -> Limits {
     let mut limits = Limits::default();
     limits.decoding_buffer_size = (crate::heightfield::MAX_CELLS as usize) * 8;
     limits.intermediate_buffer_size = 1 << 30;
     limits.ifd_value_size = 64 << 20;
-    let mut d = Decoder::new(Cursor::new(bytes)).map_err(err)?.with_limits(limits);
+    limits
+}
+
+/// Reads the bytes of a GeoTIFF named `path`.
+pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
+    let err = |e| map_tiff_err(path, e);
+    if let [Some(w), Some(h), bits, compression] =
+        peek_first_ifd(bytes, &[256, 257, 258, 259])[..]
+    {
+        let cells = check_size(w, h).map_err(|r| Error::limits(path, r))?;
+        check_compression(compression.unwrap_or(1) as u16, path)?;
+        // No supported compression expands data more than about 1400:1 (LZW's
+        // worst case), so a header claiming more is corrupt: refuse it before
+        // the decoder allocates the image.
+        let claimed = cells as u64 * (bits.unwrap_or(8).clamp(1, 64).div_ceil(8));
+        if claimed > (bytes.len() as u64).saturating_mul(MAX_EXPANSION) {
+            return Err(Error::decode(
+                path,
+                format!(
+                    "the header claims {w}×{h} samples ({claimed} bytes) but the file has only {} bytes",
+                    bytes.len()
+                ),
+            ));
+        }
+    }
+    let mut d = Decoder::new(Cursor::new(bytes)).map_err(err)?.with_limits(decoder_limits());
     let (w, h) = d.dimensions().map_err(err)?;
     check_size(w as u64, h as u64).map_err(|r| Error::limits(path, r))?;
     let compression = d
@@ -210,8 +236,14 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
     let matrix = tag_f64s(&mut d, Tag::ModelTransformationTag);
 
     let (w, h) = (w as usize, h as usize);
-    let decoded = d.read_image().map_err(err)?;
-    let (data, voids) = to_f32(decoded, nodata, w * h).map_err(|r| Error::decode(path, r))?;
+    let data = decode_parallel(&mut d, bytes, w, h, path)?;
+    let nodata32 = nodata.map(|n| n as f32);
+    let is_void = |v: f32| v.is_nan() || nodata32.is_some_and(|n| v == n);
+    let voids = if data.par_iter().any(|&v| is_void(v)) {
+        data.par_iter().map(|&v| is_void(v)).collect()
+    } else {
+        Vec::new()
+    };
 
     // Georeferencing.
     let transform = match (&matrix, &scale, &tiepoint) {
@@ -270,49 +302,98 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
     } else {
         return Err(Error::decode(path, "the geotransform has a zero or invalid cell size"));
     };
-    Heightfield::new(w, h, data, cell)?
-        .with_georef(georef)
-        .with_voids(voids)
+    let hf = Heightfield::new(w, h, data, cell)?.with_georef(georef);
+    if voids.is_empty() {
+        Ok(hf)
+    } else {
+        hf.with_voids(voids)
+    }
 }
 
-/// Converts decoded samples to elevations and a void mask.
-fn to_f32(
-    decoded: DecodingResult,
-    nodata: Option<f64>,
-    n: usize,
-) -> std::result::Result<(Vec<f32>, Vec<bool>), String> {
-    fn conv<T: Copy>(
-        v: Vec<T>,
-        n: usize,
-        f: impl Fn(T) -> f64,
-        nodata: Option<f64>,
-    ) -> std::result::Result<(Vec<f32>, Vec<bool>), String> {
-        if v.len() < n {
-            return Err(format!("image data holds {} of {n} samples", v.len()));
+/// Decodes every strip or tile, bands of chunks in parallel, each worker with
+/// its own decoder over the same bytes.
+fn decode_parallel(
+    d: &mut Decoder<Cursor<&[u8]>>,
+    bytes: &[u8],
+    w: usize,
+    h: usize,
+    path: &Path,
+) -> Result<Vec<f32>> {
+    let err = |e| map_tiff_err(path, e);
+    let (cw, ch) = d.chunk_dimensions();
+    let (cw, ch) = (cw as usize, ch as usize);
+    if cw == 0 || ch == 0 {
+        return Err(Error::decode(path, "invalid TIFF: zero strip or tile size"));
+    }
+    let (across, count) = match d.get_chunk_type() {
+        tiff::decoder::ChunkType::Strip => (1, d.strip_count().map_err(err)? as usize),
+        tiff::decoder::ChunkType::Tile => (w.div_ceil(cw), d.tile_count().map_err(err)? as usize),
+    };
+    let bands = h.div_ceil(ch);
+    if count != across * bands {
+        return Err(Error::decode(
+            path,
+            format!("invalid TIFF: {count} chunks for a {w}×{h} grid of {cw}×{ch} chunks"),
+        ));
+    }
+    let mut data = vec![0.0f32; w * h];
+    data.par_chunks_mut(ch * w)
+        .enumerate()
+        .try_for_each_init(
+            || Decoder::new(Cursor::new(bytes)).map(|d| d.with_limits(decoder_limits())).ok(),
+            |dec, (band, out)| -> Result<()> {
+                // The same bytes decoded once already, so this cannot fail.
+                let dec = dec.as_mut().ok_or_else(|| Error::decode(path, "invalid TIFF"))?;
+                let rows = out.len() / w;
+                for tx in 0..across {
+                    let idx = (band * across + tx) as u32;
+                    let (dw, dh) = dec.chunk_data_dimensions(idx);
+                    let (dw, dh) = (dw as usize, dh as usize);
+                    let x0 = tx * cw;
+                    if dh != rows || x0 + dw > w {
+                        return Err(Error::decode(path, "invalid TIFF: chunk sizes do not tile the image"));
+                    }
+                    let res = dec.read_chunk(idx).map_err(err)?;
+                    put_chunk(res, out, w, x0, dw, dh).map_err(|r| Error::decode(path, r))?;
+                }
+                Ok(())
+            },
+        )?;
+    Ok(data)
+}
+
+/// Converts one decoded chunk (`dw`×`dh` samples) into `out` at column `x0`.
+fn put_chunk(
+    res: DecodingResult,
+    out: &mut [f32],
+    stride: usize,
+    x0: usize,
+    dw: usize,
+    dh: usize,
+) -> std::result::Result<(), String> {
+    fn put<T: Copy>(v: &[T], out: &mut [f32], stride: usize, x0: usize, dw: usize, dh: usize, f: impl Fn(T) -> f32) -> std::result::Result<(), String> {
+        if v.len() < dw * dh {
+            return Err(format!("a chunk holds {} of {} samples", v.len(), dw * dh));
         }
-        let mut voids = Vec::with_capacity(n);
-        let data = v[..n]
-            .iter()
-            .map(|&x| {
-                let x = f(x);
-                let void = x.is_nan()
-                    || nodata.is_some_and(|nd| x == nd || (x as f32) == (nd as f32));
-                voids.push(void);
-                x as f32
-            })
-            .collect();
-        Ok((data, voids))
+        for r in 0..dh {
+            let src = &v[r * dw..(r + 1) * dw];
+            let dst = &mut out[r * stride + x0..r * stride + x0 + dw];
+            for (o, &s) in dst.iter_mut().zip(src) {
+                *o = f(s);
+            }
+        }
+        Ok(())
     }
     use DecodingResult as D;
-    match decoded {
-        D::U8(v) => conv(v, n, f64::from, nodata),
-        D::I8(v) => conv(v, n, f64::from, nodata),
-        D::U16(v) => conv(v, n, f64::from, nodata),
-        D::I16(v) => conv(v, n, f64::from, nodata),
-        D::U32(v) => conv(v, n, f64::from, nodata),
-        D::I32(v) => conv(v, n, f64::from, nodata),
-        D::F32(v) => conv(v, n, f64::from, nodata),
-        D::F64(v) => conv(v, n, |x| x, nodata),
+    match res {
+        D::U8(v) => put(&v, out, stride, x0, dw, dh, f32::from),
+        D::I8(v) => put(&v, out, stride, x0, dw, dh, f32::from),
+        D::U16(v) => put(&v, out, stride, x0, dw, dh, f32::from),
+        D::I16(v) => put(&v, out, stride, x0, dw, dh, f32::from),
+        D::U32(v) => put(&v, out, stride, x0, dw, dh, |x| x as f32),
+        D::I32(v) => put(&v, out, stride, x0, dw, dh, |x| x as f32),
+        D::F32(v) => put(&v, out, stride, x0, dw, dh, |x| x),
+        D::F64(v) => put(&v, out, stride, x0, dw, dh, |x| x as f32),
         D::F16(_) => Err("float16 samples are not supported".into()),
         D::U64(_) | D::I64(_) => Err("64-bit integer samples are not supported".into()),
     }
@@ -355,78 +436,54 @@ fn geokey_directory(georef: &GeoRef) -> Vec<u16> {
 
 /// Writes a GeoTIFF.
 pub fn write(hf: &Heightfield, path: &Path, options: &WriteOptions) -> Result<()> {
-    super::write_atomic(path, |w| encode(hf, w, options, path))
+    super::write_atomic(path, |w| {
+        encode(hf, w, options).map_err(|e| Error::io(path, e))
+    })
 }
 
-/// Encodes a GeoTIFF into any seekable writer.
-pub fn encode<W: Write + Seek>(
-    hf: &Heightfield,
-    w: W,
-    options: &WriteOptions,
-    path: &Path,
-) -> Result<()> {
-    let err = |e: tiff::TiffError| Error::encode(path, e.to_string());
-    let compression = match options.compression {
-        Compression::None => tiff::encoder::Compression::Uncompressed,
-        Compression::Deflate => tiff::encoder::Compression::Deflate(Default::default()),
-        Compression::Lzw => tiff::encoder::Compression::Lzw,
+/// Encodes a GeoTIFF into any writer.
+pub fn encode(hf: &Heightfield, w: &mut impl Write, options: &WriteOptions) -> std::io::Result<()> {
+    let (samples, width) = match options.sample_type {
+        SampleType::Float32 => (Samples::F32, 4),
+        SampleType::Int16 => (Samples::I16, 2),
     };
-    let predict = options.sample_type == SampleType::Int16 && options.compression != Compression::None;
-    let predictor = if predict {
-        tiff::tags::Predictor::Horizontal
-    } else {
-        tiff::tags::Predictor::None
-    };
-    let mut enc = TiffEncoder::new(w)
-        .map_err(err)?
-        .with_compression(compression)
-        .with_predictor(predictor);
-    let (width, height) = (hf.width() as u32, hf.height() as u32);
-    let bytes_per_row = hf.width() * 4;
-    let rows_per_strip = ((256 * 1024) / bytes_per_row).clamp(1, hf.height()) as u32;
-    let has_voids = hf.void_count() > 0;
-
-    macro_rules! write_image {
-        ($ct:ty, $data:expr) => {{
-            let mut img = enc.new_image::<$ct>(width, height).map_err(err)?;
-            img.rows_per_strip(rows_per_strip).map_err(err)?;
-            write_geotags(img.encoder(), hf, has_voids).map_err(err)?;
-            img.write_data($data).map_err(err)?;
-        }};
-    }
-    match options.sample_type {
-        SampleType::Float32 => {
-            let data: Vec<f32> = hf
-                .data()
-                .iter()
-                .map(|&v| if v.is_nan() { NODATA_OUT as f32 } else { v })
-                .collect();
-            write_image!(colortype::Gray32Float, &data)
-        }
-        SampleType::Int16 => {
-            let data: Vec<i16> = hf
-                .data()
-                .iter()
-                .map(|&v| {
-                    if v.is_nan() {
+    let mut bytes = vec![0u8; hf.len() * width];
+    bytes
+        .par_chunks_mut(width * 4096)
+        .zip(hf.data().par_chunks(4096))
+        .for_each(|(out, vals)| match samples {
+            Samples::F32 => {
+                for (o, &v) in out.chunks_exact_mut(4).zip(vals) {
+                    let v = if v.is_nan() { NODATA_OUT as f32 } else { v };
+                    o.copy_from_slice(&v.to_le_bytes());
+                }
+            }
+            Samples::I16 => {
+                for (o, &v) in out.chunks_exact_mut(2).zip(vals) {
+                    let v = if v.is_nan() {
                         NODATA_OUT as i16
                     } else {
                         v.round().clamp(-32767.0, 32767.0) as i16
-                    }
-                })
-                .collect();
-            write_image!(colortype::GrayI16, &data)
-        }
-    }
-    Ok(())
+                    };
+                    o.copy_from_slice(&v.to_le_bytes());
+                }
+            }
+        });
+    let grid = Grid {
+        width: hf.width(),
+        height: hf.height(),
+        samples,
+        data: &bytes,
+    };
+    tiff_encode::encode(w, &grid, options.compression, geotags(hf))
 }
 
-fn write_geotags<W: Write + Seek, K: tiff::encoder::TiffKind>(
-    dir: &mut tiff::encoder::DirectoryEncoder<'_, W, K>,
-    hf: &Heightfield,
-    has_voids: bool,
-) -> tiff::TiffResult<()> {
-    dir.write_tag(Tag::Software, concat!("styledem ", env!("CARGO_PKG_VERSION")))?;
+/// The GeoTIFF tags of `hf`: georeferencing, GeoKeys, nodata and software.
+fn geotags(hf: &Heightfield) -> Vec<(u16, TagValue)> {
+    let mut tags = vec![(
+        305,
+        TagValue::Ascii(concat!("styledem ", env!("CARGO_PKG_VERSION")).to_string()),
+    )];
     if let Some(g) = hf.georef() {
         let t = g.transform;
         if g.is_north_up() {
@@ -435,24 +492,26 @@ fn write_geotags<W: Write + Seek, K: tiff::encoder::TiffKind>(
                 x += 0.5 * t[1];
                 y += 0.5 * t[5];
             }
-            dir.write_tag(Tag::ModelPixelScaleTag, &[t[1], -t[5], 0.0][..])?;
-            dir.write_tag(Tag::ModelTiepointTag, &[0.0, 0.0, 0.0, x, y, 0.0][..])?;
+            tags.push((33550, TagValue::Double(vec![t[1], -t[5], 0.0])));
+            tags.push((33922, TagValue::Double(vec![0.0, 0.0, 0.0, x, y, 0.0])));
         } else {
             let mut t = t;
             if g.pixel_is_point {
                 t[0] += 0.5 * (t[1] + t[2]);
                 t[3] += 0.5 * (t[4] + t[5]);
             }
-            let m = [
-                t[1], t[2], 0.0, t[0], t[4], t[5], 0.0, t[3], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                1.0,
-            ];
-            dir.write_tag(Tag::ModelTransformationTag, &m[..])?;
+            tags.push((
+                34264,
+                TagValue::Double(vec![
+                    t[1], t[2], 0.0, t[0], t[4], t[5], 0.0, t[3], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                    0.0, 1.0,
+                ]),
+            ));
         }
-        dir.write_tag(Tag::GeoKeyDirectoryTag, &geokey_directory(g)[..])?;
+        tags.push((34735, TagValue::Short(geokey_directory(g))));
     }
-    if has_voids {
-        dir.write_tag(Tag::GdalNodata, format!("{NODATA_OUT}").as_str())?;
+    if hf.void_count() > 0 {
+        tags.push((42113, TagValue::Ascii(format!("{NODATA_OUT}"))));
     }
-    Ok(())
+    tags
 }

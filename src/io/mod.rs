@@ -18,6 +18,7 @@ pub mod png16;
 pub mod preview;
 pub mod raw16;
 pub mod sidecar;
+pub mod tiff_encode;
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -145,7 +146,6 @@ pub fn write_atomic(
         body(&mut w)?;
         w.flush().map_err(|e| Error::io(path, e))?;
         let file = w.into_inner().map_err(|e| Error::io(path, e.into_error()))?;
-        file.sync_data().map_err(|e| Error::io(path, e))?;
         drop(file);
         std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
     })();
