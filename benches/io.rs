@@ -78,12 +78,26 @@ fn main() {
     let big_raw = d.join("big_none.tif");
     let big_deflate = d.join("big_deflate.tif");
     let t = Instant::now();
-    io::write(&big, &big_raw, &WriteOptions { sample_type: SampleType::Float32, compression: Compression::None })
-        .expect("write");
+    io::write(
+        &big,
+        &big_raw,
+        &WriteOptions {
+            sample_type: SampleType::Float32,
+            compression: Compression::None,
+        },
+    )
+    .expect("write");
     let write_big_raw_ms = t.elapsed().as_secs_f64() * 1e3;
     let t = Instant::now();
-    io::write(&big, &big_deflate, &WriteOptions { sample_type: SampleType::Float32, compression: Compression::Deflate })
-        .expect("write");
+    io::write(
+        &big,
+        &big_deflate,
+        &WriteOptions {
+            sample_type: SampleType::Float32,
+            compression: Compression::Deflate,
+        },
+    )
+    .expect("write");
     let write_big_deflate_ms = t.elapsed().as_secs_f64() * 1e3;
     let t = Instant::now();
     let _ = io::read(&big_deflate).expect("read");
@@ -92,7 +106,12 @@ fn main() {
 
     let out = d.join("out.tif");
     let o = out.as_path();
-    type Case = (&'static str, Box<dyn FnMut() -> Command>, Box<dyn FnMut() -> Command>, usize);
+    type Case = (
+        &'static str,
+        Box<dyn FnMut() -> Command>,
+        Box<dyn FnMut() -> Command>,
+        usize,
+    );
     let cases: Vec<Case> = vec![
         (
             "read 1201² SRTM int16 deflate (info vs gdalinfo -stats)",
@@ -103,13 +122,21 @@ fn main() {
         (
             "1201² SRTM → float32 uncompressed",
             Box::new(ours(&["convert", "--compression", "none"], &[tile, o])),
-            Box::new(gdal("gdal_translate", &["-q", "-ot", "Float32"], &[tile, o])),
+            Box::new(gdal(
+                "gdal_translate",
+                &["-q", "-ot", "Float32"],
+                &[tile, o],
+            )),
             RUNS,
         ),
         (
             "1201² SRTM → int16 deflate + predictor 2",
             Box::new(ours(&["convert", "--type", "int16"], &[tile, o])),
-            Box::new(gdal("gdal_translate", &["-q", "-co", "COMPRESS=DEFLATE", "-co", "PREDICTOR=2"], &[tile, o])),
+            Box::new(gdal(
+                "gdal_translate",
+                &["-q", "-co", "COMPRESS=DEFLATE", "-co", "PREDICTOR=2"],
+                &[tile, o],
+            )),
             RUNS,
         ),
         (
@@ -133,17 +160,26 @@ fn main() {
         (
             "8192² float32 → float32 deflate",
             Box::new(ours(&["convert"], &[&big_raw, o])),
-            Box::new(gdal("gdal_translate", &["-q", "-co", "COMPRESS=DEFLATE"], &[&big_raw, o])),
+            Box::new(gdal(
+                "gdal_translate",
+                &["-q", "-co", "COMPRESS=DEFLATE"],
+                &[&big_raw, o],
+            )),
             3,
         ),
     ];
     println!("styledem vs GDAL, whole commands, median of runs (ms)");
-    println!("{:<58} {:>10} {:>10} {:>8}", "case", "styledem", "GDAL", "ratio");
+    println!(
+        "{:<58} {:>10} {:>10} {:>8}",
+        "case", "styledem", "GDAL", "ratio"
+    );
     for (name, mut a, mut b, runs) in cases {
         let ta = median_ms(&mut a, runs);
         let tb = median_ms(&mut b, runs);
         println!("{name:<58} {ta:>10.1} {tb:>10.1} {:>8.2}", ta / tb);
     }
     println!();
-    println!("in-process library calls (ms): read 1201² tile {read_tile_ms:.1}; write 8192² float32 uncompressed {write_big_raw_ms:.1}, deflate {write_big_deflate_ms:.1}; read 8192² deflate {read_big_deflate_ms:.1}");
+    println!(
+        "in-process library calls (ms): read 1201² tile {read_tile_ms:.1}; write 8192² float32 uncompressed {write_big_raw_ms:.1}, deflate {write_big_deflate_ms:.1}; read 8192² deflate {read_big_deflate_ms:.1}"
+    );
 }

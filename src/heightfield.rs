@@ -16,7 +16,7 @@ pub fn check_size(width: u64, height: u64) -> std::result::Result<usize, String>
     if width == 0 || height == 0 {
         return Err(format!("grid size {width}×{height} is empty"));
     }
-    let cells = width.checked_mul(height).unwrap_or(u64::MAX);
+    let cells = width.saturating_mul(height);
     if cells > MAX_CELLS {
         return Err(format!(
             "grid size {width}×{height} ({cells} cells) exceeds the limit of {MAX_CELLS} cells"
@@ -298,7 +298,11 @@ impl Heightfield {
         Stats {
             min,
             max,
-            mean: if valid > 0 { sum / valid as f64 } else { f64::NAN },
+            mean: if valid > 0 {
+                sum / valid as f64
+            } else {
+                f64::NAN
+            },
             valid,
             voids: self.data.len() - valid,
         }

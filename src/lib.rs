@@ -4,15 +4,18 @@
 //! - [`io`]: GeoTIFF, SRTM `.hgt`, ESRI ASCII, 16-bit PNG and RAW in and out,
 //!   and the hillshade preview.
 //! - [`terrain`]: terrain operations (resampling, void filling).
+//! - [`dataset`]: training patches cut from real DEM tiles.
 //! - [`graph`]: the graph engine; [`nodes`]: the node kinds.
 //!
 //! The library never prints; errors are [`Error`], grouped by cause.
 
+pub mod dataset;
 pub mod error;
 pub mod graph;
 pub mod heightfield;
 pub mod io;
 pub mod nodes;
+pub mod safetensors_file;
 pub mod terrain;
 
 pub use error::{Error, Result};

@@ -37,7 +37,15 @@ fn assert_bad_input(args: &[&std::ffi::OsStr], file: &Path, expect: &str) {
 fn small_tiff(dir: &Path) -> (std::path::PathBuf, Vec<u8>) {
     let path = dir.join("small.tif");
     let hf = Heightfield::filled(8, 8, 100.0, 1.0).unwrap();
-    io::write(&hf, &path, &WriteOptions { sample_type: SampleType::Float32, compression: Compression::None }).unwrap();
+    io::write(
+        &hf,
+        &path,
+        &WriteOptions {
+            sample_type: SampleType::Float32,
+            compression: Compression::None,
+        },
+    )
+    .unwrap();
     let bytes = std::fs::read(&path).unwrap();
     (path, bytes)
 }
@@ -65,25 +73,48 @@ fn patch_tag(bytes: &mut [u8], tag: u16, value: u32) {
 
 #[test]
 fn info_convert_and_preview_on_a_real_tile() {
-    let Some(tile) = common::srtm_tile("N36W114.tif") else { return };
+    let Some(tile) = common::srtm_tile("N36W114.tif") else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let out = styledem(&[os("info"), tile.as_os_str()]);
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("1201 × 1201") && text.contains("EPSG:4326"), "{text}");
+    assert!(
+        text.contains("1201 × 1201") && text.contains("EPSG:4326"),
+        "{text}"
+    );
     assert!(text.contains("not square"), "{text}");
 
     // Square 90 m cells, then 540 m, with a preview.
     let sq = dir.path().join("sq.tif");
     let png = dir.path().join("sq.png");
-    let out = styledem(&[os("convert"), tile.as_os_str(), sq.as_os_str(), os("--square"), os("--fill-voids"), os("--preview"), png.as_os_str()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = styledem(&[
+        os("convert"),
+        tile.as_os_str(),
+        sq.as_os_str(),
+        os("--square"),
+        os("--fill-voids"),
+        os("--preview"),
+        png.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let hf = io::read(&sq).unwrap();
     assert!(hf.has_square_cells() && hf.void_count() == 0);
     let (dx, _) = hf.ground_cell_size();
     assert!((dx - 92.5).abs() < 1.0, "{dx}");
     let coarse = dir.path().join("coarse.asc");
-    let out = styledem(&[os("convert"), tile.as_os_str(), coarse.as_os_str(), os("--cell-size"), os("540")]);
+    let out = styledem(&[
+        os("convert"),
+        tile.as_os_str(),
+        coarse.as_os_str(),
+        os("--cell-size"),
+        os("540"),
+    ]);
     assert!(out.status.success());
     let c = io::read(&coarse).unwrap();
     assert!((c.ground_cell_size().1 - 540.0).abs() < 0.01);
@@ -95,7 +126,13 @@ fn info_convert_and_preview_on_a_real_tile() {
     assert_eq!(v["voids"], 0);
 
     let prev = dir.path().join("p.png");
-    let out = styledem(&[os("preview"), tile.as_os_str(), prev.as_os_str(), os("--max-size"), os("300")]);
+    let out = styledem(&[
+        os("preview"),
+        tile.as_os_str(),
+        prev.as_os_str(),
+        os("--max-size"),
+        os("300"),
+    ]);
     assert!(out.status.success());
     let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&prev).unwrap()));
     let info = dec.read_info().unwrap().info().clone();
@@ -140,10 +177,18 @@ fn bad_files_give_one_line_and_exit_code_2() {
     assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1);
 
     let asc = d.join("huge.asc");
-    std::fs::write(&asc, "ncols 65536\nnrows 32768\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n").unwrap();
+    std::fs::write(
+        &asc,
+        "ncols 65536\nnrows 32768\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n",
+    )
+    .unwrap();
     info(&asc, "exceeds the limit");
     let short_asc = d.join("short.asc");
-    std::fs::write(&short_asc, "ncols 3\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n4\n").unwrap();
+    std::fs::write(
+        &short_asc,
+        "ncols 3\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n4\n",
+    )
+    .unwrap();
     info(&short_asc, "truncated");
 
     let hgt = d.join("N10E010.hgt");
@@ -172,5 +217,9 @@ fn convert_refuses_an_unknown_output_before_reading() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out.jpg");
     let input = dir.path().join("missing.tif");
-    assert_bad_input(&[os("convert"), input.as_os_str(), out.as_os_str()], &out, "not supported");
+    assert_bad_input(
+        &[os("convert"), input.as_os_str(), out.as_os_str()],
+        &out,
+        "not supported",
+    );
 }

@@ -8,7 +8,9 @@ use styledem::io;
 
 #[test]
 fn every_srtm3_tile_reads_as_its_readme_says() {
-    let Some(dem) = common::shared_dem() else { return };
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
     let mut tiles: Vec<_> = std::fs::read_dir(dem.join("srtm3"))
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -28,7 +30,11 @@ fn every_srtm3_tile_reads_as_its_readme_says() {
             let (lat, lon) = io::hgt::parse_name(p).expect("tile name");
             let step = 1.0 / 1200.0;
             let t = g.transform;
-            assert!((t[0] - (lon as f64 - step / 2.0)).abs() < 1e-9, "{}", p.display());
+            assert!(
+                (t[0] - (lon as f64 - step / 2.0)).abs() < 1e-9,
+                "{}",
+                p.display()
+            );
             assert!((t[3] - (lat as f64 + 1.0 + step / 2.0)).abs() < 1e-9);
             assert!((t[1] - step).abs() < 1e-12 && (t[5] + step).abs() < 1e-12);
             let s = hf.stats();
@@ -53,20 +59,41 @@ fn every_srtm3_tile_reads_as_its_readme_says() {
 
 #[test]
 fn the_samples_read_as_their_readme_says() {
-    let Some(dem) = common::shared_dem() else { return };
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
     let s = dem.join("samples");
     // (file, width, height, EPSG, min, max, cell size in metres)
     let cases = [
         ("N50E008.hgt", 1201, 1201, 4326, 62.0, 885.0, None),
-        ("lidar_1m_utm15n.tif", 400, 400, 26915, 380.0, 411.0, Some(1.0)),
-        ("srtm_bigtujunga30m_utm11.tif", 1197, 643, 32611, 315.0, 2295.0, Some(30.0)),
+        (
+            "lidar_1m_utm15n.tif",
+            400,
+            400,
+            26915,
+            380.0,
+            411.0,
+            Some(1.0),
+        ),
+        (
+            "srtm_bigtujunga30m_utm11.tif",
+            1197,
+            643,
+            32611,
+            315.0,
+            2295.0,
+            Some(30.0),
+        ),
     ];
     for (name, w, h, epsg, min, max, cell) in cases {
         let hf = io::read(&s.join(name)).unwrap();
         assert_eq!((hf.width(), hf.height()), (w, h), "{name}");
         assert_eq!(hf.georef().unwrap().crs.unwrap().epsg, Some(epsg), "{name}");
         let st = hf.stats();
-        assert!((st.min - min).abs() <= 0.5 && (st.max - max).abs() <= 0.5, "{name}: {st:?}");
+        assert!(
+            (st.min - min).abs() <= 0.5 && (st.max - max).abs() <= 0.5,
+            "{name}: {st:?}"
+        );
         if let Some(c) = cell {
             assert_eq!(hf.cell_size(), c, "{name}");
             assert!(hf.has_square_cells());

@@ -17,7 +17,12 @@ fn gdal_values(src: &Path, dir: &Path) -> Vec<f64> {
         "{}.bin",
         src.file_name().unwrap().to_string_lossy()
     ));
-    run_ok(Command::new("gdal_translate").args(["-q", "-of", "ENVI", "-ot", "Float64"]).arg(src).arg(&out));
+    run_ok(
+        Command::new("gdal_translate")
+            .args(["-q", "-of", "ENVI", "-ot", "Float64"])
+            .arg(src)
+            .arg(&out),
+    );
     std::fs::read(&out)
         .unwrap()
         .chunks_exact(8)
@@ -44,14 +49,23 @@ fn assert_reads_like_gdal(src: &Path, dir: &Path) -> Heightfield {
         .collect();
     let t = ours.georef().unwrap().transform;
     for (a, b) in t.iter().zip(&gt) {
-        assert!((a - b).abs() <= 1e-9 * a.abs().max(1.0), "{}: {t:?} vs {gt:?}", src.display());
+        assert!(
+            (a - b).abs() <= 1e-9 * a.abs().max(1.0),
+            "{}: {t:?} vs {gt:?}",
+            src.display()
+        );
     }
     let nodata = info["bands"][0]["noDataValue"].as_f64();
     let theirs = gdal_values(src, dir);
     assert_eq!(theirs.len(), ours.len());
     for (i, (&g, &o)) in theirs.iter().zip(ours.data()).enumerate() {
         let g_void = nodata.is_some_and(|n| g == n || (g as f32) == (n as f32)) || g.is_nan();
-        assert_eq!(g_void, ours.voids().is_some_and(|m| m[i]), "{} cell {i}", src.display());
+        assert_eq!(
+            g_void,
+            ours.voids().is_some_and(|m| m[i]),
+            "{} cell {i}",
+            src.display()
+        );
         if !g_void {
             assert_eq!(g as f32, o, "{} cell {i}", src.display());
         }
@@ -73,7 +87,9 @@ fn first_tile_with_voids(dem: &Path) -> PathBuf {
 
 #[test]
 fn real_files_read_exactly_as_gdal_reads_them() {
-    let Some(dem) = common::shared_dem() else { return };
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
     if !common::have_gdal() {
         return;
     }
@@ -81,36 +97,128 @@ fn real_files_read_exactly_as_gdal_reads_them() {
     let tile = first_tile_with_voids(&dem);
     let hf = assert_reads_like_gdal(&tile, dir.path());
     assert!(hf.void_count() > 0);
-    for s in ["N50E008.hgt", "lidar_1m_utm15n.tif", "srtm_bigtujunga30m_utm11.tif"] {
+    for s in [
+        "N50E008.hgt",
+        "lidar_1m_utm15n.tif",
+        "srtm_bigtujunga30m_utm11.tif",
+    ] {
         assert_reads_like_gdal(&dem.join("samples").join(s), dir.path());
     }
 }
 
 #[test]
 fn every_layout_gdal_writes_reads_the_same() {
-    let Some(dem) = common::shared_dem() else { return };
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
     if !common::have_gdal() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
     let tile = first_tile_with_voids(&dem);
     let variants: &[(&str, &[&str])] = &[
-        ("lzw_tiled_pred2.tif", &["-co", "TILED=YES", "-co", "COMPRESS=LZW", "-co", "PREDICTOR=2"]),
+        (
+            "lzw_tiled_pred2.tif",
+            &[
+                "-co",
+                "TILED=YES",
+                "-co",
+                "COMPRESS=LZW",
+                "-co",
+                "PREDICTOR=2",
+            ],
+        ),
         ("none_stripped.tif", &["-co", "COMPRESS=NONE"]),
         ("packbits.tif", &["-co", "COMPRESS=PACKBITS"]),
-        ("f32_pred3.tif", &["-ot", "Float32", "-co", "COMPRESS=DEFLATE", "-co", "PREDICTOR=3"]),
-        ("f32_tiled_lzw_pred3.tif", &["-ot", "Float32", "-co", "TILED=YES", "-co", "COMPRESS=LZW", "-co", "PREDICTOR=3"]),
-        ("f64_pred3.tif", &["-ot", "Float64", "-co", "COMPRESS=DEFLATE", "-co", "PREDICTOR=3"]),
+        (
+            "f32_pred3.tif",
+            &[
+                "-ot",
+                "Float32",
+                "-co",
+                "COMPRESS=DEFLATE",
+                "-co",
+                "PREDICTOR=3",
+            ],
+        ),
+        (
+            "f32_tiled_lzw_pred3.tif",
+            &[
+                "-ot",
+                "Float32",
+                "-co",
+                "TILED=YES",
+                "-co",
+                "COMPRESS=LZW",
+                "-co",
+                "PREDICTOR=3",
+            ],
+        ),
+        (
+            "f64_pred3.tif",
+            &[
+                "-ot",
+                "Float64",
+                "-co",
+                "COMPRESS=DEFLATE",
+                "-co",
+                "PREDICTOR=3",
+            ],
+        ),
         ("f64_pred2_none.tif", &["-ot", "Float64"]),
-        ("i32_pred2.tif", &["-ot", "Int32", "-co", "COMPRESS=DEFLATE", "-co", "PREDICTOR=2"]),
-        ("u16_lzw.tif", &["-ot", "UInt16", "-a_nodata", "0", "-co", "COMPRESS=LZW", "-co", "PREDICTOR=2"]),
-        ("point.tif", &["-mo", "AREA_OR_POINT=Point", "-co", "COMPRESS=DEFLATE"]),
-        ("bigtiff.tif", &["-co", "BIGTIFF=YES", "-co", "COMPRESS=DEFLATE"]),
-        ("bigendian.tif", &["-co", "ENDIANNESS=BIG", "-co", "COMPRESS=DEFLATE", "-co", "PREDICTOR=2"]),
+        (
+            "i32_pred2.tif",
+            &[
+                "-ot",
+                "Int32",
+                "-co",
+                "COMPRESS=DEFLATE",
+                "-co",
+                "PREDICTOR=2",
+            ],
+        ),
+        (
+            "u16_lzw.tif",
+            &[
+                "-ot",
+                "UInt16",
+                "-a_nodata",
+                "0",
+                "-co",
+                "COMPRESS=LZW",
+                "-co",
+                "PREDICTOR=2",
+            ],
+        ),
+        (
+            "point.tif",
+            &["-mo", "AREA_OR_POINT=Point", "-co", "COMPRESS=DEFLATE"],
+        ),
+        (
+            "bigtiff.tif",
+            &["-co", "BIGTIFF=YES", "-co", "COMPRESS=DEFLATE"],
+        ),
+        (
+            "bigendian.tif",
+            &[
+                "-co",
+                "ENDIANNESS=BIG",
+                "-co",
+                "COMPRESS=DEFLATE",
+                "-co",
+                "PREDICTOR=2",
+            ],
+        ),
     ];
     for (name, args) in variants {
         let out = dir.path().join(name);
-        run_ok(Command::new("gdal_translate").arg("-q").args(*args).arg(&tile).arg(&out));
+        run_ok(
+            Command::new("gdal_translate")
+                .arg("-q")
+                .args(*args)
+                .arg(&tile)
+                .arg(&out),
+        );
         let hf = assert_reads_like_gdal(&out, dir.path());
         if *name == "point.tif" {
             assert!(hf.georef().unwrap().pixel_is_point);
@@ -121,7 +229,21 @@ fn every_layout_gdal_writes_reads_the_same() {
     let zone = ((lon as f64 + 0.5 + 180.0) / 6.0).floor() as u32 + 1;
     let epsg = if lat >= 0 { 32600 + zone } else { 32700 + zone };
     let utm = dir.path().join("utm.tif");
-    run_ok(Command::new("gdalwarp").args(["-q", "-t_srs", &format!("EPSG:{epsg}"), "-tr", "90", "90", "-co", "COMPRESS=DEFLATE"]).arg(&tile).arg(&utm));
+    run_ok(
+        Command::new("gdalwarp")
+            .args([
+                "-q",
+                "-t_srs",
+                &format!("EPSG:{epsg}"),
+                "-tr",
+                "90",
+                "90",
+                "-co",
+                "COMPRESS=DEFLATE",
+            ])
+            .arg(&tile)
+            .arg(&utm),
+    );
     let hf = assert_reads_like_gdal(&utm, dir.path());
     assert_eq!(hf.georef().unwrap().crs.unwrap().epsg, Some(epsg));
     assert_eq!(hf.cell_size(), 90.0);
@@ -129,7 +251,9 @@ fn every_layout_gdal_writes_reads_the_same() {
 
 #[test]
 fn gdal_reads_what_we_write() {
-    let Some(dem) = common::shared_dem() else { return };
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
     if !common::have_gdal() {
         return;
     }
@@ -144,8 +268,18 @@ fn gdal_reads_what_we_write() {
             (SampleType::Int16, Compression::Deflate, "Int16"),
             (SampleType::Int16, Compression::Lzw, "Int16"),
         ] {
-            let out = dir.path().join(format!("ours_{epsg}_{gdal_type}_{c:?}.tif"));
-            io::write(src, &out, &WriteOptions { sample_type: t, compression: c }).unwrap();
+            let out = dir
+                .path()
+                .join(format!("ours_{epsg}_{gdal_type}_{c:?}.tif"));
+            io::write(
+                src,
+                &out,
+                &WriteOptions {
+                    sample_type: t,
+                    compression: c,
+                },
+            )
+            .unwrap();
             let info = gdalinfo(&out);
             assert_eq!(info["bands"][0]["type"], gdal_type);
             let wkt = info["coordinateSystem"]["wkt"].as_str().unwrap();
@@ -155,7 +289,10 @@ fn gdal_reads_what_we_write() {
                 assert_eq!(info["bands"][0]["noDataValue"].as_f64(), Some(-32768.0));
             }
             let back = assert_reads_like_gdal(&out, dir.path());
-            assert_eq!(back.georef().unwrap().transform, src.georef().unwrap().transform);
+            assert_eq!(
+                back.georef().unwrap().transform,
+                src.georef().unwrap().transform
+            );
             assert_eq!(back.data().len(), src.data().len());
             for (a, b) in back.data().iter().zip(src.data()) {
                 assert!(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()));
@@ -166,7 +303,12 @@ fn gdal_reads_what_we_write() {
     let out = dir.path().join("ours_loc.tif");
     io::write(&hf, &out, &WriteOptions::default()).unwrap();
     let (x, y) = (600, 321);
-    let v = run_ok(Command::new("gdallocationinfo").args(["-valonly"]).arg(&out).args([x.to_string(), y.to_string()]));
+    let v = run_ok(
+        Command::new("gdallocationinfo")
+            .args(["-valonly"])
+            .arg(&out)
+            .args([x.to_string(), y.to_string()]),
+    );
     let v: f64 = v.trim().parse().unwrap();
     if !hf.is_void(x, y) {
         assert_eq!(v as f32, hf.get(x, y));

@@ -29,7 +29,11 @@ fn mutate(rng: &mut XorShift, src: &[u8]) -> Vec<u8> {
         _ => {
             for _ in 0..1 + rng.below(8) {
                 // Half the flips land in the header and first IFD.
-                let span = if rng.below(2) == 0 { 512.min(b.len()) } else { b.len() };
+                let span = if rng.below(2) == 0 {
+                    512.min(b.len())
+                } else {
+                    b.len()
+                };
                 let i = rng.below(span);
                 b[i] = rng.next() as u8;
             }
@@ -49,7 +53,9 @@ fn no_panics(name: &str, src: &[u8], iterations: usize, read: impl Fn(&[u8])) {
 
 #[test]
 fn geotiff_reader_survives_mutated_real_files() {
-    let Some(dem) = common::shared_dem() else { return };
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
     let tile = io::read(&dem.join("srtm3/N28E083.tif")).unwrap();
     let crop = tile.crop(300, 300, 96, 80).unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -60,7 +66,15 @@ fn geotiff_reader_survives_mutated_real_files() {
         (SampleType::Float32, Compression::None),
     ] {
         let p = dir.path().join(format!("{t:?}{c:?}.tif"));
-        io::write(&crop, &p, &WriteOptions { sample_type: t, compression: c }).unwrap();
+        io::write(
+            &crop,
+            &p,
+            &WriteOptions {
+                sample_type: t,
+                compression: c,
+            },
+        )
+        .unwrap();
         files.push(std::fs::read(&p).unwrap());
     }
     files.push(std::fs::read(dem.join("samples/lidar_1m_utm15n.tif")).unwrap());
@@ -74,7 +88,9 @@ fn geotiff_reader_survives_mutated_real_files() {
 
 #[test]
 fn hgt_asc_png_and_raw_readers_survive_mutations() {
-    let Some(dem) = common::shared_dem() else { return };
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
     let hgt = std::fs::read(dem.join("samples/N50E008.hgt")).unwrap();
     for name in ["N50E008.hgt", "S89W179.hgt", "X50E008.hgt", "N5.hgt"] {
         no_panics(name, &hgt, 60, |b| {

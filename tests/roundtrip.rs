@@ -50,7 +50,10 @@ fn geotiff_float32_is_exact_for_every_compression() {
         let back = roundtrip(
             &hf,
             &dir.path().join("a.tif"),
-            &WriteOptions { sample_type: SampleType::Float32, compression: c },
+            &WriteOptions {
+                sample_type: SampleType::Float32,
+                compression: c,
+            },
         );
         assert_eq!(back.data(), hf.data(), "{c:?}");
         assert_georef_eq(&hf, &back);
@@ -61,12 +64,17 @@ fn geotiff_float32_is_exact_for_every_compression() {
 fn geotiff_int16_is_exact_on_whole_metres() {
     let dir = tempfile::tempdir().unwrap();
     let mut hf = terrain(257, 129, utm());
-    hf.data_mut().iter_mut().for_each(|v| *v = v.round() - 900.0);
+    hf.data_mut()
+        .iter_mut()
+        .for_each(|v| *v = v.round() - 900.0);
     for c in [Compression::None, Compression::Deflate, Compression::Lzw] {
         let back = roundtrip(
             &hf,
             &dir.path().join("a.tif"),
-            &WriteOptions { sample_type: SampleType::Int16, compression: c },
+            &WriteOptions {
+                sample_type: SampleType::Int16,
+                compression: c,
+            },
         );
         assert_eq!(back.data(), hf.data(), "{c:?}");
         assert_georef_eq(&hf, &back);
@@ -91,7 +99,10 @@ fn geotiff_keeps_voids_geographic_crs_and_pixel_is_point() {
         let back = roundtrip(
             &hf,
             &dir.path().join("v.tif"),
-            &WriteOptions { sample_type: t, compression: Compression::Deflate },
+            &WriteOptions {
+                sample_type: t,
+                compression: Compression::Deflate,
+            },
         );
         assert_eq!(back.voids().unwrap(), &mask[..]);
         assert_georef_eq(&hf, &back);
@@ -143,7 +154,10 @@ fn png16_and_raw_are_within_one_quantisation_step() {
             .zip(back.data())
             .map(|(a, b)| (*a as f64 - *b as f64).abs())
             .fold(0.0, f64::max);
-        assert!(worst <= step * 0.5 + 1e-4, "{name}: worst {worst} step {step}");
+        assert!(
+            worst <= step * 0.5 + 1e-4,
+            "{name}: worst {worst} step {step}"
+        );
         assert_georef_eq(&hf, &back);
         assert!(io::sidecar::sidecar_path(&path).exists());
     }
@@ -154,7 +168,10 @@ fn formats_that_cannot_hold_voids_refuse_them() {
     let dir = tempfile::tempdir().unwrap();
     let mut mask = vec![false; 16];
     mask[3] = true;
-    let hf = Heightfield::filled(4, 4, 1.0, 1.0).unwrap().with_voids(mask).unwrap();
+    let hf = Heightfield::filled(4, 4, 1.0, 1.0)
+        .unwrap()
+        .with_voids(mask)
+        .unwrap();
     let path = dir.path().join("v.png");
     let err = io::write(&hf, &path, &WriteOptions::default()).unwrap_err();
     assert!(err.to_string().contains("void"), "{err}");
@@ -163,7 +180,9 @@ fn formats_that_cannot_hold_voids_refuse_them() {
 
 #[test]
 fn hgt_round_trips_a_real_tile() {
-    let Some(dem) = common::shared_dem() else { return };
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
     let src = dem.join("samples/N50E008.hgt");
     let hf = io::read(&src).unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -175,7 +194,10 @@ fn hgt_round_trips_a_real_tile() {
     let back = roundtrip(
         &hf,
         &tif,
-        &WriteOptions { sample_type: SampleType::Int16, compression: Compression::Deflate },
+        &WriteOptions {
+            sample_type: SampleType::Int16,
+            compression: Compression::Deflate,
+        },
     );
     io::write(&back, &out, &WriteOptions::default()).unwrap();
     assert_eq!(std::fs::read(&src).unwrap(), std::fs::read(&out).unwrap());

@@ -31,9 +31,9 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
         let value = tokens
             .next()
             .ok_or_else(|| Error::decode(path, format!("header key {tok} has no value")))?;
-        let num: f64 = value.parse().map_err(|_| {
-            Error::decode(path, format!("header {tok}: {value:?} is not a number"))
-        })?;
+        let num: f64 = value
+            .parse()
+            .map_err(|_| Error::decode(path, format!("header {tok}: {value:?} is not a number")))?;
         match key.as_str() {
             "ncols" => ncols = Some(num),
             "nrows" => nrows = Some(num),
@@ -64,7 +64,10 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
     let (dx, dy) = (need(dx, "cellsize")?, need(dy, "cellsize")?);
     let (xll, yll) = (need(xll, "xllcorner")?, need(yll, "yllcorner")?);
     if ncols.fract() != 0.0 || nrows.fract() != 0.0 || ncols < 1.0 || nrows < 1.0 {
-        return Err(Error::decode(path, format!("grid size {ncols}×{nrows} is not valid")));
+        return Err(Error::decode(
+            path,
+            format!("grid size {ncols}×{nrows} is not valid"),
+        ));
     }
     if !(dx > 0.0 && dy > 0.0 && dx.is_finite() && dy.is_finite()) {
         return Err(Error::decode(path, "cellsize must be positive"));
@@ -133,7 +136,12 @@ pub fn write(hf: &Heightfield, path: &Path) -> Result<()> {
                 "an ASCII grid cannot hold a rotated or south-up geotransform",
             ));
         }
-        None => (0.0, hf.height() as f64 * hf.cell_size(), hf.cell_size(), hf.cell_size()),
+        None => (
+            0.0,
+            hf.height() as f64 * hf.cell_size(),
+            hf.cell_size(),
+            hf.cell_size(),
+        ),
     };
     let mut out = String::with_capacity(w * h * 8 + 256);
     use std::fmt::Write as _;

@@ -59,7 +59,10 @@ fn check_compression(code: u16, path: &Path) -> Result<()> {
     if matches!(code, 1 | 5 | 8 | 32946 | 32773) {
         Ok(())
     } else {
-        Err(Error::unsupported(path, format!("compression {}", compression_name(code))))
+        Err(Error::unsupported(
+            path,
+            format!("compression {}", compression_name(code)),
+        ))
     }
 }
 
@@ -144,11 +147,17 @@ fn peek_first_ifd(bytes: &[u8], tags: &[u16]) -> Vec<Option<u64>> {
     } else {
         (rd(4, 4), 2, 12, 8)
     };
-    let Some(ifd) = ifd.and_then(|v| usize::try_from(v).ok()) else { return out };
-    let Some(n) = rd(ifd, count_size) else { return out };
+    let Some(ifd) = ifd.and_then(|v| usize::try_from(v).ok()) else {
+        return out;
+    };
+    let Some(n) = rd(ifd, count_size) else {
+        return out;
+    };
     for k in 0..n.min(4096) as usize {
         let e = ifd + count_size + k * entry_size;
-        let (Some(tag), Some(ty)) = (rd(e, 2), rd(e + 2, 2)) else { break };
+        let (Some(tag), Some(ty)) = (rd(e, 2), rd(e + 2, 2)) else {
+            break;
+        };
         let width = match ty {
             3 => 2,
             4 => 4,
@@ -174,8 +183,7 @@ fn decoder_limits() -> Limits {
 /// Reads the bytes of a GeoTIFF named `path`.
 pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
     let err = |e| map_tiff_err(path, e);
-    if let [Some(w), Some(h), bits, compression] =
-        peek_first_ifd(bytes, &[256, 257, 258, 259])[..]
+    if let [Some(w), Some(h), bits, compression] = peek_first_ifd(bytes, &[256, 257, 258, 259])[..]
     {
         let cells = check_size(w, h).map_err(|r| Error::limits(path, r))?;
         check_compression(compression.unwrap_or(1) as u16, path)?;
@@ -193,7 +201,9 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
             ));
         }
     }
-    let mut d = Decoder::new(Cursor::new(bytes)).map_err(err)?.with_limits(decoder_limits());
+    let mut d = Decoder::new(Cursor::new(bytes))
+        .map_err(err)?
+        .with_limits(decoder_limits());
     let (w, h) = d.dimensions().map_err(err)?;
     check_size(w as u64, h as u64).map_err(|r| Error::limits(path, r))?;
     let compression = d
@@ -248,9 +258,14 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
     // Georeferencing.
     let transform = match (&matrix, &scale, &tiepoint) {
         (Some(m), _, _) if m.len() >= 16 => Some([m[3], m[0], m[1], m[7], m[4], m[5]]),
-        (_, Some(s), Some(t)) if s.len() >= 2 && t.len() >= 6 => {
-            Some([t[3] - t[0] * s[0], s[0], 0.0, t[4] + t[1] * s[1], 0.0, -s[1]])
-        }
+        (_, Some(s), Some(t)) if s.len() >= 2 && t.len() >= 6 => Some([
+            t[3] - t[0] * s[0],
+            s[0],
+            0.0,
+            t[4] + t[1] * s[1],
+            0.0,
+            -s[1],
+        ]),
         _ => None,
     };
     let pixel_is_point = keys.raster_type == Some(RASTER_PIXEL_IS_POINT);
@@ -300,7 +315,10 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
     let cell = if cell.is_finite() && cell > 0.0 {
         cell
     } else {
-        return Err(Error::decode(path, "the geotransform has a zero or invalid cell size"));
+        return Err(Error::decode(
+            path,
+            "the geotransform has a zero or invalid cell size",
+        ));
     };
     let hf = Heightfield::new(w, h, data, cell)?.with_georef(georef);
     if voids.is_empty() {
@@ -337,28 +355,35 @@ fn decode_parallel(
         ));
     }
     let mut data = vec![0.0f32; w * h];
-    data.par_chunks_mut(ch * w)
-        .enumerate()
-        .try_for_each_init(
-            || Decoder::new(Cursor::new(bytes)).map(|d| d.with_limits(decoder_limits())).ok(),
-            |dec, (band, out)| -> Result<()> {
-                // The same bytes decoded once already, so this cannot fail.
-                let dec = dec.as_mut().ok_or_else(|| Error::decode(path, "invalid TIFF"))?;
-                let rows = out.len() / w;
-                for tx in 0..across {
-                    let idx = (band * across + tx) as u32;
-                    let (dw, dh) = dec.chunk_data_dimensions(idx);
-                    let (dw, dh) = (dw as usize, dh as usize);
-                    let x0 = tx * cw;
-                    if dh != rows || x0 + dw > w {
-                        return Err(Error::decode(path, "invalid TIFF: chunk sizes do not tile the image"));
-                    }
-                    let res = dec.read_chunk(idx).map_err(err)?;
-                    put_chunk(res, out, w, x0, dw, dh).map_err(|r| Error::decode(path, r))?;
+    data.par_chunks_mut(ch * w).enumerate().try_for_each_init(
+        || {
+            Decoder::new(Cursor::new(bytes))
+                .map(|d| d.with_limits(decoder_limits()))
+                .ok()
+        },
+        |dec, (band, out)| -> Result<()> {
+            // The same bytes decoded once already, so this cannot fail.
+            let dec = dec
+                .as_mut()
+                .ok_or_else(|| Error::decode(path, "invalid TIFF"))?;
+            let rows = out.len() / w;
+            for tx in 0..across {
+                let idx = (band * across + tx) as u32;
+                let (dw, dh) = dec.chunk_data_dimensions(idx);
+                let (dw, dh) = (dw as usize, dh as usize);
+                let x0 = tx * cw;
+                if dh != rows || x0 + dw > w {
+                    return Err(Error::decode(
+                        path,
+                        "invalid TIFF: chunk sizes do not tile the image",
+                    ));
                 }
-                Ok(())
-            },
-        )?;
+                let res = dec.read_chunk(idx).map_err(err)?;
+                put_chunk(res, out, w, x0, dw, dh).map_err(|r| Error::decode(path, r))?;
+            }
+            Ok(())
+        },
+    )?;
     Ok(data)
 }
 
@@ -371,7 +396,15 @@ fn put_chunk(
     dw: usize,
     dh: usize,
 ) -> std::result::Result<(), String> {
-    fn put<T: Copy>(v: &[T], out: &mut [f32], stride: usize, x0: usize, dw: usize, dh: usize, f: impl Fn(T) -> f32) -> std::result::Result<(), String> {
+    fn put<T: Copy>(
+        v: &[T],
+        out: &mut [f32],
+        stride: usize,
+        x0: usize,
+        dw: usize,
+        dh: usize,
+        f: impl Fn(T) -> f32,
+    ) -> std::result::Result<(), String> {
         if v.len() < dw * dh {
             return Err(format!("a chunk holds {} of {} samples", v.len(), dw * dh));
         }
@@ -447,6 +480,16 @@ pub fn encode(hf: &Heightfield, w: &mut impl Write, options: &WriteOptions) -> s
         SampleType::Float32 => (Samples::F32, 4),
         SampleType::Int16 => (Samples::I16, 2),
     };
+    // Float32 without voids on a little-endian machine: the samples are the bytes.
+    if samples == Samples::F32 && hf.void_count() == 0 && cfg!(target_endian = "little") {
+        let grid = Grid {
+            width: hf.width(),
+            height: hf.height(),
+            samples,
+            data: bytemuck::cast_slice(hf.data()),
+        };
+        return tiff_encode::encode(w, &grid, options.compression, geotags(hf));
+    }
     let mut bytes = vec![0u8; hf.len() * width];
     bytes
         .par_chunks_mut(width * 4096)

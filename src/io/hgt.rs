@@ -99,7 +99,10 @@ pub fn write(hf: &Heightfield, path: &Path) -> Result<()> {
         ));
     }
     let (lat, lon) = parse_name(path).ok_or_else(|| {
-        Error::encode(path, "the file name must give the tile's position, for example N36W112.hgt")
+        Error::encode(
+            path,
+            "the file name must give the tile's position, for example N36W112.hgt",
+        )
     })?;
     let step = 1.0 / (side - 1) as f64;
     let ok = hf.georef().is_some_and(|g| {

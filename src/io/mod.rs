@@ -145,7 +145,9 @@ pub fn write_atomic(
         let mut w = BufWriter::with_capacity(1 << 20, file);
         body(&mut w)?;
         w.flush().map_err(|e| Error::io(path, e))?;
-        let file = w.into_inner().map_err(|e| Error::io(path, e.into_error()))?;
+        let file = w
+            .into_inner()
+            .map_err(|e| Error::io(path, e.into_error()))?;
         drop(file);
         std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
     })();
@@ -161,7 +163,9 @@ pub(crate) fn require_no_voids(hf: &Heightfield, path: &Path, format: &str) -> R
         0 => Ok(()),
         n => Err(Error::encode(
             path,
-            format!("{format} cannot store the {n} void cells; fill them first (convert --fill-voids)"),
+            format!(
+                "{format} cannot store the {n} void cells; fill them first (convert --fill-voids)"
+            ),
         )),
     }
 }

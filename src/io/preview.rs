@@ -52,7 +52,11 @@ pub fn hillshade(hf: &Heightfield) -> Vec<f32> {
         let x = x.clamp(0, w as isize - 1) as usize;
         let y = y.clamp(0, h as isize - 1) as usize;
         let v = hf.get(x, y);
-        if v.is_nan() { valid_neighbour(hf, x, y) } else { v }
+        if v.is_nan() {
+            valid_neighbour(hf, x, y)
+        } else {
+            v
+        }
     };
     let mut out = vec![0.0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
@@ -85,16 +89,25 @@ pub fn hillshade(hf: &Heightfield) -> Vec<f32> {
 
 /// The first valid value among the 8 neighbours (for shading at voids).
 fn valid_neighbour(hf: &Heightfield, x: usize, y: usize) -> f32 {
-        for (ox, oy) in [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (1, 1), (-1, 1), (1, -1)] {
-            let (nx, ny) = (x as isize + ox, y as isize + oy);
-            if nx >= 0 && ny >= 0 && (nx as usize) < hf.width() && (ny as usize) < hf.height() {
-                let v = hf.get(nx as usize, ny as usize);
-                if !v.is_nan() {
-                    return v;
-                }
+    for (ox, oy) in [
+        (-1, 0),
+        (1, 0),
+        (0, -1),
+        (0, 1),
+        (-1, -1),
+        (1, 1),
+        (-1, 1),
+        (1, -1),
+    ] {
+        let (nx, ny) = (x as isize + ox, y as isize + oy);
+        if nx >= 0 && ny >= 0 && (nx as usize) < hf.width() && (ny as usize) < hf.height() {
+            let v = hf.get(nx as usize, ny as usize);
+            if !v.is_nan() {
+                return v;
             }
         }
-        0.0
+    }
+    0.0
 }
 
 /// RGB pixels of the preview of `hf`.

@@ -11,10 +11,13 @@ use crate::heightfield::{Heightfield, check_size};
 
 /// Reads a RAW heightmap (bytes of `path`), using its sidecar when given.
 pub fn read_bytes(bytes: &[u8], path: &Path, sc: Option<Sidecar>) -> Result<Heightfield> {
-    if bytes.len() % 2 != 0 {
+    if !bytes.len().is_multiple_of(2) {
         return Err(Error::decode(
             path,
-            format!("{} bytes is not a whole number of 16-bit samples", bytes.len()),
+            format!(
+                "{} bytes is not a whole number of 16-bit samples",
+                bytes.len()
+            ),
         ));
     }
     let n = bytes.len() / 2;

@@ -53,7 +53,10 @@ pub fn read_optional(path: &Path) -> Result<Option<Sidecar>> {
         ));
     }
     if !(sc.min_m.is_finite() && sc.max_m.is_finite() && sc.max_m >= sc.min_m) {
-        return Err(Error::decode(&sp, "min_m and max_m must be finite with max_m ≥ min_m"));
+        return Err(Error::decode(
+            &sp,
+            "min_m and max_m must be finite with max_m ≥ min_m",
+        ));
     }
     if !(sc.cell_size_m.is_finite() && sc.cell_size_m > 0.0) {
         return Err(Error::decode(&sp, "cell_size_m must be positive"));
@@ -64,8 +67,7 @@ pub fn read_optional(path: &Path) -> Result<Option<Sidecar>> {
 /// Writes the sidecar of `path` atomically.
 pub fn write(path: &Path, sc: &Sidecar) -> Result<()> {
     let sp = sidecar_path(path);
-    let text = serde_json::to_string_pretty(sc)
-        .map_err(|e| Error::encode(&sp, e.to_string()))?;
+    let text = serde_json::to_string_pretty(sc).map_err(|e| Error::encode(&sp, e.to_string()))?;
     super::write_atomic(&sp, |w| {
         use std::io::Write;
         w.write_all(text.as_bytes())
@@ -84,7 +86,9 @@ pub fn quantise(hf: &Heightfield) -> (Vec<u16>, Sidecar) {
         .iter()
         .map(|&h| {
             if range > 0.0 {
-                (((h as f64 - min) / range) * 65535.0).round().clamp(0.0, 65535.0) as u16
+                (((h as f64 - min) / range) * 65535.0)
+                    .round()
+                    .clamp(0.0, 65535.0) as u16
             } else {
                 0
             }

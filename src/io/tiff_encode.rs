@@ -3,6 +3,7 @@
 //! BigTIFF when the file could pass 4 GiB. Output is the same whatever the
 //! thread count: each strip is compressed independently.
 
+use std::borrow::Cow;
 use std::io::Write;
 
 use rayon::prelude::*;
@@ -97,7 +98,7 @@ fn predict_row(row: &[u8], samples: Samples, predictor: u16, out: &mut Vec<u8>) 
 
 fn compress(raw: Vec<u8>, compression: Compression) -> std::io::Result<Vec<u8>> {
     match compression {
-        Compression::None => Ok(raw),
+        Compression::None => Ok(raw), // not reached: uncompressed strips are borrowed
         Compression::Deflate => {
             let mut e = flate2::write::ZlibEncoder::new(
                 Vec::with_capacity(raw.len() / 2),
@@ -128,17 +129,24 @@ pub fn encode(
     let row_bytes = grid.width * grid.samples.bytes();
     let rows_per_strip = ((256 * 1024) / row_bytes.max(1)).clamp(1, grid.height);
     let predictor = predictor_for(grid.samples, compression);
-    let strips: Vec<Vec<u8>> = grid
-        .data
-        .par_chunks(rows_per_strip * row_bytes)
-        .map(|strip| {
-            let mut raw = Vec::with_capacity(strip.len());
-            for row in strip.chunks(row_bytes) {
-                predict_row(row, grid.samples, predictor, &mut raw);
-            }
-            compress(raw, compression)
-        })
-        .collect::<std::io::Result<_>>()?;
+    let strips: Vec<Cow<'_, [u8]>> = if compression == Compression::None {
+        // Uncompressed strips are written straight from the caller's bytes.
+        grid.data
+            .chunks(rows_per_strip * row_bytes)
+            .map(Cow::Borrowed)
+            .collect()
+    } else {
+        grid.data
+            .par_chunks(rows_per_strip * row_bytes)
+            .map(|strip| {
+                let mut raw = Vec::with_capacity(strip.len());
+                for row in strip.chunks(row_bytes) {
+                    predict_row(row, grid.samples, predictor, &mut raw);
+                }
+                compress(raw, compression).map(Cow::Owned)
+            })
+            .collect::<std::io::Result<_>>()?
+    };
 
     let data_len: u64 = strips.iter().map(|s| s.len() as u64).sum();
     let big = data_len + (strips.len() as u64) * 16 + 65536 > u32::MAX as u64;
@@ -155,12 +163,18 @@ pub fn encode(
     let mut tags: Vec<(u16, TagValue)> = vec![
         (256, TagValue::Long(vec![grid.width as u32])),
         (257, TagValue::Long(vec![grid.height as u32])),
-        (258, TagValue::Short(vec![(grid.samples.bytes() * 8) as u16])),
-        (259, TagValue::Short(vec![match compression {
-            Compression::None => 1,
-            Compression::Lzw => 5,
-            Compression::Deflate => 8,
-        }])),
+        (
+            258,
+            TagValue::Short(vec![(grid.samples.bytes() * 8) as u16]),
+        ),
+        (
+            259,
+            TagValue::Short(vec![match compression {
+                Compression::None => 1,
+                Compression::Lzw => 5,
+                Compression::Deflate => 8,
+            }]),
+        ),
         (262, TagValue::Short(vec![1])),
         (273, TagValue::Offsets(offsets)),
         (277, TagValue::Short(vec![1])),
@@ -176,7 +190,11 @@ pub fn encode(
     // Word-align the IFD.
     let pad = pos % 2;
     let ifd_pos = pos + pad;
-    let (entry_len, count_len, inline_len) = if big { (20u64, 8u64, 8usize) } else { (12, 2, 4) };
+    let (entry_len, count_len, inline_len) = if big {
+        (20u64, 8u64, 8usize)
+    } else {
+        (12, 2, 4)
+    };
     let ifd_len = count_len + entry_len * tags.len() as u64 + if big { 8 } else { 4 };
     let mut values_pos = ifd_pos + ifd_len;
 
@@ -205,7 +223,8 @@ pub fn encode(
                 (TYPE_LONG8, x.len())
             }
             TagValue::Offsets(x) => {
-                x.iter().for_each(|v| b.extend_from_slice(&(*v as u32).to_le_bytes()));
+                x.iter()
+                    .for_each(|v| b.extend_from_slice(&(*v as u32).to_le_bytes()));
                 (TYPE_LONG, x.len())
             }
         };

@@ -8,7 +8,12 @@ use crate::graph::Value;
 use crate::io::WriteOptions;
 
 /// Writes `value` to `path`, and its preview to `preview` when given.
-pub fn run(value: &Value, path: &Path, options: &WriteOptions, preview: Option<&Path>) -> Result<()> {
+pub fn run(
+    value: &Value,
+    path: &Path,
+    options: &WriteOptions,
+    preview: Option<&Path>,
+) -> Result<()> {
     match value {
         Value::Heightfield(hf) => {
             crate::io::write(hf, path, options)?;

@@ -107,9 +107,10 @@ pub fn fill_voids(hf: &mut Heightfield) -> Result<usize> {
             .collect(),
         known,
     }];
-    while levels.last().is_some_and(|l| {
-        l.w.max(l.h) > 8 && l.known.iter().any(|&k| !k)
-    }) {
+    while levels
+        .last()
+        .is_some_and(|l| l.w.max(l.h) > 8 && l.known.iter().any(|&k| !k))
+    {
         let next = levels[levels.len() - 1].coarsen();
         levels.push(next);
     }
@@ -118,12 +119,11 @@ pub fn fill_voids(hf: &mut Heightfield) -> Result<usize> {
     let coarsest = levels.len() - 1;
     {
         let l = &mut levels[coarsest];
-        let (sum, n) = l
-            .v
-            .iter()
-            .zip(&l.known)
-            .filter(|(_, k)| **k)
-            .fold((0.0f64, 0usize), |(s, n), (v, _)| (s + *v as f64, n + 1));
+        let (sum, n) =
+            l.v.iter()
+                .zip(&l.known)
+                .filter(|(_, k)| **k)
+                .fold((0.0f64, 0usize), |(s, n), (v, _)| (s + *v as f64, n + 1));
         let mean = (sum / n.max(1) as f64) as f32;
         let cells = l.unknown_cells();
         for &i in &cells {
