@@ -1,0 +1,88 @@
+"""python -m styledem_train {train,export,bench} …"""
+import argparse
+import time
+
+import torch
+
+
+def main():
+    p = argparse.ArgumentParser(prog="styledem_train")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train", help="train (or resume) a generator")
+    t.add_argument("--data", required=True, help="dataset from `styledem dataset`")
+    t.add_argument("--run", required=True, help="run directory (checkpoint, sheets, metrics)")
+    t.add_argument("--preset", default="coarse", choices=["coarse", "fine", "tiny"])
+    t.add_argument("--kimg", type=float, default=2000.0, help="stop after this many thousand images")
+    t.add_argument("--batch", type=int, default=16)
+    t.add_argument("--lr", type=float, default=0.0025)
+    t.add_argument("--r1-gamma", type=float, default=None)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--device", default="cpu", help="cpu or cuda")
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--ckpt-minutes", type=float, default=5.0)
+    t.add_argument("--sheet-kimg", type=float, default=20.0)
+    t.add_argument("--print-seconds", type=float, default=30.0)
+    t.add_argument("--init", default=None, help="start from a compact checkpoint when the run has none")
+    e = sub.add_parser("export", help="export a run as a model directory")
+    e.add_argument("--run", required=True)
+    e.add_argument("--out", required=True)
+    e.add_argument("--name", required=True)
+    c = sub.add_parser("compact", help="write a run's weights as a small checkpoint to commit")
+    c.add_argument("--run", required=True)
+    c.add_argument("--out", required=True)
+    b = sub.add_parser("bench", help="training throughput of a preset (images per hour)")
+    b.add_argument("--preset", default="coarse")
+    b.add_argument("--batch", type=int, default=16)
+    b.add_argument("--steps", type=int, default=10)
+    b.add_argument("--threads", type=int, default=2)
+    a = p.parse_args()
+    if a.cmd == "train":
+        from .train import train
+
+        train(a)
+    elif a.cmd == "compact":
+        from .train import compact
+
+        compact(a.run, a.out)
+    elif a.cmd == "export":
+        from .export import export
+
+        export(a.run, a.out, a.name)
+    else:
+        bench(a)
+
+
+def bench(a):
+    """Times full G+D steps (forward, backward, optimiser) on random data."""
+    import torch.nn.functional as F
+
+    from .nets import Discriminator, Generator
+    from .train import PRESETS
+
+    torch.set_num_threads(a.threads)
+    cfg = PRESETS[a.preset]
+    G, D = Generator(cfg), Discriminator(cfg)
+    oG = torch.optim.Adam(G.parameters(), lr=0.002, betas=(0.0, 0.99))
+    oD = torch.optim.Adam(D.parameters(), lr=0.002, betas=(0.0, 0.99))
+    r = cfg["resolution"]
+    real = torch.randn(a.batch, 1, r, r)
+    for i in range(a.steps + 2):
+        if i == 2:
+            t = time.time()
+        z = torch.randn(a.batch, cfg["z_dim"])
+        loss = F.softplus(-D(G(z))).mean()
+        oG.zero_grad()
+        loss.backward()
+        oG.step()
+        with torch.no_grad():
+            fake = G(z)
+        loss = F.softplus(D(fake)).mean() + F.softplus(-D(real)).mean()
+        oD.zero_grad()
+        loss.backward()
+        oD.step()
+    dt = (time.time() - t) / a.steps
+    print(f"{a.preset}: batch {a.batch}: {dt * 1000:.0f} ms/step, {a.batch / dt * 3600:,.0f} images/hour")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,86 @@
+"""Low-level ops shared by the networks: FIR resampling, modulated convolution.
+
+These define the architecture that the candle networks reimplement, so they
+are written plainly: every op here has an exact counterpart in Rust.
+"""
+import math
+
+import torch
+import torch.nn.functional as F
+
+# StyleGAN2's low-pass filter [1, 3, 3, 1], separable, normalised to sum 1.
+FIR = [1.0, 3.0, 3.0, 1.0]
+
+
+def fir_filter(device=None):
+    f = torch.tensor(FIR, dtype=torch.float32, device=device)
+    f = torch.outer(f, f)
+    return f / f.sum()
+
+
+def upfirdn2d(x, f, up=1, down=1, pad=(0, 0), gain=1.0):
+    """Zero-insertion upsampling by `up`, padding, FIR filtering, then keeping
+    every `down`-th sample (as in StyleGAN2)."""
+    n, c, h, w = x.shape
+    if up > 1:
+        x = x.reshape(n, c, h, 1, w, 1)
+        x = F.pad(x, [0, up - 1, 0, 0, 0, up - 1])
+        x = x.reshape(n, c, h * up, w * up)
+    x = F.pad(x, [pad[0], pad[1], pad[0], pad[1]])
+    k = (f * gain).to(x.dtype)
+    k = torch.flip(k, [0, 1])[None, None].repeat(c, 1, 1, 1)
+    x = F.conv2d(x, k, groups=c)
+    if down > 1:
+        x = x[:, :, ::down, ::down]
+    return x
+
+
+def upsample2x(x, f):
+    """2× upsampling: zero insertion, pad (2, 1), FIR with gain 4; computed as a
+    stride-2 transposed depthwise convolution (equal for the symmetric filter)."""
+    c = x.shape[1]
+    k = (f * 4.0).to(x.dtype)[None, None].repeat(c, 1, 1, 1)
+    return F.conv_transpose2d(x, k, stride=2, padding=1, groups=c)
+
+
+def downsample2x(x, f):
+    """2× downsampling: pad (1, 1), FIR, keep every second sample; computed as
+    a stride-2 depthwise convolution."""
+    c = x.shape[1]
+    k = f.to(x.dtype)[None, None].repeat(c, 1, 1, 1)
+    return F.conv2d(x, k, stride=2, padding=1, groups=c)
+
+
+def modulated_conv2d(x, weight, styles, demodulate=True, padding=0):
+    """StyleGAN2 modulated convolution: the weight scaled per sample and input
+    channel by `styles`, then (optionally) demodulated per output channel.
+    For wide layers this is computed as scale inputs → shared convolution →
+    scale outputs; for narrow ones as one grouped convolution with per-sample
+    weights, whichever is faster on CPU. Both are exactly the same operation."""
+    o, i, kh, kw = weight.shape
+    if i <= 64:
+        return modulated_conv2d_reference(x, weight, styles, demodulate, padding)
+    x = x * styles[:, :, None, None]
+    x = F.conv2d(x, weight, padding=padding)
+    if demodulate:
+        d = torch.rsqrt((weight[None] * styles[:, None, :, None, None]).square().sum(dim=[2, 3, 4]) + 1e-8)
+        x = x * d[:, :, None, None]
+    return x
+
+
+def modulated_conv2d_reference(x, weight, styles, demodulate=True, padding=0):
+    """The same as one grouped convolution with per-sample weights (reference)."""
+    n, _, h, w = x.shape
+    o, i, kh, kw = weight.shape
+    wt = weight[None] * styles[:, None, :, None, None]
+    if demodulate:
+        wt = wt * torch.rsqrt(wt.square().sum(dim=[2, 3, 4], keepdim=True) + 1e-8)
+    x = x.reshape(1, n * i, h, w)
+    wt = wt.reshape(n * o, i, kh, kw)
+    x = F.conv2d(x, wt, padding=padding, groups=n)
+    return x.reshape(n, o, x.shape[2], x.shape[3])
+
+
+def lrelu(x):
+    """Leaky ReLU (0.2) with StyleGAN2's gain √2."""
+    return F.leaky_relu(x, 0.2) * math.sqrt(2.0)

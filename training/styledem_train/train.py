@@ -1,0 +1,276 @@
+"""StyleGAN2 training loop: non-saturating logistic loss, lazy R1, EMA
+generator, style-mixing regularisation, Adam (β1 = 0, β2 = 0.99), DiffAugment
+(translation + cutout) for a small dataset, relief-balanced sampling with
+dihedral augmentation. Resumable; checkpoints atomically; writes a progress
+line, sample sheets and a metrics log as it goes."""
+import copy
+import json
+import math
+import os
+import signal
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from . import sheets
+from .data import PatchDataset
+from .nets import Discriminator, Generator, parameter_count
+
+# Model presets, sized to the CPU budget (see training/README.md).
+PRESETS = {
+    "coarse": {
+        "resolution": 64,
+        "z_dim": 256,
+        "w_dim": 256,
+        "mapping_depth": 4,
+        "channels": {"4": 128, "8": 128, "16": 64, "32": 32, "64": 16},
+    },
+    "fine": {
+        "resolution": 128,
+        "z_dim": 256,
+        "w_dim": 256,
+        "mapping_depth": 4,
+        "channels": {"4": 128, "8": 128, "16": 64, "32": 32, "64": 16, "128": 8},
+    },
+    # A tiny configuration for smoke tests of the code path.
+    "tiny": {
+        "resolution": 16,
+        "z_dim": 32,
+        "w_dim": 32,
+        "mapping_depth": 2,
+        "channels": {"4": 16, "8": 16, "16": 8},
+    },
+}
+
+
+def diff_augment(x, gen):
+    """DiffAugment's translation (±1/8, reflect-padded) and cutout (1/2 size),
+    differentiable and applied alike to real and generated batches."""
+    n, _, h, w = x.shape
+    s = max(1, h // 8)
+    xp = F.pad(x, [s, s, s, s], mode="reflect")
+    dx = torch.randint(0, 2 * s + 1, (n,), generator=gen)
+    dy = torch.randint(0, 2 * s + 1, (n,), generator=gen)
+    x = torch.stack([xp[i, :, dy[i] : dy[i] + h, dx[i] : dx[i] + w] for i in range(n)])
+    ch, cw = h // 2, w // 2
+    cy = torch.randint(0, h - ch + 1, (n,), generator=gen)
+    cx = torch.randint(0, w - cw + 1, (n,), generator=gen)
+    mask = torch.ones(n, 1, h, w)
+    for i in range(n):
+        mask[i, :, cy[i] : cy[i] + ch, cx[i] : cx[i] + cw] = 0
+    return x * mask
+
+
+def save_atomic(obj, path):
+    tmp = f"{path}.tmp.{os.getpid()}"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def fmt_time(s):
+    s = int(s)
+    return f"{s // 3600}h{(s % 3600) // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def train(args):
+    torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    os.makedirs(args.run, exist_ok=True)
+    ckpt_path = os.path.join(args.run, "checkpoint.pt")
+    log_path = os.path.join(args.run, "metrics.jsonl")
+    data = PatchDataset(args.data)
+
+    if os.path.exists(ckpt_path):
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        cfg = ck["cfg"]
+        print(f"resuming {args.run} at {ck['kimg']:.1f} kimg", flush=True)
+    elif args.init:
+        # A compact checkpoint (committed weights, no optimiser moments).
+        ck = torch.load(args.init, map_location="cpu", weights_only=False)
+        for k in ("G", "D", "G_ema"):
+            ck[k] = {n: t.float() for n, t in ck[k].items()}
+        cfg = ck["cfg"]
+        print(f"starting {args.run} from {args.init} at {ck['kimg']:.1f} kimg (fresh optimiser state)", flush=True)
+    else:
+        ck = None
+        cfg = dict(PRESETS[args.preset])
+        cfg["batch"] = args.batch
+        cfg["r1_gamma"] = args.r1_gamma if args.r1_gamma is not None else 0.0002 * cfg["resolution"] ** 2 / args.batch
+        cfg["lr"] = args.lr
+        cfg["seed"] = args.seed
+        cfg["dataset"] = os.path.basename(args.data)
+        cfg["dataset_meta"] = {k: data.meta[k] for k in ("cell_size_m", "size", "stride", "excluded", "counts") if k in data.meta}
+    if data.size != cfg["resolution"]:
+        raise SystemExit(f"{args.data}: patches are {data.size}², the model is {cfg['resolution']}²")
+
+    torch.manual_seed(cfg["seed"])
+    G = Generator(cfg).to(device)
+    D = Discriminator(cfg).to(device)
+    G_ema = copy.deepcopy(G).eval()
+    c = 16 / 17  # lazy regularisation every 16 minibatches
+    optG = torch.optim.Adam(G.parameters(), lr=cfg["lr"], betas=(0.0, 0.99), eps=1e-8)
+    optD = torch.optim.Adam(D.parameters(), lr=cfg["lr"] * c, betas=(0.0, 0.99**c), eps=1e-8)
+    gen = torch.Generator().manual_seed(cfg["seed"] + 1)
+    step, kimg, elapsed_base = 0, 0.0, 0.0
+    if ck is not None:
+        G.load_state_dict(ck["G"])
+        D.load_state_dict(ck["D"])
+        G_ema.load_state_dict(ck["G_ema"])
+        step, kimg, elapsed_base = ck["step"], ck["kimg"], ck.get("elapsed_s", 0.0)
+        if "optG" in ck:
+            optG.load_state_dict(ck["optG"])
+            optD.load_state_dict(ck["optD"])
+            gen.set_state(ck["gen"])
+            torch.set_rng_state(ck["torch_rng"])
+        else:
+            gen.manual_seed(cfg["seed"] + 1 + step)
+    print(
+        f"G {parameter_count(G):,} params, D {parameter_count(D):,} params, {len(data)} patches, "
+        f"batch {cfg['batch']}, R1 γ {cfg['r1_gamma']:.4g}, device {device}, {args.threads} threads",
+        flush=True,
+    )
+
+    def checkpoint():
+        save_atomic(
+            {
+                "cfg": cfg,
+                "G": G.state_dict(),
+                "D": D.state_dict(),
+                "G_ema": G_ema.state_dict(),
+                "optG": optG.state_dict(),
+                "optD": optD.state_dict(),
+                "step": step,
+                "kimg": kimg,
+                "elapsed_s": elapsed_base + time.time() - train_start,
+                "gen": gen.get_state(),
+                "torch_rng": torch.get_rng_state(),
+            },
+            ckpt_path,
+        )
+
+    stop = {"now": False}
+
+    def on_signal(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+    batch = cfg["batch"]
+    num_ws = G.num_ws
+    z_fixed = torch.randn(32, cfg["z_dim"], generator=torch.Generator().manual_seed(1234))
+    half_relief = float(np.median(data.range_m[:, 1] - data.range_m[:, 0]) / 2)
+    ema_nimg = 10_000 * batch / 32
+    train_start = t_last_ckpt = t_last_print = time.time()
+    t0, kimg0 = time.time(), kimg
+    next_sheet = (math.floor(kimg / args.sheet_kimg) + 1) * args.sheet_kimg
+    losses = {"G": [], "D": [], "R1": []}
+
+    while kimg < args.kimg and not stop["now"]:
+        real = data.sample(batch, gen).to(device)
+
+        # Generator step, with style-mixing regularisation.
+        z = torch.randn(batch, cfg["z_dim"], generator=gen).to(device)
+        w = G.mapping(z, update_avg=True)
+        ws = w[:, None].repeat(1, num_ws, 1)
+        if torch.rand([], generator=gen) < 0.9:
+            cut = int(torch.randint(1, num_ws, (), generator=gen))
+            z2 = torch.randn(batch, cfg["z_dim"], generator=gen).to(device)
+            ws[:, cut:] = G.mapping(z2)[:, None]
+        fake = G.synthesis(ws)
+        loss_g = F.softplus(-D(diff_augment(fake, gen))).mean()
+        optG.zero_grad(set_to_none=True)
+        loss_g.backward()
+        optG.step()
+
+        # Discriminator step, with lazy R1 on reals.
+        with torch.no_grad():
+            z = torch.randn(batch, cfg["z_dim"], generator=gen).to(device)
+            fake = G(z)
+        do_r1 = step % 16 == 0
+        real_in = real.detach().requires_grad_(do_r1)
+        logits_real = D(diff_augment(real_in, gen))
+        loss_d = F.softplus(D(diff_augment(fake, gen))).mean() + F.softplus(-logits_real).mean()
+        if do_r1:
+            (grad,) = torch.autograd.grad(logits_real.sum(), real_in, create_graph=True)
+            r1 = grad.square().sum(dim=[1, 2, 3]).mean()
+            loss_d = loss_d + r1 * (cfg["r1_gamma"] / 2) * 16
+            losses["R1"].append(float(r1.detach()))
+        optD.zero_grad(set_to_none=True)
+        loss_d.backward()
+        optD.step()
+
+        # EMA of the generator (ramped up over the first kimg).
+        with torch.no_grad():
+            nimg = kimg * 1000
+            beta = 0.5 ** (batch / max(min(ema_nimg, nimg * 0.05 + 1), 1e-8))
+            for pe, p in zip(G_ema.parameters(), G.parameters()):
+                pe.copy_(p.lerp(pe, beta))
+            for be, b in zip(G_ema.buffers(), G.buffers()):
+                be.copy_(b)
+
+        step += 1
+        kimg += batch / 1000
+        losses["G"].append(float(loss_g))
+        losses["D"].append(float(loss_d))
+        now = time.time()
+        if now - t_last_print >= args.print_seconds:
+            rate = (kimg - kimg0) * 1000 / (now - t0)
+            eta = (args.kimg - kimg) * 1000 / max(rate, 1e-9)
+            print(
+                f"kimg {kimg:8.2f}/{args.kimg:g}  {rate:6.1f} img/s  {rate * 3600 / 1000:6.0f} kimg/h  "
+                f"ETA {fmt_time(eta)}  G {np.mean(losses['G']):.3f}  D {np.mean(losses['D']):.3f}  "
+                f"R1 {np.mean(losses['R1']) if losses['R1'] else 0:.4f}",
+                flush=True,
+            )
+            t_last_print = now
+        if kimg >= next_sheet:
+            with torch.no_grad():
+                samples = G_ema(z_fixed, noise_mode="const").cpu().numpy()
+            reals = data.sample(32, torch.Generator().manual_seed(99)).numpy()
+            sheets.write_png_rgb(
+                os.path.join(args.run, f"samples-{int(round(kimg)):06d}kimg.png"),
+                sheets.sheet(samples, data.cell_size_m, half_relief),
+            )
+            g_mean, g95 = sheets.gradient_stats(samples)
+            r_mean, r95 = sheets.gradient_stats(reals)
+            line = {
+                "kimg": round(kimg, 2),
+                "step": step,
+                "hours": round((elapsed_base + now - train_start) / 3600, 3),
+                "loss_G": float(np.mean(losses["G"])),
+                "loss_D": float(np.mean(losses["D"])),
+                "r1": float(np.mean(losses["R1"])) if losses["R1"] else None,
+                "spectrum_slope_fake": sheets.spectrum_slope(samples),
+                "spectrum_slope_real": sheets.spectrum_slope(reals),
+                "grad_mean_fake": g_mean,
+                "grad_mean_real": r_mean,
+                "grad_p95_fake": g95,
+                "grad_p95_real": r95,
+                "fake_min": float(samples.min()),
+                "fake_max": float(samples.max()),
+            }
+            with open(log_path, "a") as f:
+                f.write(json.dumps(line) + "\n")
+            print("metrics " + json.dumps(line), flush=True)
+            losses = {"G": [], "D": [], "R1": []}
+            next_sheet += args.sheet_kimg
+        if now - t_last_ckpt >= args.ckpt_minutes * 60:
+            checkpoint()
+            t_last_ckpt = now
+    checkpoint()
+    print(f"checkpoint written at {kimg:.2f} kimg ({ckpt_path})", flush=True)
+
+
+def compact(run, out):
+    """Writes the weights of a run's checkpoint (G, D, EMA G in float16, no
+    optimiser moments) to `out`: small enough to commit once per session, and
+    a starting point for `train --init`."""
+    ck = torch.load(os.path.join(run, "checkpoint.pt"), map_location="cpu", weights_only=False)
+    small = {k: ck[k] for k in ("cfg", "step", "kimg", "elapsed_s")}
+    for k in ("G", "D", "G_ema"):
+        small[k] = {n: (t.half() if t.is_floating_point() else t) for n, t in ck[k].items()}
+    save_atomic(small, out)
+    print(f"compact checkpoint at {ck['kimg']:.1f} kimg: {out} ({os.path.getsize(out) / 1e6:.1f} MB)")

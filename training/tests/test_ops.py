@@ -1,0 +1,91 @@
+"""The fast ops equal their reference definitions; the nets have the shapes
+the card promises; a few training steps of the tiny preset run and resume."""
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from styledem_train.nets import Generator  # noqa: E402
+from styledem_train.ops import (  # noqa: E402
+    downsample2x,
+    fir_filter,
+    modulated_conv2d,
+    modulated_conv2d_reference,
+    upfirdn2d,
+    upsample2x,
+)
+from styledem_train.train import PRESETS  # noqa: E402
+
+
+def test_resampling_matches_upfirdn2d():
+    f = fir_filter()
+    x = torch.randn(2, 3, 8, 8)
+    assert torch.allclose(upsample2x(x, f), upfirdn2d(x, f, up=2, pad=(2, 1), gain=4.0), atol=1e-6)
+    assert torch.allclose(downsample2x(x, f), upfirdn2d(x, f, down=2, pad=(1, 1)), atol=1e-6)
+
+
+def test_modulated_conv_matches_grouped_reference():
+    x = torch.randn(3, 5, 8, 8)
+    w = torch.randn(4, 5, 3, 3)
+    s = torch.randn(3, 5)
+    for demod in (True, False):
+        a = modulated_conv2d(x, w, s, demod, padding=1)
+        b = modulated_conv2d_reference(x, w, s, demod, padding=1)
+        assert torch.allclose(a, b, atol=1e-4), (a - b).abs().max()
+
+
+def test_generator_shapes_and_export_names():
+    cfg = PRESETS["tiny"]
+    g = Generator(cfg)
+    assert g.num_ws == 2 * 4 - 2
+    img = g(torch.randn(2, cfg["z_dim"]))
+    assert img.shape == (2, 1, 16, 16)
+    t = g.export()
+    assert "mapping.w_avg" in t and "synthesis.b4.const" in t
+    assert t["synthesis.b16.conv0.noise_const"].shape == (16, 16)
+    assert t["synthesis.b8.torgb.weight"].shape == (1, cfg["channels"]["8"], 1, 1)
+
+
+def test_tiny_training_runs_resumes_and_exports():
+    rng = np.random.default_rng(0)
+    from safetensors.numpy import save_file
+
+    n = 32
+    patches = rng.uniform(-1, 1, (n, 1, 16, 16)).astype(np.float16)
+    with tempfile.TemporaryDirectory() as d:
+        data = os.path.join(d, "tiny.safetensors")
+        save_file(
+            {
+                "patches": patches,
+                "range_m": np.tile(np.array([[0, 100]], np.float32), (n, 1)),
+                "relief_class": (np.arange(n) % 3).astype(np.uint8),
+            },
+            data,
+            metadata={"format": "styledem-dataset", "cell_size_m": "90", "size": "16"},
+        )
+        run = os.path.join(d, "run")
+        env = dict(os.environ, PYTHONPATH=os.path.join(os.path.dirname(__file__), ".."))
+        base = [sys.executable, "-m", "styledem_train", "train", "--data", data, "--run", run,
+                "--preset", "tiny", "--batch", "4", "--sheet-kimg", "0.02", "--print-seconds", "0"]
+        subprocess.run(base + ["--kimg", "0.04"], check=True, env=env)
+        assert os.path.exists(os.path.join(run, "checkpoint.pt"))
+        out = subprocess.run(base + ["--kimg", "0.08"], check=True, env=env, capture_output=True, text=True)
+        assert "resuming" in out.stdout
+        assert any(f.startswith("samples-") for f in os.listdir(run))
+        small = os.path.join(d, "small.pt")
+        subprocess.run([sys.executable, "-m", "styledem_train", "compact", "--run", run, "--out", small],
+                       check=True, env=env)
+        run2 = os.path.join(d, "run2")
+        base2 = [a if a != run else run2 for a in base]
+        out = subprocess.run(base2 + ["--kimg", "0.1", "--init", small], check=True, env=env,
+                             capture_output=True, text=True)
+        assert "fresh optimiser state" in out.stdout
+        model = os.path.join(d, "model")
+        subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model,
+                        "--name", "tiny"], check=True, env=env)
+        for f in ("generator.safetensors", "golden.safetensors", "card.ron"):
+            assert os.path.exists(os.path.join(model, f))
