@@ -214,3 +214,24 @@ fn failed_write_keeps_the_previous_file() {
     let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
     assert_eq!(leftovers.len(), 1, "no temporary file is left behind");
 }
+
+#[test]
+fn srtm1_hgt_tiles_round_trip_with_their_position() {
+    let dir = tempfile::tempdir().unwrap();
+    let step = 1.0 / 3600.0;
+    let geo = GeoRef {
+        crs: Some(Crs::from_epsg(4326)),
+        transform: [20.0 - step / 2.0, step, 0.0, -9.0 + step / 2.0, 0.0, -step],
+        pixel_is_point: false,
+    };
+    let mut hf = terrain(3601, 3601, geo);
+    hf.data_mut().iter_mut().for_each(|v| *v = v.round());
+    let path = dir.path().join("S10E020.hgt");
+    io::write(&hf, &path, &WriteOptions::default()).unwrap();
+    assert_eq!(std::fs::metadata(&path).unwrap().len(), 3601 * 3601 * 2);
+    let back = io::read(&path).unwrap();
+    assert_eq!(back.data(), hf.data());
+    assert_eq!(back.georef().unwrap().transform, geo.transform);
+    let (_, dy) = back.ground_cell_size();
+    assert!((dy - 30.7).abs() < 0.2, "{dy}");
+}
