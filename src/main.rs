@@ -5,6 +5,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use styledem::graph::eval::OutputStatus;
+use styledem::graph::{BuildOptions, Cache, GraphError, NodeReport, Status};
 use styledem::heightfield::Heightfield;
 use styledem::io::{self, Compression, Format, SampleType, WriteOptions};
 use styledem::terrain;
@@ -72,10 +74,53 @@ enum Command {
         #[arg(long, value_name = "PIXELS")]
         max_size: Option<usize>,
     },
+    /// Build a terrain graph: compute what changed (everything else comes from
+    /// the cache) and write the exports whose content changed.
+    Build(BuildArgs),
+    /// Parse and validate a graph without building it.
+    Check {
+        /// The graph file (RON).
+        graph: PathBuf,
+    },
+    /// Print a graph's nodes and edges.
+    Graph {
+        /// The graph file (RON).
+        graph: PathBuf,
+        /// As Graphviz DOT.
+        #[arg(long)]
+        dot: bool,
+    },
     /// Cut a training dataset from real DEM tiles: mosaic neighbours, fill
     /// voids, make square cells, cut patches, drop sea / void / flat ones,
     /// normalise each to [−1, 1] keeping its range; one safetensors file.
     Dataset(DatasetArgs),
+}
+
+#[derive(clap::Args)]
+struct BuildArgs {
+    /// The graph file (RON).
+    graph: PathBuf,
+    /// Output directory for Export paths (default: the graph's directory).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Cache directory (default: .styledem/cache beside the graph).
+    #[arg(long, value_name = "DIR")]
+    cache: Option<PathBuf>,
+    /// Worker threads (default: one per core).
+    #[arg(long, value_name = "N")]
+    jobs: Option<usize>,
+    /// Write a JSON build report (nodes, statuses, digests, outputs).
+    #[arg(long, value_name = "FILE.json")]
+    report: Option<PathBuf>,
+    /// Say why each computed node ran.
+    #[arg(long)]
+    explain: bool,
+    /// Write nothing and exit 1 if any output would change.
+    #[arg(long)]
+    locked: bool,
+    /// Allow Export paths outside the output directory.
+    #[arg(long)]
+    allow_outside_out: bool,
 }
 
 #[derive(clap::Args)]
@@ -128,17 +173,136 @@ enum CompressionArg {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e}");
+            match e.downcast_ref::<GraphError>() {
+                Some(g) => eprintln!("{:?}", graph_report(g)),
+                None => eprintln!("error: {e}"),
+            }
             ExitCode::from(2)
         }
     }
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
+/// A graph error as a miette report: file, line, column and a caret.
+fn graph_report(e: &GraphError) -> miette::Report {
+    let mut d = miette::MietteDiagnostic::new(e.headline());
+    if let Some(span) = &e.span {
+        let label = match e.line_col() {
+            Some((l, c)) => format!("line {l}, column {c}"),
+            None => "here".to_string(),
+        };
+        d = d.with_label(miette::LabeledSpan::at(span.clone(), label));
+    }
+    if let Some(h) = &e.help {
+        d = d.with_help(h.clone());
+    }
+    miette::Report::new(d).with_source_code(miette::NamedSource::new(
+        e.file.display().to_string(),
+        e.source_text.to_string(),
+    ))
+}
+
+fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
+    let BuildArgs {
+        graph,
+        out,
+        cache,
+        jobs,
+        report,
+        explain,
+        locked,
+        allow_outside_out,
+    } = a;
+    let g = styledem::graph::load(&graph)?;
+    let cache_dir = cache.unwrap_or_else(|| g.dir.join(".styledem").join("cache"));
+    let cache = Cache::new(
+        Some(cache_dir),
+        styledem::graph::cache::DEFAULT_MEMORY_BYTES,
+    );
+    let opts = BuildOptions {
+        out_dir: out.unwrap_or_else(|| g.dir.clone()),
+        jobs,
+        explain,
+        locked,
+        allow_outside_out,
+    };
+    let on_node = |n: &NodeReport| {
+        if n.status == Status::Computed {
+            match &n.reason {
+                Some(r) => eprintln!("computed {} ({}) in {:.1} ms: {r}", n.id, n.kind, n.ms),
+                None => eprintln!("computed {} ({}) in {:.1} ms", n.id, n.kind, n.ms),
+            }
+        }
+    };
+    let r = styledem::graph::build(&g, &cache, &opts, &on_node)?;
+    for o in &r.outputs {
+        let what = match o.status {
+            OutputStatus::Written => "wrote",
+            OutputStatus::Unchanged => "unchanged",
+            OutputStatus::WouldChange => "would change",
+        };
+        eprintln!("{what} {}", o.path);
+    }
+    eprintln!(
+        "built {}: {} nodes computed, {} cached, in {:.0} ms",
+        graph.display(),
+        r.computed,
+        r.cached,
+        r.ms
+    );
+    if let Some(p) = report {
+        let json = serde_json::to_string_pretty(&r)?;
+        io::write_atomic(&p, |w| {
+            use std::io::Write;
+            w.write_all(json.as_bytes())
+                .map_err(|e| styledem::Error::Io {
+                    path: p.clone(),
+                    source: e,
+                })
+        })?;
+    }
+    if locked && r.would_change() {
+        eprintln!("error: --locked: outputs are out of date; nothing was written");
+        return Ok(ExitCode::from(1));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Info { file, json } => info(&file, json),
+        Command::Build(a) => build_cmd(a),
+        Command::Check { graph } => {
+            let g = styledem::graph::load(&graph)?;
+            styledem::graph::validate::validate(&g)?;
+            styledem::graph::validate::check_export_paths(&g, false)?;
+            println!("{}: ok, {} nodes", graph.display(), g.nodes.len());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Graph { graph, dot } => {
+            let g = styledem::graph::load(&graph)?;
+            let order = styledem::graph::validate::validate(&g)?;
+            if dot {
+                println!("digraph styledem {{");
+                println!("  rankdir=LR;");
+                for id in &order {
+                    println!("  {:?} [label=\"{}\\n{}\"];", id, id, g.nodes[id].kind());
+                }
+                for id in &order {
+                    for i in g.nodes[id].inputs() {
+                        println!("  {:?} -> {:?};", i.node, id);
+                    }
+                }
+                println!("}}");
+            } else {
+                for id in &order {
+                    let ins: Vec<&str> = g.nodes[id].inputs().iter().map(|i| i.node).collect();
+                    println!("{id} ({}) <- {}", g.nodes[id].kind(), ins.join(", "));
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Info { file, json } => info(&file, json).map(|_| ExitCode::SUCCESS),
         Command::Convert {
             input,
             output,
@@ -178,7 +342,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(p) = preview {
                 io::preview::write(&hf, &p, None)?;
             }
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
         Command::Dataset(a) => {
             let options = styledem::dataset::DatasetOptions {
@@ -207,7 +371,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 c.flat,
                 c.per_class
             );
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
         Command::Preview {
             input,
@@ -216,7 +380,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let hf = io::read(&input)?;
             io::preview::write(&hf, &output, max_size)?;
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
     }
 }

@@ -1,26 +1,122 @@
-//! `Export(input, path)`: writes a value to a file (format from the
-//! extension), atomically, optionally with a preview PNG beside it.
+//! `Export(input, path, preview, sample_type, compression)`: the engine writes
+//! the input's value to `path` under the output directory, atomically and only
+//! when the bytes change, and its hillshade preview when `preview` is given.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use crate::error::Result;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
 use crate::graph::Value;
-use crate::io::WriteOptions;
+use crate::io::{Compression, SampleType, WriteOptions};
 
-/// Writes `value` to `path`, and its preview to `preview` when given.
-pub fn run(
-    value: &Value,
-    path: &Path,
-    options: &WriteOptions,
-    preview: Option<&Path>,
-) -> Result<()> {
-    match value {
-        Value::Heightfield(hf) => {
-            crate::io::write(hf, path, options)?;
-            if let Some(p) = preview {
-                crate::io::preview::write(hf, p, None)?;
-            }
-            Ok(())
-        }
+pub const VERSION: u32 = 1;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SampleTypeParam {
+    Float32,
+    Int16,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum CompressionParam {
+    Deflate,
+    Lzw,
+    None,
+}
+
+/// Write options from the node's parameters.
+pub fn options(
+    sample_type: Option<SampleTypeParam>,
+    compression: Option<CompressionParam>,
+) -> WriteOptions {
+    WriteOptions {
+        sample_type: match sample_type {
+            Some(SampleTypeParam::Int16) => SampleType::Int16,
+            _ => SampleType::Float32,
+        },
+        compression: match compression {
+            Some(CompressionParam::Lzw) => Compression::Lzw,
+            Some(CompressionParam::None) => Compression::None,
+            _ => Compression::Deflate,
+        },
     }
+}
+
+/// What happened to one output file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Written,
+    Unchanged,
+    /// `--locked`: the file would change (nothing was written).
+    WouldChange,
+}
+
+static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Writes `value` to `target` (and its sidecar, for 16-bit heightmaps) only if
+/// the bytes differ from what is there. With `dry_run`, only says whether they
+/// would. Returns the outcome and the blake3 digest of the target's bytes.
+pub fn write_if_changed(
+    value: &Value,
+    target: &Path,
+    options: &WriteOptions,
+    preview: bool,
+    dry_run: bool,
+) -> Result<(Outcome, [u8; 32])> {
+    let Value::Heightfield(hf) = value;
+    let dir = target.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    // The temporary keeps the extension, so the format is the same.
+    let tmp = dir.join(format!(
+        ".styledem-{}-{}-{name}",
+        std::process::id(),
+        COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    let result = (|| {
+        if preview {
+            crate::io::preview::write(hf, &tmp, None)?;
+        } else {
+            crate::io::write(hf, &tmp, options)?;
+        }
+        let pairs: Vec<(PathBuf, PathBuf)> = std::iter::once((tmp.clone(), target.to_path_buf()))
+            .chain(
+                [&tmp]
+                    .into_iter()
+                    .map(|t| crate::io::sidecar::sidecar_path(t))
+                    .filter(|s| s.exists())
+                    .map(|s| (s, crate::io::sidecar::sidecar_path(target))),
+            )
+            .collect();
+        let new = std::fs::read(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let digest = *blake3::hash(&new).as_bytes();
+        let changed = pairs.iter().any(|(t, real)| {
+            let a = std::fs::read(t).ok();
+            let b = std::fs::read(real).ok();
+            a.is_none() || a != b
+        });
+        let outcome = match (changed, dry_run) {
+            (false, _) => Outcome::Unchanged,
+            (true, true) => Outcome::WouldChange,
+            (true, false) => {
+                for (t, real) in &pairs {
+                    std::fs::rename(t, real).map_err(|e| Error::io(real, e))?;
+                }
+                Outcome::Written
+            }
+        };
+        for (t, _) in &pairs {
+            let _ = std::fs::remove_file(t);
+        }
+        Ok((outcome, digest))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+        let _ = std::fs::remove_file(crate::io::sidecar::sidecar_path(&tmp));
+    }
+    result
 }

@@ -5,6 +5,8 @@ use std::path::Path;
 use crate::error::Result;
 use crate::graph::Value;
 
+pub const VERSION: u32 = 1;
+
 /// Reads `path` into a value.
 pub fn run(path: &Path) -> Result<Value> {
     crate::io::read(path).map(Value::Heightfield)

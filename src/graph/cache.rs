@@ -1,0 +1,207 @@
+//! The two-tier cache of node values, keyed by cache key.
+//!
+//! - Memory: recently used values, bounded in bytes (least recently used out).
+//! - Disk: a content-addressed store under the cache directory: `ac/KEY`
+//!   holds the digest of the value computed for a cache key, `cas/DI/DIGEST`
+//!   the value's canonical bytes. Every file is written to a temporary and
+//!   renamed, so concurrent builds sharing a directory never see half an
+//!   entry; a value read back is checked against its digest, and a corrupt or
+//!   truncated entry is deleted and reported as a miss, never trusted.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use super::value::{Digest, Value, hex};
+
+/// Default bound of the memory tier.
+pub const DEFAULT_MEMORY_BYTES: usize = 2 << 30;
+
+struct MemEntry {
+    value: Arc<Value>,
+    digest: Digest,
+    bytes: usize,
+    tick: u64,
+}
+
+#[derive(Default)]
+struct Mem {
+    map: HashMap<Digest, MemEntry>,
+    bytes: usize,
+    tick: u64,
+}
+
+/// Result of a lookup.
+pub enum Lookup {
+    Hit(Arc<Value>, Digest),
+    /// No entry, or an entry that failed verification (then `corrupt`).
+    Miss {
+        corrupt: bool,
+    },
+}
+
+pub struct Cache {
+    dir: Option<PathBuf>,
+    mem: Mutex<Mem>,
+    limit: usize,
+}
+
+static TMP: AtomicU64 = AtomicU64::new(0);
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir)?;
+    let tmp = dir.join(format!(
+        ".tmp.{}.{}",
+        std::process::id(),
+        TMP.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path).inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })
+}
+
+impl Cache {
+    /// A cache with a disk tier in `dir` (none when `None`) and a memory tier
+    /// of at most `memory_bytes`.
+    pub fn new(dir: Option<PathBuf>, memory_bytes: usize) -> Cache {
+        Cache {
+            dir,
+            mem: Mutex::new(Mem::default()),
+            limit: memory_bytes,
+        }
+    }
+
+    pub fn dir(&self) -> Option<&Path> {
+        self.dir.as_deref()
+    }
+
+    fn ac_path(&self, key: &Digest) -> Option<PathBuf> {
+        self.dir.as_ref().map(|d| d.join("ac").join(hex(key)))
+    }
+
+    fn cas_path(&self, digest: &Digest) -> Option<PathBuf> {
+        let h = hex(digest);
+        self.dir
+            .as_ref()
+            .map(|d| d.join("cas").join(&h[..2]).join(h))
+    }
+
+    /// Looks a cache key up, memory first, then disk.
+    pub fn get(&self, key: &Digest) -> Lookup {
+        if let Ok(mut m) = self.mem.lock() {
+            m.tick += 1;
+            let tick = m.tick;
+            if let Some(e) = m.map.get_mut(key) {
+                e.tick = tick;
+                return Lookup::Hit(e.value.clone(), e.digest);
+            }
+        }
+        let Some(ac) = self.ac_path(key) else {
+            return Lookup::Miss { corrupt: false };
+        };
+        let Ok(text) = std::fs::read_to_string(&ac) else {
+            return Lookup::Miss { corrupt: false };
+        };
+        let digest = parse_hex(text.trim());
+        let Some(digest) = digest else {
+            let _ = std::fs::remove_file(&ac);
+            return Lookup::Miss { corrupt: true };
+        };
+        let Some(cas) = self.cas_path(&digest) else {
+            return Lookup::Miss { corrupt: false };
+        };
+        let Ok(bytes) = std::fs::read(&cas) else {
+            return Lookup::Miss { corrupt: true };
+        };
+        if *blake3::hash(&bytes).as_bytes() != digest {
+            let _ = std::fs::remove_file(&cas);
+            return Lookup::Miss { corrupt: true };
+        }
+        match Value::from_bytes(&bytes) {
+            Ok(v) => {
+                let v = Arc::new(v);
+                self.put_mem(*key, v.clone(), digest);
+                Lookup::Hit(v, digest)
+            }
+            Err(_) => {
+                let _ = std::fs::remove_file(&cas);
+                Lookup::Miss { corrupt: true }
+            }
+        }
+    }
+
+    fn put_mem(&self, key: Digest, value: Arc<Value>, digest: Digest) {
+        let bytes = value.size_bytes();
+        if bytes > self.limit {
+            return;
+        }
+        let Ok(mut m) = self.mem.lock() else { return };
+        m.tick += 1;
+        let tick = m.tick;
+        if let Some(old) = m.map.insert(
+            key,
+            MemEntry {
+                value,
+                digest,
+                bytes,
+                tick,
+            },
+        ) {
+            m.bytes -= old.bytes;
+        }
+        m.bytes += bytes;
+        while m.bytes > self.limit {
+            let Some((&k, _)) = m.map.iter().min_by_key(|(_, e)| e.tick) else {
+                break;
+            };
+            if let Some(e) = m.map.remove(&k) {
+                m.bytes -= e.bytes;
+            }
+        }
+    }
+
+    /// Stores a computed value under its cache key in both tiers; returns its digest.
+    pub fn put(&self, key: &Digest, value: Arc<Value>) -> std::io::Result<Digest> {
+        let bytes = value.to_bytes();
+        let digest = *blake3::hash(&bytes).as_bytes();
+        if let (Some(cas), Some(ac)) = (self.cas_path(&digest), self.ac_path(key)) {
+            if !cas.exists() {
+                write_atomic(&cas, &bytes)?;
+            }
+            write_atomic(&ac, hex(&digest).as_bytes())?;
+        }
+        self.put_mem(*key, value, digest);
+        Ok(digest)
+    }
+
+    /// Bytes held by the memory tier.
+    pub fn memory_bytes(&self) -> usize {
+        self.mem.lock().map(|m| m.bytes).unwrap_or(0)
+    }
+
+    /// Writes an auxiliary record (e.g. the explain records) atomically.
+    pub fn write_record(&self, name: &str, bytes: &[u8]) -> std::io::Result<()> {
+        match &self.dir {
+            Some(d) => write_atomic(&d.join("records").join(name), bytes),
+            None => Ok(()),
+        }
+    }
+
+    pub fn read_record(&self, name: &str) -> Option<Vec<u8>> {
+        std::fs::read(self.dir.as_ref()?.join("records").join(name)).ok()
+    }
+}
+
+fn parse_hex(s: &str) -> Option<Digest> {
+    if s.len() != 64 {
+        return None;
+    }
+    let mut d = [0u8; 32];
+    for (i, byte) in d.iter_mut().enumerate() {
+        *byte = u8::from_str_radix(s.get(2 * i..2 * i + 2)?, 16).ok()?;
+    }
+    Some(d)
+}

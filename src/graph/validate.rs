@@ -1,0 +1,127 @@
+//! Validation of a parsed graph: parameters, inputs that name existing nodes
+//! of the right value type, no cycles, and Export paths inside the output
+//! directory. Returns the evaluation order.
+
+use std::collections::HashMap;
+use std::path::{Component, Path};
+
+use petgraph::graph::{DiGraph, NodeIndex};
+
+use super::error::{GraphError, GraphErrorKind, did_you_mean};
+use super::format::Graph;
+use crate::nodes::Node;
+
+/// Checks the graph; returns node names in a dependency order.
+pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
+    let names: Vec<&str> = g.nodes.keys().map(|s| s.as_str()).collect();
+    for (id, node) in &g.nodes {
+        if let Err((field, why)) = node.check() {
+            return Err(g.error(
+                GraphErrorKind::Parameter,
+                g.field_span(id, field),
+                format!("node {id:?} ({}): {why}", node.kind()),
+            ));
+        }
+        for input in node.inputs() {
+            let Some(src) = g.nodes.get(input.node) else {
+                let mut e = g.error(
+                    GraphErrorKind::MissingInput,
+                    g.field_span(id, input.field),
+                    format!(
+                        "node {id:?} ({}): its {} names {:?}, which is not a node of this graph",
+                        node.kind(),
+                        input.field,
+                        input.node
+                    ),
+                );
+                e.help = did_you_mean(input.node, &names).map(|s| format!("did you mean {s:?}?"));
+                return Err(e);
+            };
+            if src.output_type() != input.accepts {
+                return Err(g.error(
+                    GraphErrorKind::TypeMismatch,
+                    g.field_span(id, input.field),
+                    format!(
+                        "node {id:?} ({}): its {} needs a {} but {:?} ({}) produces a {}",
+                        node.kind(),
+                        input.field,
+                        input.accepts,
+                        input.node,
+                        src.kind(),
+                        src.output_type()
+                    ),
+                ));
+            }
+        }
+    }
+    let mut dag: DiGraph<&str, ()> = DiGraph::new();
+    let idx: HashMap<&str, NodeIndex> = names.iter().map(|n| (*n, dag.add_node(*n))).collect();
+    for (id, node) in &g.nodes {
+        for input in node.inputs() {
+            dag.add_edge(idx[input.node], idx[id.as_str()], ());
+        }
+    }
+    for scc in petgraph::algo::tarjan_scc(&dag) {
+        let self_loop = scc.len() == 1 && dag.contains_edge(scc[0], scc[0]);
+        if scc.len() > 1 || self_loop {
+            let mut on: Vec<&str> = scc.iter().map(|i| dag[*i]).collect();
+            on.sort();
+            return Err(g.error(
+                GraphErrorKind::Cycle,
+                g.node_span(on[0]),
+                format!(
+                    "these nodes depend on each other in a cycle: {}",
+                    on.join(", ")
+                ),
+            ));
+        }
+    }
+    let order = petgraph::algo::toposort(&dag, None).map_err(|c| {
+        g.error(
+            GraphErrorKind::Cycle,
+            g.node_span(dag[c.node_id()]),
+            "cycle",
+        )
+    })?;
+    Ok(order.into_iter().map(|i| dag[i].to_string()).collect())
+}
+
+/// Refuses Export (and preview) paths that leave the output directory, unless allowed.
+pub fn check_export_paths(g: &Graph, allow_outside: bool) -> Result<(), GraphError> {
+    let mut seen: HashMap<String, &str> = HashMap::new();
+    for (id, node) in &g.nodes {
+        let Node::Export { path, preview, .. } = node else {
+            continue;
+        };
+        for (field, p) in
+            std::iter::once(("path", path)).chain(preview.iter().map(|p| ("preview", p)))
+        {
+            let escapes = Path::new(p).components().any(|c| {
+                matches!(
+                    c,
+                    Component::ParentDir | Component::RootDir | Component::Prefix(_)
+                )
+            });
+            if escapes && !allow_outside {
+                let mut e = g.error(
+                    GraphErrorKind::ExportPath,
+                    g.field_span(id, field),
+                    format!("node {id:?} (Export): {p:?} is outside the output directory"),
+                );
+                e.help = Some(
+                    "export paths are relative to --out; pass --allow-outside-out to permit this"
+                        .into(),
+                );
+                return Err(e);
+            }
+            if let Some(other) = seen.insert(p.clone(), id) {
+                return Err(g.error(
+                    GraphErrorKind::ExportPath,
+                    g.field_span(id, field),
+                    format!("node {id:?} (Export) writes {p:?}, which node {other:?} writes too"),
+                ));
+            }
+        }
+    }
+    Ok(())
+}

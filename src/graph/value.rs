@@ -1,0 +1,257 @@
+//! Values: what nodes produce. A value has a [`ValueType`], a canonical byte
+//! serialisation (the on-disk cache entry) and a content [`Digest`], the
+//! blake3 hash of that serialisation: equal values have equal digests, whatever
+//! produced them, and floats are hashed by their bits.
+
+use crate::error::{Error, Result};
+use crate::heightfield::{Crs, GeoRef, Heightfield, check_size};
+
+/// A blake3 digest.
+pub type Digest = [u8; 32];
+
+/// Bumped whenever the serialisation (and so every digest) changes, so old
+/// cache entries can never be mistaken for new ones.
+pub const VALUE_FORMAT_VERSION: u32 = 1;
+
+const MAGIC: &[u8; 6] = b"SDVAL\0";
+
+/// The type of a value, as inputs declare what they accept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ValueType {
+    Heightfield,
+}
+
+impl ValueType {
+    pub fn name(self) -> &'static str {
+        match self {
+            ValueType::Heightfield => "heightfield",
+        }
+    }
+}
+
+impl std::fmt::Display for ValueType {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// What a node produces.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Value {
+    Heightfield(Heightfield),
+}
+
+/// Hex form of a digest.
+pub fn hex(d: &Digest) -> String {
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+impl Value {
+    pub fn value_type(&self) -> ValueType {
+        match self {
+            Value::Heightfield(_) => ValueType::Heightfield,
+        }
+    }
+
+    /// The value's kind, as graph errors name it.
+    pub fn kind(&self) -> &'static str {
+        self.value_type().name()
+    }
+
+    pub fn as_heightfield(&self) -> Option<&Heightfield> {
+        match self {
+            Value::Heightfield(h) => Some(h),
+        }
+    }
+
+    /// Approximate size in memory, for the cache's byte bound.
+    pub fn size_bytes(&self) -> usize {
+        match self {
+            Value::Heightfield(h) => h.len() * 5 + 128,
+        }
+    }
+
+    /// The canonical serialisation.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut b = Vec::with_capacity(self.size_bytes());
+        b.extend_from_slice(MAGIC);
+        b.extend_from_slice(&VALUE_FORMAT_VERSION.to_le_bytes());
+        match self {
+            Value::Heightfield(hf) => {
+                b.push(1);
+                b.extend_from_slice(&(hf.width() as u64).to_le_bytes());
+                b.extend_from_slice(&(hf.height() as u64).to_le_bytes());
+                b.extend_from_slice(&hf.cell_size().to_bits().to_le_bytes());
+                match hf.georef() {
+                    Some(g) => {
+                        b.push(1);
+                        for t in g.transform {
+                            b.extend_from_slice(&t.to_bits().to_le_bytes());
+                        }
+                        match g.crs {
+                            Some(c) => {
+                                b.push(1);
+                                b.push(c.geographic as u8);
+                                match c.epsg {
+                                    Some(e) => {
+                                        b.push(1);
+                                        b.extend_from_slice(&e.to_le_bytes());
+                                    }
+                                    None => b.push(0),
+                                }
+                            }
+                            None => b.push(0),
+                        }
+                        b.push(g.pixel_is_point as u8);
+                    }
+                    None => b.push(0),
+                }
+                for v in hf.data() {
+                    b.extend_from_slice(&v.to_bits().to_le_bytes());
+                }
+                match hf.voids() {
+                    Some(m) => {
+                        b.push(1);
+                        b.extend(m.iter().map(|&v| v as u8));
+                    }
+                    None => b.push(0),
+                }
+            }
+        }
+        b
+    }
+
+    /// Reads a value back from [`Self::to_bytes`].
+    pub fn from_bytes(bytes: &[u8]) -> Result<Value> {
+        let bad = |why: &str| Error::parameter(format!("corrupt cache entry: {why}"));
+        let mut r = Reader { b: bytes, at: 0 };
+        if r.take(6).ok_or_else(|| bad("short"))? != MAGIC {
+            return Err(bad("bad magic"));
+        }
+        if r.u32().ok_or_else(|| bad("short"))? != VALUE_FORMAT_VERSION {
+            return Err(bad("other format version"));
+        }
+        match r.u8() {
+            Some(1) => {
+                let short = || bad("short");
+                let w = r.u64().ok_or_else(short)?;
+                let h = r.u64().ok_or_else(short)?;
+                let n = check_size(w, h).map_err(|e| bad(&e))?;
+                let cell = f64::from_bits(r.u64().ok_or_else(short)?);
+                let georef = match r.u8().ok_or_else(short)? {
+                    1 => {
+                        let mut t = [0.0; 6];
+                        for v in &mut t {
+                            *v = f64::from_bits(r.u64().ok_or_else(short)?);
+                        }
+                        let crs = match r.u8().ok_or_else(short)? {
+                            1 => {
+                                let geographic = r.u8().ok_or_else(short)? == 1;
+                                let epsg = match r.u8().ok_or_else(short)? {
+                                    1 => Some(r.u32().ok_or_else(short)?),
+                                    _ => None,
+                                };
+                                Some(Crs { epsg, geographic })
+                            }
+                            _ => None,
+                        };
+                        let pixel_is_point = r.u8().ok_or_else(short)? == 1;
+                        Some(GeoRef {
+                            crs,
+                            transform: t,
+                            pixel_is_point,
+                        })
+                    }
+                    _ => None,
+                };
+                let raw = r.take(n * 4).ok_or_else(short)?;
+                let data: Vec<f32> = raw
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect();
+                let mut hf =
+                    Heightfield::new(w as usize, h as usize, data, cell)?.with_georef(georef);
+                if r.u8().ok_or_else(short)? == 1 {
+                    let m = r.take(n).ok_or_else(short)?;
+                    hf = hf.with_voids(m.iter().map(|&v| v != 0).collect())?;
+                }
+                if r.at != bytes.len() {
+                    return Err(bad("trailing bytes"));
+                }
+                Ok(Value::Heightfield(hf))
+            }
+            _ => Err(bad("unknown value kind")),
+        }
+    }
+
+    /// The content digest: blake3 of the canonical serialisation.
+    pub fn digest(&self) -> Digest {
+        *blake3::hash(&self.to_bytes()).as_bytes()
+    }
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let s = self.b.get(self.at..self.at.checked_add(n)?)?;
+        self.at += n;
+        Some(s)
+    }
+    fn u8(&mut self) -> Option<u8> {
+        self.take(1).map(|s| s[0])
+    }
+    fn u32(&mut self) -> Option<u32> {
+        self.take(4)
+            .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+    fn u64(&mut self) -> Option<u64> {
+        self.take(8).map(|s| {
+            let mut a = [0u8; 8];
+            a.copy_from_slice(s);
+            u64::from_le_bytes(a)
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn digest_follows_content_bits() {
+        let a = Heightfield::new(2, 1, vec![1.0, 2.0], 30.0).unwrap();
+        let b = Heightfield::new(2, 1, vec![1.0, 2.0], 30.0).unwrap();
+        let c = Heightfield::new(2, 1, vec![1.0, -0.0], 30.0).unwrap();
+        let d = Heightfield::new(2, 1, vec![1.0, 0.0], 30.0).unwrap();
+        let e = Heightfield::new(1, 2, vec![1.0, 2.0], 30.0).unwrap();
+        let dg = |hf: &Heightfield| Value::Heightfield(hf.clone()).digest();
+        assert_eq!(dg(&a), dg(&b));
+        assert_ne!(dg(&c), dg(&d), "floats are hashed by their bits");
+        assert_ne!(dg(&a), dg(&e));
+    }
+
+    #[test]
+    fn serialisation_round_trips_and_rejects_corruption() {
+        let hf = Heightfield::new(3, 2, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 90.0)
+            .unwrap()
+            .with_georef(Some(GeoRef {
+                crs: Some(Crs::from_epsg(32611)),
+                transform: [1.0, 90.0, 0.0, 2.0, 0.0, -90.0],
+                pixel_is_point: true,
+            }))
+            .with_voids(vec![false, true, false, false, false, false])
+            .unwrap();
+        let v = Value::Heightfield(hf);
+        let bytes = v.to_bytes();
+        let back = Value::from_bytes(&bytes).unwrap();
+        assert_eq!(back.digest(), v.digest());
+        assert!(Value::from_bytes(&bytes[..bytes.len() - 1]).is_err());
+        let mut huge = bytes.clone();
+        huge[11..19].copy_from_slice(&u64::MAX.to_le_bytes());
+        assert!(Value::from_bytes(&huge).is_err());
+    }
+}
