@@ -172,6 +172,9 @@ enum CompressionArg {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    let _ = miette::set_hook(Box::new(|_| {
+        Box::new(miette::MietteHandlerOpts::new().wrap_lines(false).build())
+    }));
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
