@@ -77,6 +77,30 @@ enum Command {
     /// Build a terrain graph: compute what changed (everything else comes from
     /// the cache) and write the exports whose content changed.
     Build(BuildArgs),
+    /// Build, then rebuild whenever the graph or a file it reads changes
+    /// (one status line per rebuild; a broken graph keeps the last outputs).
+    Watch {
+        /// The graph file (RON).
+        graph: PathBuf,
+        /// Output directory for Export paths (default: the graph's directory).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Cache directory (default: .styledem/cache beside the graph).
+        #[arg(long, value_name = "DIR")]
+        cache: Option<PathBuf>,
+        /// Worker threads (default: one per core).
+        #[arg(long, value_name = "N")]
+        jobs: Option<usize>,
+        /// Poll for changes instead of using file-system events.
+        #[arg(long)]
+        poll: bool,
+        /// Quiet time that ends a burst of changes, in milliseconds.
+        #[arg(long, default_value_t = 50)]
+        debounce_ms: u64,
+        /// Allow Export paths outside the output directory.
+        #[arg(long)]
+        allow_outside_out: bool,
+    },
     /// Parse and validate a graph without building it.
     Check {
         /// The graph file (RON).
@@ -275,6 +299,63 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Build(a) => build_cmd(a),
+        Command::Watch {
+            graph,
+            out,
+            cache,
+            jobs,
+            poll,
+            debounce_ms,
+            allow_outside_out,
+        } => {
+            let dir = graph
+                .parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .unwrap_or(std::path::Path::new("."))
+                .to_path_buf();
+            let cache = Cache::new(
+                Some(cache.unwrap_or_else(|| dir.join(".styledem").join("cache"))),
+                styledem::graph::cache::DEFAULT_MEMORY_BYTES,
+            );
+            let opts = styledem::graph::watch::WatchOptions {
+                build: BuildOptions {
+                    out_dir: out.unwrap_or(dir),
+                    jobs,
+                    explain: false,
+                    locked: false,
+                    allow_outside_out,
+                },
+                poll,
+                debounce: std::time::Duration::from_millis(debounce_ms),
+            };
+            use std::io::Write;
+            styledem::graph::watch::watch(&graph, &cache, &opts, |ev| {
+                use styledem::graph::watch::WatchEvent;
+                match ev {
+                    WatchEvent::Built(r, t) => {
+                        let written = r
+                            .outputs
+                            .iter()
+                            .filter(|o| o.status == OutputStatus::Written)
+                            .count();
+                        eprintln!(
+                            "built: {} computed, {} cached, {} outputs written, {:.0} ms",
+                            r.computed,
+                            r.cached,
+                            written,
+                            t.as_secs_f64() * 1e3
+                        );
+                    }
+                    WatchEvent::Failed(e) => {
+                        eprintln!("{:?}", graph_report(e));
+                        eprintln!("watching: the last good outputs are kept");
+                    }
+                    WatchEvent::Superseded => eprintln!("rebuild superseded by a newer change"),
+                }
+                let _ = std::io::stderr().flush();
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Check { graph } => {
             let g = styledem::graph::load(&graph)?;
             styledem::graph::validate::validate(&g)?;

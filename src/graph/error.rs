@@ -34,6 +34,8 @@ pub enum GraphErrorKind {
     Io,
     /// A node failed while computing or writing.
     Node,
+    /// The build was cancelled by a newer change (watch mode).
+    Superseded,
 }
 
 /// An error in a graph file.

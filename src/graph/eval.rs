@@ -141,7 +141,27 @@ pub fn build(
     opts: &BuildOptions,
     on_node: &(dyn Fn(&NodeReport) + Sync),
 ) -> Result<BuildReport, GraphError> {
+    build_cancellable(g, cache, opts, on_node, None)
+}
+
+/// Builds the graph; when `cancel` becomes true the build stops between
+/// levels (before any export is written) with a `Superseded` error.
+pub fn build_cancellable(
+    g: &Graph,
+    cache: &Cache,
+    opts: &BuildOptions,
+    on_node: &(dyn Fn(&NodeReport) + Sync),
+    cancel: Option<&std::sync::atomic::AtomicBool>,
+) -> Result<BuildReport, GraphError> {
     let t0 = Instant::now();
+    let cancelled = || cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::SeqCst));
+    let superseded = || {
+        g.error(
+            GraphErrorKind::Superseded,
+            None,
+            "superseded by a newer change",
+        )
+    };
     let order = validate(g)?;
     check_export_paths(g, opts.allow_outside_out)?;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -174,6 +194,9 @@ pub fn build(
 
     let mut done: HashMap<String, Done> = HashMap::new();
     for l in 0..depth {
+        if cancelled() {
+            return Err(superseded());
+        }
         let ids: Vec<&String> = order.iter().filter(|id| level[id.as_str()] == l).collect();
         let results: Vec<Result<Done, GraphError>> = pool.install(|| {
             ids.par_iter()
@@ -187,6 +210,9 @@ pub fn build(
         }
     }
 
+    if cancelled() {
+        return Err(superseded());
+    }
     // Exports, in name order.
     let mut outputs = Vec::new();
     for (id, node) in &g.nodes {

@@ -1,6 +1,6 @@
 //! The graph engine: graph files ([`format`]), validation ([`validate`]),
 //! the evaluator ([`eval`]) and its two-tier content-addressed cache
-//! ([`cache`]). Vocabulary: a **graph** is a file; a **node** an entry in it;
+//! ([`cache`]), and watch mode ([`watch`]). Vocabulary: a **graph** is a file; a **node** an entry in it;
 //! an **input** names another node; a **value** is what a node produces; a
 //! **cache key** covers everything that affects a value; a **digest** is the
 //! blake3 hash of a value's canonical bytes.
@@ -12,6 +12,7 @@ pub mod format;
 pub mod hash;
 pub mod validate;
 pub mod value;
+pub mod watch;
 
 pub use cache::Cache;
 pub use error::{GraphError, GraphErrorKind};
