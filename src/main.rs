@@ -95,7 +95,7 @@ enum Command {
         #[arg(long)]
         poll: bool,
         /// Quiet time that ends a burst of changes, in milliseconds.
-        #[arg(long, default_value_t = 50)]
+        #[arg(long, default_value_t = 20)]
         debounce_ms: u64,
         /// Allow Export paths outside the output directory.
         #[arg(long)]

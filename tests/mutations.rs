@@ -116,3 +116,21 @@ fn hgt_asc_png_and_raw_readers_survive_mutations() {
         });
     }
 }
+
+#[test]
+fn graph_parser_survives_mutated_graphs() {
+    let text = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/graphs/srtm-540m.ron")).unwrap();
+    let path = Path::new("mutated.ron");
+    no_panics("graph", &text, 3000, |b| {
+        let s = String::from_utf8_lossy(b);
+        match styledem::graph::parse(path, &s) {
+            Ok(g) => {
+                let _ = styledem::graph::validate::validate(&g);
+                let _ = styledem::graph::validate::check_export_paths(&g, false);
+            }
+            Err(e) => {
+                let _ = (e.line_col(), e.to_string());
+            }
+        }
+    });
+}

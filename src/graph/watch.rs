@@ -78,6 +78,8 @@ pub fn watch(
         let dirty = dirty.clone();
         move |res: notify::Result<notify::Event>| {
             let relevant = match &res {
+                // Our own reads (hashing, loading) show up as access events.
+                Ok(ev) if matches!(ev.kind, EventKind::Access(_)) => false,
                 Ok(ev) => {
                     ev.need_rescan()
                         || matches!(ev.kind, EventKind::Other)
