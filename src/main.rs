@@ -254,15 +254,41 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
         locked,
         allow_outside_out,
     };
+    // A progress bar on a terminal; plain lines otherwise (CI logs).
+    use std::io::IsTerminal;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(g.nodes.len() as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} nodes {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    });
     let on_node = |n: &NodeReport| {
-        if n.status == Status::Computed {
-            match &n.reason {
-                Some(r) => eprintln!("computed {} ({}) in {:.1} ms: {r}", n.id, n.kind, n.ms),
-                None => eprintln!("computed {} ({}) in {:.1} ms", n.id, n.kind, n.ms),
+        let line = (n.status == Status::Computed).then(|| match &n.reason {
+            Some(r) => format!("computed {} ({}) in {:.1} ms: {r}", n.id, n.kind, n.ms),
+            None => format!("computed {} ({}) in {:.1} ms", n.id, n.kind, n.ms),
+        });
+        match &bar {
+            Some(b) => {
+                if let Some(l) = line {
+                    b.println(l);
+                }
+                b.set_message(n.id.clone());
+                b.inc(1);
+            }
+            None => {
+                if let Some(l) = line {
+                    eprintln!("{l}");
+                }
             }
         }
     };
-    let r = styledem::graph::build(&g, &cache, &opts, &on_node)?;
+    let r = styledem::graph::build(&g, &cache, &opts, &on_node);
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let r = r?;
     for o in &r.outputs {
         let what = match o.status {
             OutputStatus::Written => "wrote",

@@ -43,16 +43,22 @@ impl Fixture {
     }
 
     fn build(&self, extra: &[&str]) -> (Output, serde_json::Value) {
+        self.build_env(extra, None)
+    }
+
+    fn build_env(&self, extra: &[&str], threads: Option<&str>) -> (Output, serde_json::Value) {
         let report = self.root.join("report.json");
         let _ = std::fs::remove_file(&report);
-        let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
-            .arg("build")
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_styledem"));
+        cmd.arg("build")
             .arg(self.root.join("g.ron"))
             .arg("--report")
             .arg(&report)
-            .args(extra)
-            .output()
-            .unwrap();
+            .args(extra);
+        if let Some(t) = threads {
+            cmd.env("RAYON_NUM_THREADS", t);
+        }
+        let out = cmd.output().unwrap();
         let json = std::fs::read(&report)
             .ok()
             .and_then(|b| serde_json::from_slice(&b).ok())

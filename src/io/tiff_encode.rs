@@ -126,6 +126,16 @@ pub fn encode(
     compression: Compression,
     extra: Vec<(u16, TagValue)>,
 ) -> std::io::Result<()> {
+    encode_inner(w, grid, compression, extra, false)
+}
+
+fn encode_inner(
+    w: &mut impl Write,
+    grid: &Grid<'_>,
+    compression: Compression,
+    extra: Vec<(u16, TagValue)>,
+    force_big: bool,
+) -> std::io::Result<()> {
     let row_bytes = grid.width * grid.samples.bytes();
     let rows_per_strip = ((256 * 1024) / row_bytes.max(1)).clamp(1, grid.height);
     let predictor = predictor_for(grid.samples, compression);
@@ -149,7 +159,7 @@ pub fn encode(
     };
 
     let data_len: u64 = strips.iter().map(|s| s.len() as u64).sum();
-    let big = data_len + (strips.len() as u64) * 16 + 65536 > u32::MAX as u64;
+    let big = force_big || data_len + (strips.len() as u64) * 16 + 65536 > u32::MAX as u64;
     let header_len: u64 = if big { 16 } else { 8 };
 
     // Strips follow the header; the IFD and its out-of-line values follow them.
@@ -288,4 +298,42 @@ pub fn encode(
     w.write_all(&ifd)?;
     w.write_all(&values)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bigtiff_layout_reads_back() {
+        let (w, h) = (300usize, 700usize);
+        let vals: Vec<f32> = (0..w * h)
+            .map(|i| (i as f32 * 0.37).sin() * 1000.0)
+            .collect();
+        let bytes: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
+        for (c, big) in [
+            (Compression::Deflate, true),
+            (Compression::None, true),
+            (Compression::Lzw, false),
+        ] {
+            let grid = Grid {
+                width: w,
+                height: h,
+                samples: Samples::F32,
+                data: &bytes,
+            };
+            let mut out = Vec::new();
+            encode_inner(
+                &mut out,
+                &grid,
+                c,
+                vec![(305, TagValue::Ascii("t".into()))],
+                big,
+            )
+            .unwrap();
+            assert_eq!(out[2], if big { 43 } else { 42 });
+            let hf = crate::io::geotiff::read_bytes(&out, std::path::Path::new("t.tif")).unwrap();
+            assert_eq!(hf.data(), &vals[..]);
+        }
+    }
 }
