@@ -80,26 +80,14 @@ enum Command {
     /// Build, then rebuild whenever the graph or a file it reads changes
     /// (one status line per rebuild; a broken graph keeps the last outputs).
     Watch {
-        /// The graph file (RON).
-        graph: PathBuf,
-        /// Output directory for Export paths (default: the graph's directory).
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-        /// Cache directory (default: .styledem/cache beside the graph).
-        #[arg(long, value_name = "DIR")]
-        cache: Option<PathBuf>,
-        /// Worker threads (default: one per core).
-        #[arg(long, value_name = "N")]
-        jobs: Option<usize>,
+        #[command(flatten)]
+        run: RunArgs,
         /// Poll for changes instead of using file-system events.
         #[arg(long)]
         poll: bool,
         /// Quiet time that ends a burst of changes, in milliseconds.
         #[arg(long, default_value_t = 20)]
         debounce_ms: u64,
-        /// Allow Export paths outside the output directory.
-        #[arg(long)]
-        allow_outside_out: bool,
     },
     /// Parse and validate a graph without building it.
     Check {
@@ -120,8 +108,9 @@ enum Command {
     Dataset(DatasetArgs),
 }
 
+/// What `build` and `watch` share.
 #[derive(clap::Args)]
-struct BuildArgs {
+struct RunArgs {
     /// The graph file (RON).
     graph: PathBuf,
     /// Output directory for Export paths (default: the graph's directory).
@@ -133,6 +122,43 @@ struct BuildArgs {
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N")]
     jobs: Option<usize>,
+    /// Allow Export paths outside the output directory.
+    #[arg(long)]
+    allow_outside_out: bool,
+}
+
+impl RunArgs {
+    fn graph_dir(&self) -> PathBuf {
+        self.graph
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."))
+            .to_path_buf()
+    }
+
+    fn cache(&self) -> Cache {
+        let dir = self
+            .cache
+            .clone()
+            .unwrap_or_else(|| self.graph_dir().join(".styledem").join("cache"));
+        Cache::new(Some(dir), styledem::graph::cache::DEFAULT_MEMORY_BYTES)
+    }
+
+    fn options(&self, explain: bool, locked: bool) -> BuildOptions {
+        BuildOptions {
+            out_dir: self.out.clone().unwrap_or_else(|| self.graph_dir()),
+            jobs: self.jobs,
+            explain,
+            locked,
+            allow_outside_out: self.allow_outside_out,
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct BuildArgs {
+    #[command(flatten)]
+    run: RunArgs,
     /// Write a JSON build report (nodes, statuses, digests, outputs).
     #[arg(long, value_name = "FILE.json")]
     report: Option<PathBuf>,
@@ -142,9 +168,6 @@ struct BuildArgs {
     /// Write nothing and exit 1 if any output would change.
     #[arg(long)]
     locked: bool,
-    /// Allow Export paths outside the output directory.
-    #[arg(long)]
-    allow_outside_out: bool,
 }
 
 #[derive(clap::Args)]
@@ -231,29 +254,10 @@ fn graph_report(e: &GraphError) -> miette::Report {
 }
 
 fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
-    let BuildArgs {
-        graph,
-        out,
-        cache,
-        jobs,
-        report,
-        explain,
-        locked,
-        allow_outside_out,
-    } = a;
-    let g = styledem::graph::load(&graph)?;
-    let cache_dir = cache.unwrap_or_else(|| g.dir.join(".styledem").join("cache"));
-    let cache = Cache::new(
-        Some(cache_dir),
-        styledem::graph::cache::DEFAULT_MEMORY_BYTES,
-    );
-    let opts = BuildOptions {
-        out_dir: out.unwrap_or_else(|| g.dir.clone()),
-        jobs,
-        explain,
-        locked,
-        allow_outside_out,
-    };
+    let graph = &a.run.graph;
+    let g = styledem::graph::load(graph)?;
+    let cache = a.run.cache();
+    let opts = a.run.options(a.explain, a.locked);
     // A progress bar on a terminal; plain lines otherwise (CI logs).
     use std::io::IsTerminal;
     let bar = std::io::stderr().is_terminal().then(|| {
@@ -304,9 +308,9 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
         r.cached,
         r.ms
     );
-    if let Some(p) = report {
+    if let Some(p) = &a.report {
         let json = serde_json::to_string_pretty(&r)?;
-        io::write_atomic(&p, |w| {
+        io::write_atomic(p, |w| {
             use std::io::Write;
             w.write_all(json.as_bytes())
                 .map_err(|e| styledem::Error::Io {
@@ -315,7 +319,7 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
                 })
         })?;
     }
-    if locked && r.would_change() {
+    if a.locked && r.would_change() {
         eprintln!("error: --locked: outputs are out of date; nothing was written");
         return Ok(ExitCode::from(1));
     }
@@ -326,34 +330,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Build(a) => build_cmd(a),
         Command::Watch {
-            graph,
-            out,
-            cache,
-            jobs,
+            run,
             poll,
             debounce_ms,
-            allow_outside_out,
         } => {
-            let dir = graph
-                .parent()
-                .filter(|p| !p.as_os_str().is_empty())
-                .unwrap_or(std::path::Path::new("."))
-                .to_path_buf();
-            let cache = Cache::new(
-                Some(cache.unwrap_or_else(|| dir.join(".styledem").join("cache"))),
-                styledem::graph::cache::DEFAULT_MEMORY_BYTES,
-            );
+            let cache = run.cache();
             let opts = styledem::graph::watch::WatchOptions {
-                build: BuildOptions {
-                    out_dir: out.unwrap_or(dir),
-                    jobs,
-                    explain: false,
-                    locked: false,
-                    allow_outside_out,
-                },
+                build: run.options(false, false),
                 poll,
                 debounce: std::time::Duration::from_millis(debounce_ms),
             };
+            let graph = run.graph;
             use std::io::Write;
             styledem::graph::watch::watch(&graph, &cache, &opts, |ev| {
                 use styledem::graph::watch::WatchEvent;
