@@ -74,6 +74,15 @@ enum Command {
         #[arg(long, value_name = "PIXELS")]
         max_size: Option<usize>,
     },
+    /// Realism metrics of a heightfield, as JSON: breaching and filling
+    /// volumes (Lindsay 2016, Barnes 2014), slope distribution, power-spectrum slope.
+    Metrics {
+        /// A heightfield file.
+        file: PathBuf,
+        /// Fill voids first (otherwise voids are outlets).
+        #[arg(long)]
+        fill_voids: bool,
+    },
     /// Build a terrain graph: compute what changed (everything else comes from
     /// the cache) and write the exports whose content changed.
     Build(BuildArgs),
@@ -329,6 +338,15 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Build(a) => build_cmd(a),
+        Command::Metrics { file, fill_voids } => {
+            let mut hf = io::read(&file)?;
+            if fill_voids {
+                terrain::fill_voids(&mut hf)?;
+            }
+            let m = terrain::metrics::metrics(&hf)?;
+            println!("{}", serde_json::to_string_pretty(&m)?);
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Watch {
             run,
             poll,

@@ -2,9 +2,15 @@
 //!
 //! - [`resample`]: bicubic enlarging, area-averaging shrinking, square metric cells.
 //! - [`fill`]: void (nodata) filling by multigrid membrane inpainting.
+//! - [`retarget`]: histogram matching (exact CDF) and mean/range matching.
+//! - [`hydrology`]: priority-flood filling and complete breaching.
+//! - [`metrics`]: drainage, slope and spectrum measures of realism.
 
 pub mod fill;
+pub mod hydrology;
+pub mod metrics;
 pub mod resample;
+pub mod retarget;
 
 pub use fill::fill_voids;
 pub use resample::{resample_to_cell_size, resample_to_size, to_square_cells};

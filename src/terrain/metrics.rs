@@ -1,0 +1,215 @@
+//! Realism metrics of a heightfield: the drainage measure (volume removed by
+//! complete breaching, and added by filling), the slope distribution, and the
+//! radially averaged power spectrum with its log-log slope.
+
+use rustfft::FftPlanner;
+use rustfft::num_complex::Complex;
+use serde::Serialize;
+
+use super::fill::fill_voids;
+use super::hydrology::{breach_depressions, fill_depressions};
+use crate::error::Result;
+use crate::heightfield::Heightfield;
+
+/// The metrics, with units in their names.
+#[derive(Debug, Clone, Serialize)]
+pub struct Metrics {
+    pub width: usize,
+    pub height: usize,
+    pub cell_size_m: f64,
+    pub relief_m: f64,
+    pub breach_volume_m3: f64,
+    pub breach_volume_m3_per_km2: f64,
+    pub breach_cells: usize,
+    pub fill_volume_m3: f64,
+    pub fill_volume_m3_per_km2: f64,
+    pub slope_mean_deg: f64,
+    /// Share of cells per whole degree of slope, 0..90.
+    pub slope_histogram_per_deg: Vec<f64>,
+    /// Log-log slope of the radially averaged power spectrum.
+    pub spectrum_slope: f64,
+}
+
+/// Slope of every valid cell in degrees (Horn's 3×3 gradient, ground cell sizes).
+pub fn slopes_deg(hf: &Heightfield) -> Vec<f64> {
+    let (w, h) = (hf.width(), hf.height());
+    let (dx, dy) = hf.ground_cell_size();
+    let at = |x: isize, y: isize| {
+        hf.get(
+            x.clamp(0, w as isize - 1) as usize,
+            y.clamp(0, h as isize - 1) as usize,
+        ) as f64
+    };
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h as isize {
+        for x in 0..w as isize {
+            if hf.get(x as usize, y as usize).is_nan() {
+                continue;
+            }
+            let v = [
+                at(x - 1, y - 1),
+                at(x, y - 1),
+                at(x + 1, y - 1),
+                at(x - 1, y),
+                at(x + 1, y),
+                at(x - 1, y + 1),
+                at(x, y + 1),
+                at(x + 1, y + 1),
+            ];
+            if v.iter().any(|v| v.is_nan()) {
+                continue;
+            }
+            let gx = ((v[2] + 2.0 * v[4] + v[7]) - (v[0] + 2.0 * v[3] + v[5])) / (8.0 * dx);
+            let gy = ((v[5] + 2.0 * v[6] + v[7]) - (v[0] + 2.0 * v[1] + v[2])) / (8.0 * dy);
+            out.push(gx.hypot(gy).atan().to_degrees());
+        }
+    }
+    out
+}
+
+/// Log-log slope of the radially averaged power spectrum (mean removed, Hann
+/// window), over the frequencies from 1 cycle per grid to the Nyquist limit.
+pub fn spectrum_slope(hf: &Heightfield) -> Result<f64> {
+    let mut g = hf.clone();
+    fill_voids(&mut g)?;
+    let (w, h) = (g.width(), g.height());
+    let mean = g.data().iter().map(|&v| v as f64).sum::<f64>() / g.len() as f64;
+    let hann = |i: usize, n: usize| {
+        0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / (n as f64 - 1.0).max(1.0)).cos()
+    };
+    let mut buf: Vec<Complex<f64>> = (0..w * h)
+        .map(|i| {
+            Complex::new(
+                (g.data()[i] as f64 - mean) * hann(i % w, w) * hann(i / w, h),
+                0.0,
+            )
+        })
+        .collect();
+    let mut planner = FftPlanner::new();
+    let fw = planner.plan_fft_forward(w);
+    for row in buf.chunks_mut(w) {
+        fw.process(row);
+    }
+    let fh = planner.plan_fft_forward(h);
+    let mut col = vec![Complex::new(0.0, 0.0); h];
+    for x in 0..w {
+        for y in 0..h {
+            col[y] = buf[y * w + x];
+        }
+        fh.process(&mut col);
+        for y in 0..h {
+            buf[y * w + x] = col[y];
+        }
+    }
+    // Radial bins in cycles per cell, width 1 / min(w, h).
+    let n = w.min(h);
+    let mut sum = vec![0.0f64; n / 2 + 1];
+    let mut cnt = vec![0usize; n / 2 + 1];
+    for y in 0..h {
+        let fy = if y <= h / 2 {
+            y as f64
+        } else {
+            y as f64 - h as f64
+        } / h as f64;
+        for x in 0..w {
+            let fx = if x <= w / 2 {
+                x as f64
+            } else {
+                x as f64 - w as f64
+            } / w as f64;
+            let k = ((fx * fx + fy * fy).sqrt() * n as f64).round() as usize;
+            if k >= 1 && k <= n / 2 {
+                sum[k] += buf[y * w + x].norm_sqr();
+                cnt[k] += 1;
+            }
+        }
+    }
+    let pts: Vec<(f64, f64)> = (1..=n / 2)
+        .filter(|&k| cnt[k] > 0 && sum[k] > 0.0)
+        .map(|k| ((k as f64 / n as f64).ln(), (sum[k] / cnt[k] as f64).ln()))
+        .collect();
+    let m = pts.len() as f64;
+    if m < 2.0 {
+        return Ok(f64::NAN);
+    }
+    let (sx, sy) = pts.iter().fold((0.0, 0.0), |(a, b), p| (a + p.0, b + p.1));
+    let (mx, my) = (sx / m, sy / m);
+    let (num, den) = pts.iter().fold((0.0, 0.0), |(a, b), p| {
+        (a + (p.0 - mx) * (p.1 - my), b + (p.0 - mx).powi(2))
+    });
+    Ok(num / den)
+}
+
+/// All metrics of a heightfield.
+pub fn metrics(hf: &Heightfield) -> Result<Metrics> {
+    let (_, breach) = breach_depressions(hf);
+    let (_, fill) = fill_depressions(hf);
+    let slopes = slopes_deg(hf);
+    let mut hist = vec![0.0f64; 90];
+    for s in &slopes {
+        hist[(s.floor() as usize).min(89)] += 1.0;
+    }
+    let n = slopes.len().max(1) as f64;
+    hist.iter_mut().for_each(|v| *v /= n);
+    let st = hf.stats();
+    Ok(Metrics {
+        width: hf.width(),
+        height: hf.height(),
+        cell_size_m: hf.ground_cell_size().1,
+        relief_m: (st.max - st.min) as f64,
+        breach_volume_m3: breach.volume_m3,
+        breach_volume_m3_per_km2: breach.volume_m3_per_km2,
+        breach_cells: breach.cells,
+        fill_volume_m3: fill.volume_m3,
+        fill_volume_m3_per_km2: fill.volume_m3_per_km2,
+        slope_mean_deg: slopes.iter().sum::<f64>() / n,
+        slope_histogram_per_deg: hist,
+        spectrum_slope: spectrum_slope(hf)?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plane_has_its_known_slope_and_no_depressions() {
+        // Rises 1 m per 1 m cell eastwards: 45°.
+        let hf =
+            Heightfield::new(20, 10, (0..200).map(|i| (i % 20) as f32).collect(), 1.0).unwrap();
+        let m = metrics(&hf).unwrap();
+        assert!(m.breach_volume_m3 == 0.0 && m.fill_volume_m3 == 0.0);
+        let interior: Vec<f64> = slopes_deg(&hf);
+        assert!(
+            interior
+                .iter()
+                .filter(|s| (**s - 45.0).abs() < 1e-9)
+                .count()
+                >= 8 * 18
+        );
+    }
+
+    #[test]
+    fn spectrum_slope_of_brownian_like_terrain_is_steep() {
+        // Sum of sines with amplitude ∝ 1/f: power ∝ f^-2 (and the window).
+        let n = 128;
+        let data = (0..n * n)
+            .map(|i| {
+                let (x, y) = ((i % n) as f64, (i / n) as f64);
+                (1..32)
+                    .map(|k| {
+                        let f = k as f64 / n as f64;
+                        ((2.0 * std::f64::consts::PI * f * (x + 0.7 * y)) + k as f64).sin()
+                            / k as f64
+                            + ((2.0 * std::f64::consts::PI * f * (y - 0.3 * x)) + 2.0 * k as f64)
+                                .cos()
+                                / k as f64
+                    })
+                    .sum::<f64>() as f32
+            })
+            .collect();
+        let hf = Heightfield::new(n, n, data, 1.0).unwrap();
+        let s = spectrum_slope(&hf).unwrap();
+        assert!(s < -1.5, "{s}");
+    }
+}
