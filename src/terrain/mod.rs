@@ -5,12 +5,14 @@
 //! - [`retarget`]: histogram matching (exact CDF) and mean/range matching.
 //! - [`hydrology`]: priority-flood filling and complete breaching.
 //! - [`metrics`]: drainage, slope and spectrum measures of realism.
+//! - [`tiling`]: half-overlapping patches and minimum-error-cut stitching.
 
 pub mod fill;
 pub mod hydrology;
 pub mod metrics;
 pub mod resample;
 pub mod retarget;
+pub mod tiling;
 
 pub use fill::fill_voids;
 pub use resample::{resample_to_cell_size, resample_to_size, to_square_cells};

@@ -1,0 +1,370 @@
+//! Tiling for patch-wise processing, and stitching the patches back.
+//!
+//! [`tile`] cuts a heightfield into the paper's half-overlapping patches: a
+//! k×k grid of s×s patches plus the intermediate ones at offsets (s/2)x,
+//! (s/2)y and (s/2)(x+y) — patches at every multiple of s/2, (2k−1)² in all
+//! (k per axis may differ). Inputs that are not a multiple of s are padded by
+//! reflection; [`stitch`] crops back to the input's extent.
+//!
+//! [`stitch`] reassembles patches in raster order with the minimum-error
+//! boundary cut (Efros & Freeman 2001): where a patch overlaps what is already
+//! placed, dynamic programming finds the vertical cut (left overlap) and the
+//! horizontal cut (top overlap) of least squared difference, the patch replaces
+//! the canvas beyond both cuts, and the seam is blended over a few cells. When
+//! the patches agree on their overlaps (untouched tiles), the result equals the
+//! input exactly. [`stitch_feathered`] is a plain weighted blend, for comparison.
+
+use crate::error::{Error, Result};
+use crate::heightfield::Heightfield;
+
+/// How the patches lie on the padded grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layout {
+    /// Patch size s (even).
+    pub patch: usize,
+    /// Patches along x and y: 2k − 1 each.
+    pub nx: usize,
+    pub ny: usize,
+    /// The input's size.
+    pub width: usize,
+    pub height: usize,
+}
+
+impl Layout {
+    pub fn step(&self) -> usize {
+        self.patch / 2
+    }
+    /// Top-left cell of patch (i, j) on the padded grid.
+    pub fn origin(&self, i: usize, j: usize) -> (usize, usize) {
+        (i * self.step(), j * self.step())
+    }
+    pub fn padded(&self) -> (usize, usize) {
+        ((self.nx + 1) * self.step(), (self.ny + 1) * self.step())
+    }
+}
+
+/// Patches in raster order (j major), with their layout and the input's
+/// georeferencing (carried so the stitched result keeps it).
+#[derive(Debug, Clone)]
+pub struct Tiles {
+    pub layout: Layout,
+    pub patches: Vec<Heightfield>,
+    template: Heightfield,
+}
+
+impl Tiles {
+    pub fn len(&self) -> usize {
+        self.patches.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.patches.is_empty()
+    }
+}
+
+fn reflect(i: isize, n: usize) -> usize {
+    // Symmetric reflection (… 2 1 0 | 0 1 2 … n−1 | n−1 n−2 …).
+    let n = n as isize;
+    let period = 2 * n;
+    let m = i.rem_euclid(period);
+    (if m < n { m } else { period - 1 - m }) as usize
+}
+
+/// Cuts `hf` into half-overlapping `patch`×`patch` tiles.
+pub fn tile(hf: &Heightfield, patch: usize) -> Result<Tiles> {
+    if patch < 2 || patch % 2 != 0 {
+        return Err(Error::parameter(format!(
+            "patch size {patch} must be even and at least 2"
+        )));
+    }
+    if hf.void_count() > 0 {
+        return Err(Error::parameter("fill voids before tiling"));
+    }
+    let kx = hf.width().div_ceil(patch);
+    let ky = hf.height().div_ceil(patch);
+    let layout = Layout {
+        patch,
+        nx: 2 * kx - 1,
+        ny: 2 * ky - 1,
+        width: hf.width(),
+        height: hf.height(),
+    };
+    let mut patches = Vec::with_capacity(layout.nx * layout.ny);
+    for j in 0..layout.ny {
+        for i in 0..layout.nx {
+            let (x0, y0) = layout.origin(i, j);
+            let mut data = Vec::with_capacity(patch * patch);
+            for y in y0..y0 + patch {
+                let sy = reflect(y as isize, hf.height());
+                for x in x0..x0 + patch {
+                    data.push(hf.get(reflect(x as isize, hf.width()), sy));
+                }
+            }
+            let geo = hf.georef().map(|g| g.offset(x0 as f64, y0 as f64));
+            patches.push(Heightfield::new(patch, patch, data, hf.cell_size())?.with_georef(geo));
+        }
+    }
+    let template =
+        Heightfield::filled(1, 1, 0.0, hf.cell_size())?.with_georef(hf.georef().copied());
+    Ok(Tiles {
+        layout,
+        patches,
+        template,
+    })
+}
+
+/// The minimum-cost top-to-bottom path through a `w`×`h` cost surface, moving
+/// at most one column per row: the column of the path in every row.
+pub fn min_vertical_cut(cost: &[f64], w: usize, h: usize) -> Vec<usize> {
+    let mut acc = cost[..w].to_vec();
+    let mut from = vec![0usize; w * h];
+    for y in 1..h {
+        let mut next = vec![0.0; w];
+        for x in 0..w {
+            let mut best = (acc[x], x);
+            if x > 0 && acc[x - 1] < best.0 {
+                best = (acc[x - 1], x - 1);
+            }
+            if x + 1 < w && acc[x + 1] < best.0 {
+                best = (acc[x + 1], x + 1);
+            }
+            next[x] = best.0 + cost[y * w + x];
+            from[y * w + x] = best.1;
+        }
+        acc = next;
+    }
+    let mut x = (0..w).fold(0, |b, x| if acc[x] < acc[b] { x } else { b });
+    let mut path = vec![0; h];
+    for y in (0..h).rev() {
+        path[y] = x;
+        x = from[y * w + x];
+    }
+    path
+}
+
+/// Stitches with the minimum-error boundary cut, blending `blend` cells on
+/// either side of each cut.
+pub fn stitch(tiles: &Tiles, blend: usize) -> Result<Heightfield> {
+    let l = &tiles.layout;
+    let (pw, ph) = l.padded();
+    let s = l.patch;
+    let half = l.step();
+    check(tiles)?;
+    let mut canvas = vec![0.0f32; pw * ph];
+    let mut placed = vec![false; pw * ph];
+    // Keep each cut far enough inside its overlap for the blend to fit.
+    let margin = (blend + 1).min(half.saturating_sub(1) / 2);
+    let edge = |t: usize| {
+        if t < margin || t + margin >= half {
+            1e30
+        } else {
+            0.0
+        }
+    };
+    for j in 0..l.ny {
+        for i in 0..l.nx {
+            let p = tiles.patches[j * l.nx + i].data();
+            let (x0, y0) = l.origin(i, j);
+            // 1 where the new patch wins, 0 where the canvas is kept.
+            let mut mask = vec![1.0f32; s * s];
+            if i > 0 {
+                let cost: Vec<f64> = (0..s * half)
+                    .map(|k| {
+                        let (x, y) = (k % half, k / half);
+                        let d = p[y * s + x] as f64 - canvas[(y0 + y) * pw + x0 + x] as f64;
+                        d * d + edge(x)
+                    })
+                    .collect();
+                let cut = min_vertical_cut(&cost, half, s);
+                for y in 0..s {
+                    for x in 0..cut[y] {
+                        mask[y * s + x] = 0.0;
+                    }
+                }
+            }
+            if j > 0 {
+                // Transpose the top overlap so the same DP finds a left-to-right cut.
+                let cost: Vec<f64> = (0..s * half)
+                    .map(|k| {
+                        let (y, x) = (k % half, k / half);
+                        let d = p[y * s + x] as f64 - canvas[(y0 + y) * pw + x0 + x] as f64;
+                        d * d + edge(y)
+                    })
+                    .collect();
+                let cut = min_vertical_cut(&cost, half, s);
+                for x in 0..s {
+                    for y in 0..cut[x] {
+                        mask[y * s + x] = 0.0;
+                    }
+                }
+            }
+            let alpha = if (i > 0 || j > 0) && blend > 0 {
+                box_blur(&mask, s, blend)
+            } else {
+                mask
+            };
+            for y in 0..s {
+                for x in 0..s {
+                    let at = (y0 + y) * pw + x0 + x;
+                    let v = p[y * s + x];
+                    // old + a·(new − old): exactly old or new where they agree;
+                    // cells nothing has covered yet take the new patch.
+                    canvas[at] = if placed[at] {
+                        canvas[at] + alpha[y * s + x] * (v - canvas[at])
+                    } else {
+                        v
+                    };
+                    placed[at] = true;
+                }
+            }
+        }
+    }
+    finish(tiles, canvas)
+}
+
+/// Plain feathered stitching: each patch weighted by a tent that falls to
+/// zero at its border.
+pub fn stitch_feathered(tiles: &Tiles) -> Result<Heightfield> {
+    let l = &tiles.layout;
+    let (pw, ph) = l.padded();
+    let s = l.patch;
+    check(tiles)?;
+    let mut acc = vec![0.0f64; pw * ph];
+    let mut wsum = vec![0.0f64; pw * ph];
+    let tent = |t: usize| ((t as f64 + 0.5).min(s as f64 - t as f64 - 0.5)) / (s as f64 / 2.0);
+    for j in 0..l.ny {
+        for i in 0..l.nx {
+            let p = tiles.patches[j * l.nx + i].data();
+            let (x0, y0) = l.origin(i, j);
+            for y in 0..s {
+                for x in 0..s {
+                    let w = tent(x) * tent(y);
+                    acc[(y0 + y) * pw + x0 + x] += w * p[y * s + x] as f64;
+                    wsum[(y0 + y) * pw + x0 + x] += w;
+                }
+            }
+        }
+    }
+    let canvas = acc.iter().zip(&wsum).map(|(a, w)| (a / w) as f32).collect();
+    finish(tiles, canvas)
+}
+
+fn check(tiles: &Tiles) -> Result<()> {
+    let l = &tiles.layout;
+    if tiles.patches.len() != l.nx * l.ny
+        || tiles
+            .patches
+            .iter()
+            .any(|p| p.width() != l.patch || p.height() != l.patch)
+    {
+        return Err(Error::parameter("tiles do not match their layout"));
+    }
+    Ok(())
+}
+
+fn finish(tiles: &Tiles, canvas: Vec<f32>) -> Result<Heightfield> {
+    let l = &tiles.layout;
+    let (pw, _) = l.padded();
+    let mut data = Vec::with_capacity(l.width * l.height);
+    for y in 0..l.height {
+        data.extend_from_slice(&canvas[y * pw..y * pw + l.width]);
+    }
+    Ok(
+        Heightfield::new(l.width, l.height, data, tiles.template.cell_size())?
+            .with_georef(tiles.template.georef().copied()),
+    )
+}
+
+/// Box blur of radius `r` (clamped at the borders), separable.
+fn box_blur(m: &[f32], s: usize, r: usize) -> Vec<f32> {
+    let pass = |src: &[f32], horizontal: bool| -> Vec<f32> {
+        let mut out = vec![0.0f32; s * s];
+        for a in 0..s {
+            for b in 0..s {
+                let (lo, hi) = (b.saturating_sub(r), (b + r).min(s - 1));
+                let sum: f32 = (lo..=hi)
+                    .map(|t| {
+                        if horizontal {
+                            src[a * s + t]
+                        } else {
+                            src[t * s + a]
+                        }
+                    })
+                    .sum();
+                let v = sum / (hi - lo + 1) as f32;
+                if horizontal {
+                    out[a * s + b] = v;
+                } else {
+                    out[b * s + a] = v;
+                }
+            }
+        }
+        out
+    };
+    pass(&pass(m, true), false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn terrain(w: usize, h: usize) -> Heightfield {
+        let data = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                (x * 0.21).sin() * 40.0 + (y * 0.13).cos() * 25.0 + x * 0.7
+            })
+            .collect();
+        Heightfield::new(w, h, data, 90.0).unwrap()
+    }
+
+    #[test]
+    fn tile_gives_2k_minus_1_squared_patches_and_stitch_restores_the_input() {
+        for (w, h, s) in [(64, 64, 16), (100, 70, 32), (33, 20, 8)] {
+            let hf = terrain(w, h);
+            let t = tile(&hf, s).unwrap();
+            let (kx, ky) = (w.div_ceil(s), h.div_ceil(s));
+            assert_eq!(t.len(), (2 * kx - 1) * (2 * ky - 1));
+            let back = stitch(&t, 2).unwrap();
+            assert_eq!(back.data(), hf.data(), "{w}×{h} / {s}");
+        }
+        assert_eq!(tile(&terrain(64, 64), 16).unwrap().len(), 7 * 7);
+    }
+
+    #[test]
+    fn the_minimum_error_cut_follows_the_known_cheapest_path() {
+        let (w, h) = (7, 9);
+        let path = [3usize, 2, 1, 1, 2, 3, 4, 5, 5];
+        let mut cost = vec![1.0; w * h];
+        for (y, &x) in path.iter().enumerate() {
+            cost[y * w + x] = 0.0;
+        }
+        assert_eq!(min_vertical_cut(&cost, w, h), path.to_vec());
+    }
+
+    #[test]
+    fn stitching_changed_patches_leaves_no_step_at_the_seams() {
+        let hf = terrain(64, 64);
+        let mut t = tile(&hf, 32).unwrap();
+        // Offset every patch a little differently, as independently generated patches are.
+        for (k, p) in t.patches.iter_mut().enumerate() {
+            let off = (k as f32 * 1.7).sin() * 3.0;
+            p.data_mut().iter_mut().for_each(|v| *v += off);
+        }
+        let cut = stitch(&t, 3).unwrap();
+        let worst_step = |g: &Heightfield| {
+            (0..g.height())
+                .flat_map(|y| (1..g.width()).map(move |x| (x, y)))
+                .map(|(x, y)| (g.get(x, y) - g.get(x - 1, y)).abs())
+                .fold(0.0f32, f32::max)
+        };
+        // The input's own steepest step is about 9; a hard seam would add up to 6.
+        assert!(
+            worst_step(&cut) < worst_step(&hf) + 2.0,
+            "{} vs {}",
+            worst_step(&cut),
+            worst_step(&hf)
+        );
+        let fe = stitch_feathered(&t).unwrap();
+        assert!(worst_step(&fe) < worst_step(&hf) + 2.0);
+    }
+}
