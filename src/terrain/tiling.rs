@@ -71,7 +71,7 @@ fn reflect(i: isize, n: usize) -> usize {
 
 /// Cuts `hf` into half-overlapping `patch`×`patch` tiles.
 pub fn tile(hf: &Heightfield, patch: usize) -> Result<Tiles> {
-    if patch < 2 || patch % 2 != 0 {
+    if patch < 2 || !patch.is_multiple_of(2) {
         return Err(Error::parameter(format!(
             "patch size {patch} must be even and at least 2"
         )));
