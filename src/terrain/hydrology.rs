@@ -4,9 +4,9 @@
 //! - [`fill_depressions`]: priority-flood filling (Barnes et al. 2014).
 //! - [`breach_depressions`]: complete breaching (Lindsay 2016), as RichDEM
 //!   does it: a priority flood from the grid's edge (and voids) records for
-//!   each cell the cell it was reached from; when a pit (a cell with no lower
-//!   neighbour) is reached, the path back towards the outlet is carved down to
-//!   the pit's elevation until it meets ground at or below it.
+//!   each cell the cell it was reached from; when a pit is reached, the path
+//!   back towards the outlet is carved down to the pit's elevation until it
+//!   meets lower ground.
 //!
 //! D8 neighbourhood. Ties in the queue are broken by insertion order, so the
 //! result is deterministic. Voids are outlets and stay void.
@@ -37,12 +37,18 @@ fn key(v: f32) -> u32 {
     }
 }
 
-/// Volume removed or added, and how many cells changed.
+/// How a DEM changed: cells and volume lowered (removed) and raised (added).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Change {
+    /// Cells that changed.
     pub cells: usize,
+    /// Volume removed (breaching) or added (filling), in m³: the operation's
+    /// main effect.
     pub volume_m3: f64,
     pub volume_m3_per_km2: f64,
+    /// Volume moved the other way (breaching raises single-cell pits to
+    /// their lowest neighbour), in m³.
+    pub other_volume_m3: f64,
 }
 
 fn neighbours(w: usize, h: usize, i: usize) -> impl Iterator<Item = usize> {
@@ -85,18 +91,26 @@ fn seed(hf: &Heightfield, visited: &mut [bool], pq: &mut BinaryHeap<Reverse<(u32
 fn change(before: &Heightfield, after: &Heightfield) -> Change {
     let (dx, dy) = before.ground_cell_size();
     let area = dx * dy;
-    let (mut cells, mut vol) = (0usize, 0.0f64);
+    let (mut cells, mut down, mut up) = (0usize, 0.0f64, 0.0f64);
     for (a, b) in before.data().iter().zip(after.data()) {
         if a != b && !a.is_nan() {
             cells += 1;
-            vol += (*a as f64 - *b as f64).abs() * area;
+            let d = (*a as f64 - *b as f64) * area;
+            if d > 0.0 {
+                down += d;
+            } else {
+                up -= d;
+            }
         }
     }
+    // Filling adds volume; breaching removes it.
+    let (main, other) = if up >= down { (up, down) } else { (down, up) };
     let valid = before.stats().valid as f64 * area / 1e6;
     Change {
         cells,
-        volume_m3: vol,
-        volume_m3_per_km2: if valid > 0.0 { vol / valid } else { 0.0 },
+        volume_m3: main,
+        volume_m3_per_km2: if valid > 0.0 { main / valid } else { 0.0 },
+        other_volume_m3: other,
     }
 }
 
@@ -126,35 +140,43 @@ pub fn fill_depressions(hf: &Heightfield) -> (Heightfield, Change) {
     (out, ch)
 }
 
-/// Complete breaching (Lindsay 2016); returns the breached DEM and the volume removed.
+/// Complete breaching (Lindsay 2016), as RichDEM's `BreachDepressions`:
+/// returns the breached DEM and the volume removed (cells lowered).
+///
+/// A pit (a cell lower than all its neighbours) is first raised to its lowest
+/// neighbour, and every cell no higher than its lowest neighbour (flats
+/// included) is treated as a pit, scanning in raster order as RichDEM does; the
+/// flood then carves from each pit back along the path it was reached by,
+/// until it meets ground lower than the pit.
 pub fn breach_depressions(hf: &Heightfield) -> (Heightfield, Change) {
     let (w, h) = (hf.width(), hf.height());
-    let src = hf.data();
-    // Pits: valid interior cells without a lower neighbour.
-    let pit: Vec<bool> = (0..w * h)
-        .map(|i| {
-            let (x, y) = (i % w, i / w);
-            let interior = x > 0 && y > 0 && x + 1 < w && y + 1 < h;
-            interior
-                && !src[i].is_nan()
-                && neighbours(w, h, i).all(|n| src[n].is_nan() || src[n] >= src[i])
-        })
-        .collect();
     let mut out = hf.clone();
     let mut visited = vec![false; w * h];
     let mut back = vec![usize::MAX; w * h];
     let mut pq = BinaryHeap::new();
     seed(hf, &mut visited, &mut pq);
-    let mut order = (w * h) as u64;
     let d = out.data_mut();
+    let mut pit = vec![false; w * h];
+    for i in 0..w * h {
+        if visited[i] {
+            continue; // void, edge, or next to a void
+        }
+        let lowest = neighbours(w, h, i)
+            .map(|n| d[n])
+            .fold(f32::INFINITY, f32::min);
+        if d[i] < lowest {
+            d[i] = lowest;
+        }
+        if d[i] <= lowest {
+            pit[i] = true;
+        }
+    }
+    let mut order = (w * h) as u64;
     while let Some(Reverse((_, _, c))) = pq.pop() {
         if pit[c] {
             let target = d[c];
-            let mut cc = back[c];
-            while cc != usize::MAX {
-                if d[cc] <= target {
-                    break;
-                }
+            let mut cc = c;
+            while cc != usize::MAX && d[cc] >= target {
                 d[cc] = target;
                 cc = back[cc];
             }
@@ -178,14 +200,15 @@ mod tests {
     use super::*;
 
     /// 9×5 grid of walls (100 m) with a one-cell corridor on row 2: an outlet
-    /// at the west edge (0 m), corridor cells x = 1..6 at 50 m, a pit at x = 7
-    /// at 10 m. 30 m cells.
+    /// at the west edge (0 m), corridor cells x = 1..5 at 50 m, then a
+    /// depression of two cells, x = 6 at 20 m and x = 7 at 10 m. 30 m cells.
     fn corridor() -> Heightfield {
         let (w, h) = (9, 5);
         let data = (0..w * h)
             .map(|i| match (i % w, i / w) {
                 (0, 2) => 0.0,
-                (1..=6, 2) => 50.0,
+                (1..=5, 2) => 50.0,
+                (6, 2) => 20.0,
                 (7, 2) => 10.0,
                 _ => 100.0,
             })
@@ -196,22 +219,25 @@ mod tests {
     #[test]
     fn breaching_carves_the_known_channel() {
         let (b, ch) = breach_depressions(&corridor());
-        for x in 1..=6 {
-            assert_eq!(b.get(x, 2), 10.0, "x = {x}");
+        // The pit is raised to its lowest neighbour (20 m), then the path to
+        // the outlet is carved down to it.
+        for x in 1..=7 {
+            assert_eq!(b.get(x, 2), 20.0, "x = {x}");
         }
         assert_eq!(b.get(0, 2), 0.0);
         assert_eq!(ch.cells, 6);
-        assert!((ch.volume_m3 - 6.0 * 40.0 * 900.0).abs() < 1e-6, "{ch:?}");
+        assert!((ch.volume_m3 - 5.0 * 30.0 * 900.0).abs() < 1e-6, "{ch:?}");
+        assert!((ch.other_volume_m3 - 10.0 * 900.0).abs() < 1e-6, "{ch:?}");
         let km2 = 45.0 * 900.0 / 1e6;
-        assert!((ch.volume_m3_per_km2 - 6.0 * 40.0 * 900.0 / km2).abs() < 1e-3);
+        assert!((ch.volume_m3_per_km2 - 5.0 * 30.0 * 900.0 / km2).abs() < 1e-3);
     }
 
     #[test]
-    fn filling_raises_the_pit_to_its_spill_level() {
+    fn filling_raises_the_depression_to_its_spill_level() {
         let (f, ch) = fill_depressions(&corridor());
-        assert_eq!(f.get(7, 2), 50.0);
-        assert_eq!(ch.cells, 1);
-        assert!((ch.volume_m3 - 40.0 * 900.0).abs() < 1e-6);
+        assert_eq!((f.get(6, 2), f.get(7, 2)), (50.0, 50.0));
+        assert_eq!(ch.cells, 2);
+        assert!((ch.volume_m3 - (30.0 + 40.0) * 900.0).abs() < 1e-6);
     }
 
     #[test]
@@ -227,10 +253,6 @@ mod tests {
         let hf = Heightfield::new(w, h, data, 10.0).unwrap();
         let (b, ch) = breach_depressions(&hf);
         assert!(ch.volume_m3 > 0.0);
-        assert!(
-            b.data().iter().zip(hf.data()).all(|(a, o)| a <= o),
-            "breaching only lowers"
-        );
         // Every cell reaches the edge by a path that never climbs.
         let d = b.data();
         let mut reach = vec![false; w * h];
