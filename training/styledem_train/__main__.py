@@ -27,6 +27,21 @@ def main():
     e.add_argument("--run", required=True)
     e.add_argument("--out", required=True)
     e.add_argument("--name", required=True)
+    e.add_argument("--encoder-run", default=None, help="also export this encoder run")
+    en = sub.add_parser("train-encoder", help="train (or resume) the pSp encoder against a trained generator")
+    en.add_argument("--generator-run", required=True)
+    en.add_argument("--data", required=True, help="real patches, for the fine-tuning phase")
+    en.add_argument("--run", required=True)
+    en.add_argument("--kimg", type=float, default=200.0)
+    en.add_argument("--real-from-kimg", type=float, default=100.0)
+    en.add_argument("--batch", type=int, default=16)
+    en.add_argument("--lr", type=float, default=2e-4)
+    en.add_argument("--w-weight", type=float, default=1.0)
+    en.add_argument("--grad-weight", type=float, default=1.0)
+    en.add_argument("--seed", type=int, default=0)
+    en.add_argument("--threads", type=int, default=2)
+    en.add_argument("--ckpt-minutes", type=float, default=5.0)
+    en.add_argument("--print-seconds", type=float, default=60.0)
     c = sub.add_parser("compact", help="write a run's weights as a small checkpoint to commit")
     c.add_argument("--run", required=True)
     c.add_argument("--out", required=True)
@@ -40,6 +55,10 @@ def main():
         from .train import train
 
         train(a)
+    elif a.cmd == "train-encoder":
+        from .encoder import train_encoder
+
+        train_encoder(a)
     elif a.cmd == "compact":
         from .train import compact
 
@@ -47,7 +66,7 @@ def main():
     elif a.cmd == "export":
         from .export import export
 
-        export(a.run, a.out, a.name)
+        export(a.run, a.out, a.name, a.encoder_run)
     else:
         bench(a)
 

@@ -35,7 +35,7 @@ def ron_key(k):
     return json.dumps(str(k)) if not isinstance(k, int) else str(k)
 
 
-def export(run, out, name):
+def export(run, out, name, encoder_run=None):
     ck = torch.load(os.path.join(run, "checkpoint.pt"), map_location="cpu", weights_only=False)
     cfg = ck["cfg"]
     G = Generator(cfg)
@@ -67,6 +67,18 @@ def export(run, out, name):
         },
         os.path.join(out, "golden.safetensors"),
     )
+    if encoder_run:
+        from .encoder import Encoder
+
+        eck = torch.load(os.path.join(encoder_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        E = Encoder(cfg)
+        E.load_state_dict(eck["E"])
+        E.eval()
+        save_file(E.export(), os.path.join(out, "encoder.safetensors"))
+        with torch.no_grad():
+            x = torch.tanh(torch.randn(4, 1, cfg["resolution"], cfg["resolution"], generator=g))
+            save_file({"encoder_in": x.contiguous(), "encoder_out": E(x).contiguous()},
+                      os.path.join(out, "golden-encoder.safetensors"))
     meta = cfg.get("dataset_meta", {})
     hours = ck.get("elapsed_s", 0.0) / 3600
     card = {

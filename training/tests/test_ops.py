@@ -50,6 +50,19 @@ def test_generator_shapes_and_export_names():
     assert t["synthesis.b8.torgb.weight"].shape == (1, cfg["channels"]["8"], 1, 1)
 
 
+def test_encoder_shapes_and_degradations():
+    from styledem_train.encoder import Encoder, degrade
+    for preset, res in (("coarse", 64), ("fine", 128)):
+        cfg = PRESETS[preset]
+        e = Encoder(cfg)
+        x = torch.rand(2, 1, res, res) * 2 - 1
+        ws = e(x)
+        assert ws.shape == (2, 2 * int(np.log2(res)) - 2, cfg["w_dim"])
+        y = degrade(x, torch.Generator().manual_seed(0))
+        assert y.shape == x.shape and float(y.min()) >= -1.0001 and float(y.max()) <= 1.0001
+        assert "style0.linear.weight" in e.export()
+
+
 def test_tiny_training_runs_resumes_and_exports():
     rng = np.random.default_rng(0)
     from safetensors.numpy import save_file
@@ -84,8 +97,13 @@ def test_tiny_training_runs_resumes_and_exports():
         out = subprocess.run(base2 + ["--kimg", "0.1", "--init", small], check=True, env=env,
                              capture_output=True, text=True)
         assert "fresh optimiser state" in out.stdout
+        erun = os.path.join(d, "enc")
+        subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
+                        "--data", data, "--run", erun, "--kimg", "0.04", "--real-from-kimg", "0.02",
+                        "--batch", "4", "--print-seconds", "0"], check=True, env=env)
         model = os.path.join(d, "model")
         subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model,
-                        "--name", "tiny"], check=True, env=env)
-        for f in ("generator.safetensors", "golden.safetensors", "card.ron"):
+                        "--name", "tiny", "--encoder-run", erun], check=True, env=env)
+        for f in ("generator.safetensors", "golden.safetensors", "card.ron", "encoder.safetensors",
+                  "golden-encoder.safetensors"):
             assert os.path.exists(os.path.join(model, f))

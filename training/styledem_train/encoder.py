@@ -1,0 +1,258 @@
+"""pSp encoder (Richardson et al. 2021) for heightfields: a convolutional
+feature pyramid with coarse, medium and fine maps and one map-to-style head per
+W+ layer, predicting offsets from the generator's w_avg.
+
+Built only from ops the candle side has (3×3 and stride-2 convolutions, leaky
+ReLU 0.2, nearest 2× upsampling, linear layers). Tensor names mirror the module
+tree, exported effective (no runtime gains):
+
+    input.weight [C0, 1, 3, 3], input.bias
+    body{i}.conv0.*, body{i}.conv1.* (stride 2), body{i}.skip.weight (1×1, stride 2)
+    lat1.*, lat2.* (1×1 lateral convolutions)
+    style{k}.conv{j}.* (stride-2 3×3 convs down to 1×1), style{k}.linear.*
+"""
+import math
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+def lrelu(x):
+    return F.leaky_relu(x, 0.2)
+
+
+class EConv(nn.Module):
+    def __init__(self, cin, cout, k=3, stride=1, bias=True):
+        super().__init__()
+        self.weight = nn.Parameter(torch.randn(cout, cin, k, k) * math.sqrt(2.0 / (cin * k * k)))
+        self.bias = nn.Parameter(torch.zeros(cout)) if bias else None
+        self.stride, self.pad = stride, k // 2
+
+    def forward(self, x):
+        return F.conv2d(x, self.weight, self.bias, stride=self.stride, padding=self.pad)
+
+    def export(self, prefix, out):
+        out[prefix + "weight"] = self.weight
+        if self.bias is not None:
+            out[prefix + "bias"] = self.bias
+
+
+class Block(nn.Module):
+    """Residual block that halves the resolution."""
+
+    def __init__(self, cin, cout):
+        super().__init__()
+        self.conv0 = EConv(cin, cout)
+        self.conv1 = EConv(cout, cout, stride=2)
+        self.skip = EConv(cin, cout, k=1, stride=2, bias=False)
+
+    def forward(self, x):
+        return (self.skip(x) + self.conv1(lrelu(self.conv0(x)))) * math.sqrt(0.5)
+
+
+class StyleHead(nn.Module):
+    """Stride-2 convolutions from an s×s map down to 1×1, then a linear layer."""
+
+    def __init__(self, c, size, w_dim):
+        super().__init__()
+        n = int(math.log2(size))
+        self.convs = nn.ModuleList(EConv(c, c, stride=2) for _ in range(n))
+        self.linear = nn.Linear(c, w_dim)
+
+    def forward(self, x):
+        for c in self.convs:
+            x = lrelu(c(x))
+        return self.linear(x.flatten(1))
+
+
+class Encoder(nn.Module):
+    def __init__(self, cfg):
+        super().__init__()
+        res = cfg["resolution"]
+        self.num_ws = 2 * int(math.log2(res)) - 2
+        self.w_dim = cfg["w_dim"]
+        ch = cfg.get("encoder_channels", [32, 64, 128, 128, 128])
+        self.input = EConv(1, ch[0])
+        # Stages halve the resolution down to res/16 (coarse map), keeping
+        # res/4 (fine) and res/8 (medium).
+        self.bodies = nn.ModuleList()
+        cin = ch[0]
+        for i in range(4):
+            self.bodies.append(Block(cin, ch[i + 1]))
+            cin = ch[i + 1]
+        c1, c2, c3 = ch[2], ch[3], ch[4]
+        self.lat1 = EConv(c1, c3, k=1)
+        self.lat2 = EConv(c2, c3, k=1)
+        self.coarse_end, self.medium_end = 3, 7
+        sizes = []
+        for k in range(self.num_ws):
+            sizes.append(res // 16 if k < self.coarse_end else res // 8 if k < self.medium_end else res // 4)
+        self.styles = nn.ModuleList(StyleHead(c3, s, self.w_dim) for s in sizes)
+        self.register_buffer("w_avg", torch.zeros(self.w_dim))
+
+    def forward(self, x):
+        x = lrelu(self.input(x))
+        feats = []
+        for b in self.bodies:
+            x = lrelu(b(x))
+            feats.append(x)
+        f1, f2, f3 = feats[1], feats[2], feats[3]  # res/4, res/8, res/16
+        p3 = f3
+        p2 = F.interpolate(p3, scale_factor=2, mode="nearest") + self.lat2(f2)
+        p1 = F.interpolate(p2, scale_factor=2, mode="nearest") + self.lat1(f1)
+        ws = []
+        for k, head in enumerate(self.styles):
+            src = p3 if k < self.coarse_end else p2 if k < self.medium_end else p1
+            ws.append(head(src))
+        return torch.stack(ws, 1) + self.w_avg[None, None]
+
+    @torch.no_grad()
+    def export(self):
+        out = {}
+        self.input.export("input.", out)
+        for i, b in enumerate(self.bodies):
+            b.conv0.export(f"body{i}.conv0.", out)
+            b.conv1.export(f"body{i}.conv1.", out)
+            b.skip.export(f"body{i}.skip.", out)
+        self.lat1.export("lat1.", out)
+        self.lat2.export("lat2.", out)
+        for k, s in enumerate(self.styles):
+            for j, c in enumerate(s.convs):
+                c.export(f"style{k}.conv{j}.", out)
+            out[f"style{k}.linear.weight"] = s.linear.weight
+            out[f"style{k}.linear.bias"] = s.linear.bias
+        out["w_avg"] = self.w_avg
+        return {k: v.detach().float().contiguous().clone() for k, v in out.items()}
+
+
+def normalise(x):
+    """Each patch mapped to [-1, 1] by its own range, as at inference."""
+    lo = x.amin(dim=[1, 2, 3], keepdim=True)
+    hi = x.amax(dim=[1, 2, 3], keepdim=True)
+    return (x - lo) / (hi - lo).clamp_min(1e-6) * 2 - 1
+
+
+def degrade(x, gen):
+    """Inputs the encoder must handle: clean patches, blurred ones, 2–8×
+    downsampled and re-enlarged ones (low-resolution DEMs), quantised level-set
+    sketches, and noisy ones. One kind per sample, chosen at random."""
+    n, _, h, w = x.shape
+    kinds = torch.randint(0, 5, (n,), generator=gen)
+    out = x.clone()
+    for i in range(n):
+        k = int(kinds[i])
+        xi = x[i : i + 1]
+        if k == 1:
+            out[i : i + 1] = F.avg_pool2d(F.pad(xi, [2, 2, 2, 2], mode="replicate"), 5, stride=1)
+        elif k == 2:
+            f = int(2 ** int(torch.randint(1, 4, (), generator=gen)))
+            small = F.avg_pool2d(xi, f)
+            out[i : i + 1] = F.interpolate(small, size=(h, w), mode="bicubic", align_corners=False)
+        elif k == 3:
+            levels = int(torch.randint(4, 12, (), generator=gen))
+            q = torch.round((xi + 1) / 2 * levels) / levels * 2 - 1
+            out[i : i + 1] = F.avg_pool2d(F.pad(q, [1, 1, 1, 1], mode="replicate"), 3, stride=1)
+        elif k == 4:
+            out[i : i + 1] = xi + torch.randn(xi.shape, generator=gen) * 0.05
+    return normalise(out)
+
+
+def gradient_loss(a, b):
+    ax, ay = a[..., :, 1:] - a[..., :, :-1], a[..., 1:, :] - a[..., :-1, :]
+    bx, by = b[..., :, 1:] - b[..., :, :-1], b[..., 1:, :] - b[..., :-1, :]
+    return F.mse_loss(ax, bx) + F.mse_loss(ay, by)
+
+
+def train_encoder(args):
+    """Trains the encoder against a frozen EMA generator: first on pairs the
+    generator makes (loss on W+ and on the regenerated heights, L2 plus a
+    gradient term, with degraded inputs), then, from `--real-from-kimg` on,
+    half of every batch is real patches (reconstruction through the frozen
+    generator), so real terrain inverts well. Resumable like the generator."""
+    import json
+    import os
+    import signal
+    import time
+
+    import numpy as np
+
+    from .data import PatchDataset
+    from .nets import Generator
+    from .train import fmt_time, save_atomic
+
+    torch.set_num_threads(args.threads)
+    gck = torch.load(os.path.join(args.generator_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
+    cfg = dict(gck["cfg"])
+    G = Generator(cfg)
+    G.load_state_dict(gck["G_ema"])
+    G.eval().requires_grad_(False)
+    data = PatchDataset(args.data)
+    os.makedirs(args.run, exist_ok=True)
+    ckpt_path = os.path.join(args.run, "checkpoint.pt")
+    E = Encoder(cfg)
+    E.w_avg.copy_(G.mapping.w_avg)
+    opt = torch.optim.Adam(E.parameters(), lr=args.lr, betas=(0.9, 0.999))
+    gen = torch.Generator().manual_seed(args.seed)
+    kimg, step = 0.0, 0
+    if os.path.exists(ckpt_path):
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        E.load_state_dict(ck["E"])
+        opt.load_state_dict(ck["opt"])
+        kimg, step = ck["kimg"], ck["step"]
+        gen.set_state(ck["gen"])
+        print(f"resuming {args.run} at {kimg:.2f} kimg", flush=True)
+
+    def checkpoint():
+        save_atomic(
+            {"cfg": cfg, "E": E.state_dict(), "opt": opt.state_dict(), "kimg": kimg, "step": step,
+             "gen": gen.get_state(), "generator_kimg": gck["kimg"]},
+            ckpt_path,
+        )
+
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    signal.signal(signal.SIGINT, lambda *_: stop.update(now=True))
+    n, num_ws = args.batch, G.num_ws
+    t0, kimg0, t_print, t_ckpt = time.time(), kimg, time.time(), time.time()
+    losses = []
+    while kimg < args.kimg and not stop["now"]:
+        with torch.no_grad():
+            z = torch.randn(n, cfg["z_dim"], generator=gen)
+            ws = G.mapping(z)[:, None].repeat(1, num_ws, 1)
+            if torch.rand([], generator=gen) < 0.5:
+                cut = int(torch.randint(1, num_ws, (), generator=gen))
+                ws[:, cut:] = G.mapping(torch.randn(n, cfg["z_dim"], generator=gen))[:, None]
+            target = normalise(G.synthesis(ws, noise_mode="random"))
+            synthetic = torch.ones(n, dtype=torch.bool)
+            if kimg >= args.real_from_kimg:
+                half = n // 2
+                target[:half] = data.sample(half, gen)
+                synthetic[:half] = False
+            x = degrade(target, gen)
+        pred = E(x)
+        rec = normalise(G.synthesis(pred, noise_mode="const"))
+        loss = F.mse_loss(rec, target) + args.grad_weight * gradient_loss(rec, target)
+        if synthetic.any():
+            loss = loss + args.w_weight * F.mse_loss(pred[synthetic], ws[synthetic])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        kimg += n / 1000
+        losses.append(float(loss.detach()))
+        now = time.time()
+        if now - t_print >= args.print_seconds:
+            rate = (kimg - kimg0) * 1000 / (now - t0)
+            # Reconstruction RMSE as a share of relief (targets span 2).
+            rmse = float(((rec - target) ** 2).mean().sqrt().detach()) / 2
+            print(f"kimg {kimg:8.2f}/{args.kimg:g}  {rate:6.1f} img/s  ETA {fmt_time((args.kimg - kimg) * 1000 / max(rate, 1e-9))}  "
+                  f"loss {np.mean(losses):.4f}  rec RMSE {100 * rmse:.2f} % of relief", flush=True)
+            with open(os.path.join(args.run, "metrics.jsonl"), "a") as f:
+                f.write(json.dumps({"kimg": round(kimg, 3), "loss": float(np.mean(losses)), "rmse_of_relief": rmse}) + "\n")
+            losses, t_print = [], now
+        if now - t_ckpt >= args.ckpt_minutes * 60:
+            checkpoint()
+            t_ckpt = now
+    checkpoint()
+    print(f"checkpoint written at {kimg:.2f} kimg ({ckpt_path})", flush=True)
