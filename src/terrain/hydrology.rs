@@ -37,6 +37,16 @@ fn key(v: f32) -> u32 {
     }
 }
 
+/// A queue entry: elevation key and insertion order packed in one u64 (grids
+/// hold fewer than 2^32 cells, see `MAX_CELLS`), then the cell.
+type Entry = Reverse<(u64, u32)>;
+
+fn entry(v: f32, order: &mut u32, i: usize) -> Entry {
+    let e = Reverse((((key(v) as u64) << 32) | *order as u64, i as u32));
+    *order = order.wrapping_add(1);
+    e
+}
+
 /// How a DEM changed: cells and volume lowered (removed) and raised (added).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Change {
@@ -51,20 +61,61 @@ pub struct Change {
     pub other_volume_m3: f64,
 }
 
-fn neighbours(w: usize, h: usize, i: usize) -> impl Iterator<Item = usize> {
-    let (x, y) = ((i % w) as isize, (i / w) as isize);
-    NEIGHBOURS.iter().filter_map(move |&(dx, dy)| {
-        let (nx, ny) = (x + dx, y + dy);
-        (nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h)
-            .then(|| ny as usize * w + nx as usize)
-    })
+/// The D8 neighbours of cell `i`, in a fixed order. Interior cells (all but
+/// the border) take a fast path without bounds checks per neighbour.
+fn neighbours(w: usize, h: usize, i: usize) -> Neighbours {
+    let (x, y) = (i % w, i / w);
+    let mut n = Neighbours {
+        cells: [0; 8],
+        len: 0,
+        at: 0,
+    };
+    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+        n.cells = [
+            i - w - 1,
+            i - w,
+            i - w + 1,
+            i - 1,
+            i + 1,
+            i + w - 1,
+            i + w,
+            i + w + 1,
+        ];
+        n.len = 8;
+    } else {
+        for &(dx, dy) in &NEIGHBOURS {
+            let (nx, ny) = (x as isize + dx, y as isize + dy);
+            if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
+                n.cells[n.len] = ny as usize * w + nx as usize;
+                n.len += 1;
+            }
+        }
+    }
+    n
+}
+
+struct Neighbours {
+    cells: [usize; 8],
+    len: usize,
+    at: usize,
+}
+
+impl Iterator for Neighbours {
+    type Item = usize;
+    fn next(&mut self) -> Option<usize> {
+        (self.at < self.len).then(|| {
+            self.at += 1;
+            self.cells[self.at - 1]
+        })
+    }
 }
 
 /// Seeds: edge cells and cells next to voids; voids are marked visited.
-fn seed(hf: &Heightfield, visited: &mut [bool], pq: &mut BinaryHeap<Reverse<(u32, u64, usize)>>) {
+/// Returns the next insertion order.
+fn seed(hf: &Heightfield, visited: &mut [bool], pq: &mut BinaryHeap<Entry>) -> u32 {
     let (w, h) = (hf.width(), hf.height());
     let d = hf.data();
-    let mut order = 0u64;
+    let mut order = 0u32;
     for i in 0..w * h {
         if d[i].is_nan() {
             visited[i] = true;
@@ -82,10 +133,10 @@ fn seed(hf: &Heightfield, visited: &mut [bool], pq: &mut BinaryHeap<Reverse<(u32
             || neighbours(w, h, i).any(|n| d[n].is_nan());
         if edge {
             visited[i] = true;
-            pq.push(Reverse((key(d[i]), order, i)));
-            order += 1;
+            pq.push(entry(d[i], &mut order, i));
         }
     }
+    order
 }
 
 fn change(before: &Heightfield, after: &Heightfield) -> Change {
@@ -114,26 +165,36 @@ fn change(before: &Heightfield, after: &Heightfield) -> Change {
     }
 }
 
-/// Priority-flood depression filling; returns the filled DEM and the volume added.
+/// Priority-flood depression filling (the improved variant: cells raised to
+/// their spill level go through a plain FIFO instead of the heap); returns the
+/// filled DEM and the volume added.
 pub fn fill_depressions(hf: &Heightfield) -> (Heightfield, Change) {
     let (w, h) = (hf.width(), hf.height());
     let mut out = hf.clone();
     let mut visited = vec![false; w * h];
     let mut pq = BinaryHeap::new();
-    seed(hf, &mut visited, &mut pq);
-    let mut order = (w * h) as u64;
+    let mut order = seed(hf, &mut visited, &mut pq);
+    let mut pit = std::collections::VecDeque::new();
     let d = out.data_mut();
-    while let Some(Reverse((_, _, c))) = pq.pop() {
+    loop {
+        let c = match pit.pop_front() {
+            Some(c) => c,
+            None => match pq.pop() {
+                Some(Reverse((_, c))) => c as usize,
+                None => break,
+            },
+        };
         for n in neighbours(w, h, c) {
             if visited[n] {
                 continue;
             }
             visited[n] = true;
-            if d[n] < d[c] {
+            if d[n] <= d[c] {
                 d[n] = d[c];
+                pit.push_back(n);
+            } else {
+                pq.push(entry(d[n], &mut order, n));
             }
-            pq.push(Reverse((key(d[n]), order, n)));
-            order += 1;
         }
     }
     let ch = change(hf, &out);
@@ -152,9 +213,9 @@ pub fn breach_depressions(hf: &Heightfield) -> (Heightfield, Change) {
     let (w, h) = (hf.width(), hf.height());
     let mut out = hf.clone();
     let mut visited = vec![false; w * h];
-    let mut back = vec![usize::MAX; w * h];
+    let mut back = vec![u32::MAX; w * h];
     let mut pq = BinaryHeap::new();
-    seed(hf, &mut visited, &mut pq);
+    let mut order = seed(hf, &mut visited, &mut pq);
     let d = out.data_mut();
     let mut pit = vec![false; w * h];
     for i in 0..w * h {
@@ -171,14 +232,14 @@ pub fn breach_depressions(hf: &Heightfield) -> (Heightfield, Change) {
             pit[i] = true;
         }
     }
-    let mut order = (w * h) as u64;
-    while let Some(Reverse((_, _, c))) = pq.pop() {
+    while let Some(Reverse((_, c))) = pq.pop() {
+        let c = c as usize;
         if pit[c] {
             let target = d[c];
-            let mut cc = c;
-            while cc != usize::MAX && d[cc] >= target {
-                d[cc] = target;
-                cc = back[cc];
+            let mut cc = c as u32;
+            while cc != u32::MAX && d[cc as usize] >= target {
+                d[cc as usize] = target;
+                cc = back[cc as usize];
             }
         }
         for n in neighbours(w, h, c) {
@@ -186,9 +247,8 @@ pub fn breach_depressions(hf: &Heightfield) -> (Heightfield, Change) {
                 continue;
             }
             visited[n] = true;
-            back[n] = c;
-            pq.push(Reverse((key(d[n]), order, n)));
-            order += 1;
+            back[n] = c as u32;
+            pq.push(entry(d[n], &mut order, n));
         }
     }
     let ch = change(hf, &out);

@@ -1,0 +1,150 @@
+//! Terrain tools against their peers, in one run on the same data:
+//! Retarget (exact histogram matching) on 4096² against scikit-image's
+//! `match_histograms`; priority-flood filling and complete breaching on a
+//! 3601² grid against RichDEM; Stitch of a 6×6 tiling of 128² patches.
+//! `cargo bench --bench terrain` (needs Python with numpy, scikit-image and
+//! richdem for the peers; prints "skipped" for a peer that is missing).
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Instant;
+
+use styledem::heightfield::Heightfield;
+use styledem::terrain::hydrology::{breach_depressions, fill_depressions};
+use styledem::terrain::retarget::match_histogram;
+use styledem::terrain::tiling::{stitch, tile};
+use styledem::terrain::{resample_to_size, to_square_cells};
+
+fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> f64 {
+    let mut v: Vec<f64> = (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            std::hint::black_box(f());
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn write_raw(hf: &Heightfield, path: &Path) {
+    let b: Vec<u8> = hf.data().iter().flat_map(|v| v.to_le_bytes()).collect();
+    std::fs::write(path, b).expect("write");
+}
+
+/// Runs a Python snippet that prints "MS <median ms>".
+fn python(script: &str, args: &[String]) -> Option<f64> {
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .find_map(|l| l.split("MS ").nth(1).and_then(|v| v.trim().parse().ok()))
+}
+
+const SKIMAGE: &str = r#"
+import sys, time, numpy as np
+from skimage.exposure import match_histograms
+n = int(sys.argv[3])
+a = np.fromfile(sys.argv[1], dtype='<f4').reshape(n, n)
+b = np.fromfile(sys.argv[2], dtype='<f4').reshape(n, n)
+ts = []
+for _ in range(3):
+    t = time.time(); match_histograms(a, b); ts.append((time.time() - t) * 1000)
+print("MS", sorted(ts)[1])
+"#;
+
+const RICHDEM: &str = r#"
+import sys, time, numpy as np, richdem as rd
+n = int(sys.argv[2])
+a = np.fromfile(sys.argv[1], dtype='<f4').reshape(n, n)
+op = sys.argv[3]
+ts = []
+for _ in range(3):
+    d = rd.rdarray(a.copy(), no_data=-3.0e38)
+    t = time.time()
+    (rd.FillDepressions if op == "fill" else rd.BreachDepressions)(d, in_place=True)
+    ts.append((time.time() - t) * 1000)
+print("MS", sorted(ts)[1])
+"#;
+
+fn main() {
+    let tile_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/dem/srtm3/N28E083.tif");
+    if !tile_path.exists() {
+        println!("terrain bench skipped: {} is missing", tile_path.display());
+        return;
+    }
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut real = styledem::io::read(&tile_path).expect("tile");
+    styledem::terrain::fill_voids(&mut real).expect("fill");
+
+    // Retarget 4096².
+    let a = resample_to_size(&real, 4096, 4096).expect("resample");
+    let b = resample_to_size(&real.crop(100, 200, 900, 900).expect("crop"), 4096, 4096)
+        .expect("resample");
+    let ours = time(3, || match_histogram(&a, &b).expect("retarget"));
+    let (pa, pb) = (dir.path().join("a.f32"), dir.path().join("b.f32"));
+    write_raw(&a, &pa);
+    write_raw(&b, &pb);
+    let sk = python(
+        SKIMAGE,
+        &[
+            pa.display().to_string(),
+            pb.display().to_string(),
+            "4096".into(),
+        ],
+    );
+    match sk {
+        Some(t) => println!(
+            "Retarget 4096²: styledem {ours:.0} ms, scikit-image match_histograms {t:.0} ms: {:.1}× faster",
+            t / ours
+        ),
+        None => println!(
+            "Retarget 4096²: styledem {ours:.0} ms; scikit-image skipped (pip install scikit-image)"
+        ),
+    }
+    drop((a, b));
+
+    // Fill and breach 3601².
+    let sq = to_square_cells(&real, None).expect("square");
+    let g = resample_to_size(&sq, 3601, 3601).expect("resample");
+    let pg = dir.path().join("g.f32");
+    write_raw(&g, &pg);
+    for (name, op) in [
+        ("priority-flood fill", "fill"),
+        ("complete breaching", "breach"),
+    ] {
+        let ours = time(3, || {
+            if op == "fill" {
+                fill_depressions(&g)
+            } else {
+                breach_depressions(&g)
+            }
+        });
+        match python(
+            RICHDEM,
+            &[pg.display().to_string(), "3601".into(), op.into()],
+        ) {
+            Some(t) => println!(
+                "{name} 3601²: styledem {ours:.0} ms, RichDEM {t:.0} ms: ratio {:.2}",
+                ours / t
+            ),
+            None => println!(
+                "{name} 3601²: styledem {ours:.0} ms; RichDEM skipped (pip install richdem2)"
+            ),
+        }
+    }
+
+    // Stitch a 6×6 tiling of 128² patches (121 patches).
+    let src = resample_to_size(&sq, 768, 768).expect("resample");
+    let t = tile(&src, 128).expect("tile");
+    assert_eq!(t.len(), 121);
+    let ms = time(5, || stitch(&t, 3).expect("stitch"));
+    println!("Stitch 6×6 × 128² (121 patches, minimum-error cut): {ms:.1} ms");
+}
