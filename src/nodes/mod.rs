@@ -3,10 +3,12 @@
 //! methods below tell the engine each kind's inputs, output type and
 //! implementation version. Only [`load`] and [`export`] touch files.
 
+pub mod blend;
 pub mod export;
 pub mod fill_voids;
 pub mod load;
 pub mod resample;
+pub mod retarget;
 
 use std::path::{Path, PathBuf};
 
@@ -37,6 +39,23 @@ pub enum Node {
     },
     /// Fills void cells by multigrid membrane inpainting.
     FillVoids { input: String },
+    /// Gives `input` the elevation distribution of `reference`: exact
+    /// histogram matching, or (`mean_range: true`) only mean and range.
+    Retarget {
+        input: String,
+        reference: String,
+        #[serde(default)]
+        mean_range: bool,
+    },
+    /// (1 − alpha)·a + alpha·b.
+    Lerp { a: String, b: String, alpha: f32 },
+    /// `a` where the brush strokes paint nothing, `b` where they paint fully
+    /// (the style brush); stroke coordinates are in cells of `a`.
+    MaskBlend {
+        a: String,
+        b: String,
+        strokes: Vec<crate::terrain::blend::Stroke>,
+    },
     /// Writes its input to `path` (relative to the output directory) when the
     /// content changed, and optionally a hillshade preview PNG.
     Export {
@@ -52,7 +71,15 @@ pub enum Node {
 }
 
 /// Every node kind's name, for "did you mean" suggestions.
-pub const KINDS: &[&str] = &["Load", "Resample", "FillVoids", "Export"];
+pub const KINDS: &[&str] = &[
+    "Load",
+    "Resample",
+    "FillVoids",
+    "Retarget",
+    "Lerp",
+    "MaskBlend",
+    "Export",
+];
 
 /// One input of a node: the field that names it, the node it names, and the
 /// value type it accepts.
@@ -75,6 +102,9 @@ impl Node {
             Node::Load { .. } => "Load",
             Node::Resample { .. } => "Resample",
             Node::FillVoids { .. } => "FillVoids",
+            Node::Retarget { .. } => "Retarget",
+            Node::Lerp { .. } => "Lerp",
+            Node::MaskBlend { .. } => "MaskBlend",
             Node::Export { .. } => "Export",
         }
     }
@@ -86,6 +116,8 @@ impl Node {
             Node::Load { .. } => load::VERSION,
             Node::Resample { .. } => resample::VERSION,
             Node::FillVoids { .. } => fill_voids::VERSION,
+            Node::Retarget { .. } => retarget::VERSION,
+            Node::Lerp { .. } | Node::MaskBlend { .. } => blend::VERSION,
             Node::Export { .. } => export::VERSION,
         }
     }
@@ -105,6 +137,10 @@ impl Node {
             | Node::Export { input, .. } => {
                 vec![hf("input", input)]
             }
+            Node::Retarget {
+                input, reference, ..
+            } => vec![hf("input", input), hf("reference", reference)],
+            Node::Lerp { a, b, .. } | Node::MaskBlend { a, b, .. } => vec![hf("a", a), hf("b", b)],
         }
     }
 
@@ -130,6 +166,9 @@ impl Node {
                 height,
                 ..
             } => resample::check(*cell_size, *width, *height),
+            Node::Lerp { alpha, .. } if !alpha.is_finite() => {
+                Err(("alpha", "alpha must be a number".into()))
+            }
             _ => Ok(()),
         }
     }
@@ -145,6 +184,9 @@ impl Node {
                 ..
             } => resample::run(inputs[0], *cell_size, *width, *height),
             Node::FillVoids { .. } => fill_voids::run(inputs[0]),
+            Node::Retarget { mean_range, .. } => retarget::run(inputs[0], inputs[1], *mean_range),
+            Node::Lerp { alpha, .. } => blend::lerp(inputs[0], inputs[1], *alpha),
+            Node::MaskBlend { strokes, .. } => blend::mask_blend(inputs[0], inputs[1], strokes),
             // The engine writes exports; the node's value is its input's.
             Node::Export { .. } => Ok(inputs[0].clone()),
         }

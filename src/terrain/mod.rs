@@ -1,12 +1,14 @@
 //! Terrain operations on heightfields: pure functions, no I/O.
 //!
 //! - [`resample`]: bicubic enlarging, area-averaging shrinking, square metric cells.
+//! - [`blend`]: Lerp and MaskBlend (brush strokes).
 //! - [`fill`]: void (nodata) filling by multigrid membrane inpainting.
 //! - [`retarget`]: histogram matching (exact CDF) and mean/range matching.
 //! - [`hydrology`]: priority-flood filling and complete breaching.
 //! - [`metrics`]: drainage, slope and spectrum measures of realism.
 //! - [`tiling`]: half-overlapping patches and minimum-error-cut stitching.
 
+pub mod blend;
 pub mod fill;
 pub mod hydrology;
 pub mod metrics;
