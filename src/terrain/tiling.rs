@@ -166,33 +166,31 @@ pub fn stitch(tiles: &Tiles, blend: usize) -> Result<Heightfield> {
             let (x0, y0) = l.origin(i, j);
             // 1 where the new patch wins, 0 where the canvas is kept.
             let mut mask = vec![1.0f32; s * s];
-            if i > 0 {
+            // The cut through one overlap: across the left one (`top` false:
+            // a column per row) or, transposed, the top one (a row per column).
+            let cut = |top: bool| {
                 let cost: Vec<f64> = (0..s * half)
                     .map(|k| {
-                        let (x, y) = (k % half, k / half);
+                        let (across, along) = (k % half, k / half);
+                        let (x, y) = if top {
+                            (along, across)
+                        } else {
+                            (across, along)
+                        };
                         let d = p[y * s + x] as f64 - canvas[(y0 + y) * pw + x0 + x] as f64;
-                        d * d + edge(x)
+                        d * d + edge(across)
                     })
                     .collect();
-                let cut = min_vertical_cut(&cost, half, s);
-                for y in 0..s {
-                    for x in 0..cut[y] {
-                        mask[y * s + x] = 0.0;
-                    }
+                min_vertical_cut(&cost, half, s)
+            };
+            if i > 0 {
+                for (y, &c) in cut(false).iter().enumerate() {
+                    mask[y * s..y * s + c].iter_mut().for_each(|m| *m = 0.0);
                 }
             }
             if j > 0 {
-                // Transpose the top overlap so the same DP finds a left-to-right cut.
-                let cost: Vec<f64> = (0..s * half)
-                    .map(|k| {
-                        let (y, x) = (k % half, k / half);
-                        let d = p[y * s + x] as f64 - canvas[(y0 + y) * pw + x0 + x] as f64;
-                        d * d + edge(y)
-                    })
-                    .collect();
-                let cut = min_vertical_cut(&cost, half, s);
-                for x in 0..s {
-                    for y in 0..cut[x] {
+                for (x, &c) in cut(true).iter().enumerate() {
+                    for y in 0..c {
                         mask[y * s + x] = 0.0;
                     }
                 }
