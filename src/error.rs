@@ -1,6 +1,6 @@
 //! Errors of the library, grouped by who is at fault (as in the `image` crate):
 //! the file (decoding), our writer (encoding), the caller (parameter), the size
-//! limits, a feature we do not support, and the operating system (I/O).
+//! limits, a model directory (model), a feature we do not support, and the operating system (I/O).
 //!
 //! Every error that concerns a file names it: `Display` always starts with the
 //! path, so the CLI prints one line such as
@@ -33,6 +33,11 @@ pub enum Error {
     /// The value cannot be written in the requested format.
     #[error("{}: {reason}", path.display())]
     Encode { path: PathBuf, reason: String },
+
+    /// A model directory is missing a file or a tensor, or its files disagree
+    /// with its card.
+    #[error("{}: {reason}", path.display())]
+    Model { path: PathBuf, reason: String },
 
     /// A parameter given by the caller is out of range or inconsistent.
     #[error("{0}")]
@@ -84,6 +89,13 @@ impl Error {
 
     pub(crate) fn encode(path: &Path, reason: impl Into<String>) -> Self {
         Error::Encode {
+            path: path.to_path_buf(),
+            reason: reason.into(),
+        }
+    }
+
+    pub(crate) fn model(path: &Path, reason: impl Into<String>) -> Self {
+        Error::Model {
             path: path.to_path_buf(),
             reason: reason.into(),
         }

@@ -5,6 +5,7 @@
 //!   and the hillshade preview.
 //! - [`terrain`]: terrain operations (resampling, void filling).
 //! - [`dataset`]: training patches cut from real DEM tiles.
+//! - [`nets`]: the StyleDEM generator and encoder, and W+ latents.
 //! - [`graph`]: the graph engine; [`nodes`]: the node kinds.
 //!
 //! The library never prints; errors are [`Error`], grouped by cause.
@@ -14,6 +15,7 @@ pub mod error;
 pub mod graph;
 pub mod heightfield;
 pub mod io;
+pub mod nets;
 pub mod nodes;
 pub mod safetensors_file;
 pub mod terrain;

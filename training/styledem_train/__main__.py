@@ -42,6 +42,10 @@ def main():
     en.add_argument("--threads", type=int, default=2)
     en.add_argument("--ckpt-minutes", type=float, default=5.0)
     en.add_argument("--print-seconds", type=float, default=60.0)
+    r = sub.add_parser("export-random", help="a randomly initialised model, for parity tests")
+    r.add_argument("--preset", default="tiny")
+    r.add_argument("--out", required=True)
+    r.add_argument("--seed", type=int, default=0)
     c = sub.add_parser("compact", help="write a run's weights as a small checkpoint to commit")
     c.add_argument("--run", required=True)
     c.add_argument("--out", required=True)
@@ -67,6 +71,10 @@ def main():
         from .export import export
 
         export(a.run, a.out, a.name, a.encoder_run)
+    elif a.cmd == "export-random":
+        from .export import export_random
+
+        export_random(a.preset, a.out, a.seed)
     else:
         bench(a)
 

@@ -40,10 +40,57 @@ def export(run, out, name, encoder_run=None):
     cfg = ck["cfg"]
     G = Generator(cfg)
     G.load_state_dict(ck["G_ema"])
+    E = None
+    if encoder_run:
+        from .encoder import Encoder
+
+        eck = torch.load(os.path.join(encoder_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        E = Encoder(cfg)
+        E.load_state_dict(eck["E"])
+    meta = cfg.get("dataset_meta", {})
+    hours = ck.get("elapsed_s", 0.0) / 3600
+    training = {
+        "images_shown": int(round(ck["kimg"] * 1000)),
+        "hours": round(hours, 3),
+        "images_per_hour": int(ck["kimg"] * 1000 / hours) if hours > 0 else 0,
+        "batch": cfg["batch"],
+        "r1_gamma": float(cfg["r1_gamma"]),
+        "lr": float(cfg["lr"]),
+        "dataset": cfg.get("dataset", ""),
+        "excluded_tiles": json.loads(meta.get("excluded", "[]")),
+    }
+    write_model(G, E, cfg, out, name, float(meta.get("cell_size_m", 0.0)), training)
+    print(f"exported {name} at {ck['kimg']:.1f} kimg to {out}")
+
+
+def export_random(preset, out, seed=0, cell_size_m=540.0):
+    """A randomly initialised model (generator and encoder) with non-trivial
+    biases, noise strengths and w_avg, for parity tests of the Rust networks."""
+    from .encoder import Encoder
+    from .train import PRESETS
+
+    torch.manual_seed(seed)
+    cfg = dict(PRESETS[preset])
+    G, E = Generator(cfg), Encoder(cfg)
+    with torch.no_grad():
+        for name, p in G.named_parameters():
+            if name.endswith("bias") and "affine" not in name and "mapping" not in name:
+                p.normal_(0.0, 0.1)
+            if name.endswith("noise_strength"):
+                p.normal_(0.0, 0.2)
+        G.mapping.w_avg.normal_(0.0, 0.3)
+        for name, p in E.named_parameters():
+            if name.endswith("bias"):
+                p.normal_(0.0, 0.05)
+        E.w_avg.copy_(G.mapping.w_avg)
+    write_model(G, E, cfg, out, f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed})
+    print(f"exported a random {preset} model to {out}")
+
+
+def write_model(G, E, cfg, out, name, cell_size_m, training):
     G.eval()
     os.makedirs(out, exist_ok=True)
-    tensors = G.export()
-    save_file(tensors, os.path.join(out, "generator.safetensors"))
+    save_file(G.export(), os.path.join(out, "generator.safetensors"))
 
     # Golden data: z → w (mapping), a style-mixed W+, and images with const noise.
     g = torch.Generator().manual_seed(2024)
@@ -56,31 +103,21 @@ def export(run, out, name, encoder_run=None):
         img = G.synthesis(ws, noise_mode="const")
         img_mixed = G.synthesis(mixed, noise_mode="const")
         img_trunc = G(z, psi=0.7, noise_mode="const")
-    save_file(
-        {
+        golden = {
             "z": z,
             "w": w.contiguous(),
             "ws_mixed": mixed.contiguous(),
             "img": img.contiguous(),
             "img_mixed": img_mixed.contiguous(),
             "img_psi0.7": img_trunc.contiguous(),
-        },
-        os.path.join(out, "golden.safetensors"),
-    )
-    if encoder_run:
-        from .encoder import Encoder
-
-        eck = torch.load(os.path.join(encoder_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
-        E = Encoder(cfg)
-        E.load_state_dict(eck["E"])
-        E.eval()
-        save_file(E.export(), os.path.join(out, "encoder.safetensors"))
-        with torch.no_grad():
+        }
+        if E is not None:
+            E.eval()
+            save_file(E.export(), os.path.join(out, "encoder.safetensors"))
             x = torch.tanh(torch.randn(4, 1, cfg["resolution"], cfg["resolution"], generator=g))
-            save_file({"encoder_in": x.contiguous(), "encoder_out": E(x).contiguous()},
-                      os.path.join(out, "golden-encoder.safetensors"))
-    meta = cfg.get("dataset_meta", {})
-    hours = ck.get("elapsed_s", 0.0) / 3600
+            golden["encoder_in"] = x.contiguous()
+            golden["encoder_out"] = E(x).contiguous()
+    save_file(golden, os.path.join(out, "golden.safetensors"))
     card = {
         "format": 1,
         "name": name,
@@ -90,19 +127,11 @@ def export(run, out, name, encoder_run=None):
         "w_dim": cfg["w_dim"],
         "mapping_depth": cfg["mapping_depth"],
         "channels": {int(k): v for k, v in cfg["channels"].items()},
+        "encoder_channels": list(cfg.get("encoder_channels", [32, 64, 128, 128, 128])) if E is not None else [],
         "filter": [1.0, 3.0, 3.0, 1.0],
-        "cell_size_m": float(meta.get("cell_size_m", 0.0)),
+        "cell_size_m": float(cell_size_m),
         "normalisation": "each patch min..max mapped to -1..1",
-        "training": {
-            "images_shown": int(round(ck["kimg"] * 1000)),
-            "hours": round(hours, 3),
-            "images_per_hour": int(ck["kimg"] * 1000 / hours) if hours > 0 else 0,
-            "batch": cfg["batch"],
-            "r1_gamma": float(cfg["r1_gamma"]),
-            "lr": float(cfg["lr"]),
-            "dataset": cfg.get("dataset", ""),
-            "excluded_tiles": json.loads(meta.get("excluded", "[]")),
-        },
+        "training": training,
     }
     text = "// styledem model card, written by training/styledem_train/export.py\nModelCard(\n"
     for k, v in card.items():
@@ -110,4 +139,3 @@ def export(run, out, name, encoder_run=None):
     text += ")\n"
     with open(os.path.join(out, "card.ron"), "w") as f:
         f.write(text)
-    print(f"exported {name} at {ck['kimg']:.1f} kimg to {out}")

@@ -41,6 +41,7 @@ PRESETS = {
         "w_dim": 32,
         "mapping_depth": 2,
         "channels": {"4": 16, "8": 16, "16": 8},
+        "encoder_channels": [8, 16, 16, 16, 16],
     },
 }
 

@@ -104,6 +104,5 @@ def test_tiny_training_runs_resumes_and_exports():
         model = os.path.join(d, "model")
         subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model,
                         "--name", "tiny", "--encoder-run", erun], check=True, env=env)
-        for f in ("generator.safetensors", "golden.safetensors", "card.ron", "encoder.safetensors",
-                  "golden-encoder.safetensors"):
+        for f in ("generator.safetensors", "golden.safetensors", "card.ron", "encoder.safetensors"):
             assert os.path.exists(os.path.join(model, f))

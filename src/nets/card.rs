@@ -1,0 +1,93 @@
+//! `card.ron`: a model's configuration and provenance, written by the trainer
+//! (`training/styledem_train/export.py`).
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+
+/// The card's format version this build reads.
+pub const CARD_FORMAT: u32 = 1;
+
+/// A model card.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(rename = "ModelCard")]
+pub struct ModelCard {
+    pub format: u32,
+    pub name: String,
+    /// Patch size in cells (a power of two, at least 4).
+    pub resolution: usize,
+    /// W+ layers: 2·log2(resolution) − 2.
+    pub num_ws: usize,
+    pub z_dim: usize,
+    pub w_dim: usize,
+    pub mapping_depth: usize,
+    /// Feature channels of the synthesis block at each resolution.
+    pub channels: BTreeMap<usize, usize>,
+    /// Channels of the encoder's input convolution and its four stages
+    /// (empty for a model without an encoder).
+    #[serde(default)]
+    pub encoder_channels: Vec<usize>,
+    /// The up/down-sampling FIR filter (StyleGAN2's [1, 3, 3, 1]).
+    pub filter: Vec<f32>,
+    /// Cell size of the patches the model was trained on, in metres.
+    pub cell_size_m: f64,
+    pub normalisation: String,
+    /// Training provenance and measurements, as the trainer wrote them.
+    #[serde(default)]
+    pub training: BTreeMap<String, ron::Value>,
+}
+
+impl ModelCard {
+    /// Checks the card's internal consistency; returns why it is inconsistent.
+    pub fn check(&self) -> Result<(), String> {
+        if self.format != CARD_FORMAT {
+            return Err(format!(
+                "card format {} is not supported (this build reads format {CARD_FORMAT})",
+                self.format
+            ));
+        }
+        let r = self.resolution;
+        if r < 4 || !r.is_power_of_two() || r > 4096 {
+            return Err(format!(
+                "resolution {r} must be a power of two from 4 to 4096"
+            ));
+        }
+        let want_ws = 2 * r.trailing_zeros() as usize - 2;
+        if self.num_ws != want_ws {
+            return Err(format!(
+                "num_ws is {} but a {r}² model has {want_ws} W+ layers",
+                self.num_ws
+            ));
+        }
+        let mut res = 4;
+        while res <= r {
+            match self.channels.get(&res) {
+                Some(&c) if c > 0 => {}
+                _ => return Err(format!("channels has no entry for resolution {res}")),
+            }
+            res *= 2;
+        }
+        if self.filter != [1.0, 3.0, 3.0, 1.0] {
+            return Err(format!(
+                "filter {:?} is not supported (only StyleGAN2's [1, 3, 3, 1])",
+                self.filter
+            ));
+        }
+        if !self.encoder_channels.is_empty() && self.encoder_channels.len() != 5 {
+            return Err("encoder_channels must list 5 channel counts".into());
+        }
+        if r < 16 && !self.encoder_channels.is_empty() {
+            return Err("an encoder needs a resolution of at least 16".into());
+        }
+        if !(self.cell_size_m.is_finite() && self.cell_size_m > 0.0) {
+            return Err(format!(
+                "cell_size_m {} must be a positive number",
+                self.cell_size_m
+            ));
+        }
+        if self.z_dim == 0 || self.w_dim == 0 || self.mapping_depth == 0 {
+            return Err("z_dim, w_dim and mapping_depth must be positive".into());
+        }
+        Ok(())
+    }
+}

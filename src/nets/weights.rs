@@ -1,0 +1,65 @@
+//! Named tensors of one safetensors file, checked by name and shape, with
+//! errors that name the file and the tensor.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+
+use crate::error::{Error, Result};
+
+pub(crate) struct Weights {
+    path: PathBuf,
+    tensors: HashMap<String, Tensor>,
+}
+
+impl Weights {
+    pub(crate) fn load(path: &Path) -> Result<Self> {
+        if !path.exists() {
+            return Err(Error::model(path, "file not found"));
+        }
+        let tensors = candle_core::safetensors::load(path, &Device::Cpu)
+            .map_err(|e| Error::model(path, format!("not a readable safetensors file: {e}")))?;
+        Ok(Weights {
+            path: path.to_path_buf(),
+            tensors,
+        })
+    }
+
+    pub(crate) fn error(&self, reason: impl Into<String>) -> Error {
+        Error::model(&self.path, reason)
+    }
+
+    /// The tensor `name`, which must have `shape`; converted to f32.
+    pub(crate) fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
+        let t = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| self.error(format!("tensor {name} is missing")))?;
+        if t.dims() != shape {
+            return Err(self.error(format!(
+                "tensor {name} has shape {:?}, the card implies {shape:?}",
+                t.dims()
+            )));
+        }
+        let t = t
+            .to_dtype(DType::F32)
+            .and_then(|t| t.contiguous())
+            .map_err(|e| self.error(format!("tensor {name}: {e}")))?;
+        let finite = t
+            .flatten_all()
+            .and_then(|f| f.to_vec1::<f32>())
+            .map(|v| v.iter().all(|x| x.is_finite()))
+            .unwrap_or(false);
+        if !finite {
+            return Err(self.error(format!("tensor {name} holds values that are not finite")));
+        }
+        Ok(t)
+    }
+
+    pub(crate) fn flat(&self, t: &Tensor) -> Result<Vec<f32>> {
+        t.flatten_all()
+            .and_then(|f| f.to_vec1::<f32>())
+            .map_err(|e| self.error(e.to_string()))
+    }
+}

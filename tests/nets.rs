@@ -1,0 +1,266 @@
+//! The networks against the trainer: outputs for the inputs in each model's
+//! `golden.safetensors` (written by `training/styledem_train/export.py`), for
+//! both backends, plus the properties of the latent operations. Needs no
+//! Python: the fixture model (`tests/fixtures/random-tiny`, a randomly
+//! initialised tiny generator and encoder) and the shipped models carry their
+//! golden outputs.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use styledem::Heightfield;
+use styledem::nets::{Backend, Latent, Model, Noise};
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny")
+}
+
+/// Every model directory the parity test covers: the fixture and the shipped models.
+fn models() -> Vec<PathBuf> {
+    let mut v = vec![fixture()];
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    if let Ok(rd) = std::fs::read_dir(shipped) {
+        let mut dirs: Vec<PathBuf> = rd
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join("golden.safetensors").exists())
+            .collect();
+        dirs.sort();
+        v.extend(dirs);
+    }
+    v
+}
+
+fn golden(dir: &Path) -> HashMap<String, Tensor> {
+    candle_core::safetensors::load(dir.join("golden.safetensors"), &Device::Cpu).unwrap()
+}
+
+fn vec(t: &Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+}
+
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn outputs_match_the_trainer_within_1e_4() {
+    for dir in models() {
+        let g = golden(&dir);
+        for backend in [Backend::Fast, Backend::Candle] {
+            let mut model = Model::load(&dir).unwrap();
+            model.set_backend(backend);
+            let gen_ = &model.generator;
+            let z = &g["z"];
+            let n = z.dims()[0];
+            let w = gen_.mapping(z, 1.0).unwrap();
+            let d = max_abs_diff(&vec(&w), &vec(&g["w"]));
+            assert!(
+                d < 1e-4,
+                "{}: mapping differs by {d} ({backend:?})",
+                dir.display()
+            );
+
+            let ws = w.unsqueeze(1).unwrap().repeat((1, gen_.num_ws, 1)).unwrap();
+            for (input, want) in [(ws.clone(), "img"), (g["ws_mixed"].clone(), "img_mixed")] {
+                let img = model.synthesize(&vec(&input), n, Noise::Const).unwrap();
+                let d = max_abs_diff(&img, &vec(&g[want]));
+                assert!(
+                    d < 1e-4,
+                    "{}: {want} differs by {d} ({backend:?})",
+                    dir.display()
+                );
+            }
+            let wt = gen_.mapping(z, 0.7).unwrap();
+            let wst = wt
+                .unsqueeze(1)
+                .unwrap()
+                .repeat((1, gen_.num_ws, 1))
+                .unwrap();
+            let img = model.synthesize(&vec(&wst), n, Noise::Const).unwrap();
+            let d = max_abs_diff(&img, &vec(&g["img_psi0.7"]));
+            assert!(
+                d < 1e-4,
+                "{}: truncation differs by {d} ({backend:?})",
+                dir.display()
+            );
+
+            if let Some(x) = g.get("encoder_in") {
+                let out = model.encode_normalised(&vec(x), x.dims()[0]).unwrap();
+                let d = max_abs_diff(&out, &vec(&g["encoder_out"]));
+                assert!(
+                    d < 1e-4,
+                    "{}: encoder differs by {d} ({backend:?})",
+                    dir.display()
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn fast_path_matches_candle_reference_at_batch_sizes() {
+    let mut fast = Model::load(&fixture()).unwrap();
+    let mut reference = Model::load(&fixture()).unwrap();
+    fast.set_backend(Backend::Fast);
+    reference.set_backend(Backend::Candle);
+    let (l, d) = (fast.card.num_ws, fast.card.w_dim);
+    for n in [1usize, 3, 16] {
+        // Distinct styles per layer and sample, and seeded noise.
+        let ws = styledem::nets::rng::normal_vec(n as u64, 9, n * l * d);
+        let a = fast.synthesize(&ws, n, Noise::Seeded(5)).unwrap();
+        let b = reference.synthesize(&ws, n, Noise::Seeded(5)).unwrap();
+        assert!(max_abs_diff(&a, &b) < 1e-4, "batch {n}");
+        let r = fast.card.resolution;
+        let x: Vec<f32> = styledem::nets::rng::normal_vec(3, n as u64, n * r * r)
+            .iter()
+            .map(|v| v.tanh())
+            .collect();
+        let a = fast.encode_normalised(&x, n).unwrap();
+        let b = reference.encode_normalised(&x, n).unwrap();
+        assert!(max_abs_diff(&a, &b) < 1e-4, "encoder batch {n}");
+    }
+}
+
+#[test]
+fn batched_results_equal_single_results_and_are_deterministic() {
+    let model = Model::load(&fixture()).unwrap();
+    let (l, d, r) = (model.card.num_ws, model.card.w_dim, model.card.resolution);
+    let ws = styledem::nets::rng::normal_vec(1, 1, 4 * l * d);
+    let batch = model.synthesize(&ws, 4, Noise::Const).unwrap();
+    assert_eq!(batch, model.synthesize(&ws, 4, Noise::Const).unwrap());
+    for i in 0..4 {
+        let one = model
+            .synthesize(&ws[i * l * d..(i + 1) * l * d], 1, Noise::Const)
+            .unwrap();
+        assert!(max_abs_diff(&one, &batch[i * r * r..(i + 1) * r * r]) < 1e-5);
+    }
+    // Noise: seeded noise is reproducible, and it matters.
+    let a = model.synthesize(&ws, 4, Noise::Seeded(1)).unwrap();
+    assert_eq!(a, model.synthesize(&ws, 4, Noise::Seeded(1)).unwrap());
+    assert_ne!(a, model.synthesize(&ws, 4, Noise::Seeded(2)).unwrap());
+}
+
+#[test]
+fn style_mix_and_lerp_have_exact_ends() {
+    let model = Model::load(&fixture()).unwrap();
+    let u = model.sample(1, 1.0, (0.0, 1000.0)).unwrap();
+    let v = model.sample(2, 1.0, (100.0, 500.0)).unwrap();
+    assert_ne!(u.ws, v.ws);
+    let n = model.card.num_ws;
+    assert_eq!(Latent::style_mix(&u, &v, 0).unwrap().ws, v.ws);
+    assert_eq!(Latent::style_mix(&u, &v, n).unwrap().ws, u.ws);
+    let mid = Latent::style_mix(&u, &v, 2).unwrap();
+    let d = model.card.w_dim;
+    assert_eq!(mid.ws[..2 * d], u.ws[..2 * d]);
+    assert_eq!(mid.ws[2 * d..], v.ws[2 * d..]);
+    assert!(Latent::style_mix(&u, &v, n + 1).is_err());
+    assert_eq!(Latent::lerp(&u, &v, 0.0).unwrap(), u);
+    let one = Latent::lerp(&u, &v, 1.0).unwrap();
+    assert_eq!((one.ws, one.range), (v.ws.clone(), v.range));
+    let half = Latent::lerp(&u, &v, 0.5).unwrap();
+    assert_eq!(half.range, (50.0, 750.0));
+    assert!((half.ws[0] - 0.5 * (u.ws[0] + v.ws[0])).abs() < 1e-6);
+    // Latents of another model are refused, with a message saying so.
+    let mut other = v.clone();
+    other.model[0] ^= 1;
+    let e = Latent::style_mix(&u, &other, 1).unwrap_err().to_string();
+    assert!(e.contains("different models"), "{e}");
+    assert!(model.generate(&[&other], Noise::Const).is_err());
+}
+
+#[test]
+fn encode_then_generate_runs_for_each_kind_of_input() {
+    let model = Model::load(&fixture()).unwrap();
+    let r = model.card.resolution;
+    let cell = model.card.cell_size_m;
+    let ramp: Vec<f32> = (0..r * r).map(|i| (i % r) as f32 * 10.0 + 200.0).collect();
+    let bumps: Vec<f32> = (0..r * r)
+        .map(|i| {
+            let (x, y) = ((i % r) as f32, (i / r) as f32);
+            500.0 + 300.0 * (x * 0.4).sin() * (y * 0.3).cos()
+        })
+        .collect();
+    // A "sketch": quantised levels; and a flat patch.
+    let sketch: Vec<f32> = bumps.iter().map(|v| (v / 100.0).round() * 100.0).collect();
+    let flat = vec![42.0f32; r * r];
+    for (name, data) in [
+        ("ramp", ramp),
+        ("bumps", bumps),
+        ("sketch", sketch),
+        ("flat", flat),
+    ] {
+        let hf = Heightfield::new(r, r, data.clone(), cell).unwrap();
+        let lat = model.encode(&[&hf]).unwrap().remove(0);
+        assert_eq!(lat.ws.len(), model.card.num_ws * model.card.w_dim, "{name}");
+        assert!(lat.ws.iter().all(|v| v.is_finite()), "{name}");
+        let lo = data.iter().cloned().fold(f32::INFINITY, f32::min);
+        let hi = data.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        assert_eq!(lat.range, (lo, hi), "{name}");
+        let out = model.generate(&[&lat], Noise::Const).unwrap().remove(0);
+        assert_eq!((out.width(), out.height(), out.cell_size()), (r, r, cell));
+        assert!(out.data().iter().all(|v| v.is_finite()), "{name}");
+    }
+    // Wrong sizes and voids are refused with a reason.
+    let small = Heightfield::new(r / 2, r / 2, vec![0.0; r * r / 4], cell).unwrap();
+    let e = model.encode(&[&small]).unwrap_err().to_string();
+    assert!(e.contains("Resample or Tile"), "{e}");
+}
+
+#[test]
+fn broken_model_directories_name_the_file_and_tensor() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("m");
+    std::fs::create_dir(&dir).unwrap();
+    for f in ["card.ron", "generator.safetensors", "encoder.safetensors"] {
+        std::fs::copy(fixture().join(f), dir.join(f)).unwrap();
+    }
+    assert!(Model::load(&dir).is_ok());
+    // A missing tensor: rewrite the generator without one.
+    let mut tensors =
+        candle_core::safetensors::load(fixture().join("generator.safetensors"), &Device::Cpu)
+            .unwrap();
+    tensors.remove("synthesis.b8.conv1.weight");
+    candle_core::safetensors::save(&tensors, dir.join("generator.safetensors")).unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(
+        e.contains("generator.safetensors") && e.contains("synthesis.b8.conv1.weight is missing"),
+        "{e}"
+    );
+    // A tensor of the wrong shape.
+    let mut tensors =
+        candle_core::safetensors::load(fixture().join("generator.safetensors"), &Device::Cpu)
+            .unwrap();
+    tensors.insert(
+        "mapping.w_avg".into(),
+        Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap(),
+    );
+    candle_core::safetensors::save(&tensors, dir.join("generator.safetensors")).unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(e.contains("mapping.w_avg has shape [3]"), "{e}");
+    std::fs::copy(
+        fixture().join("generator.safetensors"),
+        dir.join("generator.safetensors"),
+    )
+    .unwrap();
+    // A card that disagrees with itself, and a missing file.
+    let card = std::fs::read_to_string(fixture().join("card.ron")).unwrap();
+    std::fs::write(dir.join("card.ron"), card.replace("num_ws: 6", "num_ws: 7")).unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(e.contains("card.ron") && e.contains("num_ws is 7"), "{e}");
+    std::fs::write(
+        dir.join("card.ron"),
+        card.replace("resolution: 16", "resolution: [16"),
+    )
+    .unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(e.contains("card.ron") && e.contains("line"), "{e}");
+    std::fs::write(dir.join("card.ron"), &card).unwrap();
+    std::fs::remove_file(dir.join("generator.safetensors")).unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(e.contains("generator.safetensors: file not found"), "{e}");
+}
