@@ -9,7 +9,7 @@ use petgraph::graph::{DiGraph, NodeIndex};
 
 use super::error::{GraphError, GraphErrorKind, did_you_mean};
 use super::format::Graph;
-use crate::nodes::Node;
+use crate::nodes::{Node, Ty};
 
 /// Checks the graph; returns node names in a dependency order.
 pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
@@ -23,7 +23,7 @@ pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
             ));
         }
         for input in node.inputs() {
-            let Some(src) = g.nodes.get(input.node) else {
+            if !g.nodes.contains_key(input.node) {
                 let mut e = g.error(
                     GraphErrorKind::MissingInput,
                     g.field_span(id, input.field),
@@ -36,21 +36,6 @@ pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
                 );
                 e.help = did_you_mean(input.node, &names).map(|s| format!("did you mean {s:?}?"));
                 return Err(e);
-            };
-            if src.output_type() != input.accepts {
-                return Err(g.error(
-                    GraphErrorKind::TypeMismatch,
-                    g.field_span(id, input.field),
-                    format!(
-                        "node {id:?} ({}): its {} needs a {} but {:?} ({}) produces a {}",
-                        node.kind(),
-                        input.field,
-                        input.accepts,
-                        input.node,
-                        src.kind(),
-                        src.output_type()
-                    ),
-                ));
             }
         }
     }
@@ -83,7 +68,46 @@ pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
             "cycle",
         )
     })?;
-    Ok(order.into_iter().map(|i| dag[i].to_string()).collect())
+    let order: Vec<String> = order.into_iter().map(|i| dag[i].to_string()).collect();
+    // Types, in dependency order: each input must be of a type it accepts,
+    // and latents must stay within one model.
+    let mut types: HashMap<&str, Ty> = HashMap::new();
+    for id in &order {
+        let node = &g.nodes[id];
+        let mut input_types = Vec::new();
+        for input in node.inputs() {
+            let src = &g.nodes[input.node];
+            let ty = types[input.node].clone();
+            if !input.accepts.contains(&ty.kind) {
+                let wants: Vec<&str> = input.accepts.iter().map(|t| t.name()).collect();
+                return Err(g.error(
+                    GraphErrorKind::TypeMismatch,
+                    g.field_span(id, input.field),
+                    format!(
+                        "node {id:?} ({}): its {} needs a {} but {:?} ({}) produces a {}",
+                        node.kind(),
+                        input.field,
+                        wants.join(" or a "),
+                        input.node,
+                        src.kind(),
+                        ty.kind
+                    ),
+                ));
+            }
+            input_types.push(ty);
+        }
+        let ty = node
+            .output_type(&g.dir, &input_types)
+            .map_err(|(field, why)| {
+                g.error(
+                    GraphErrorKind::TypeMismatch,
+                    g.field_span(id, field),
+                    format!("node {id:?} ({}): {why}", node.kind()),
+                )
+            })?;
+        types.insert(id.as_str(), ty);
+    }
+    Ok(order)
 }
 
 /// Refuses Export (and preview) paths that leave the output directory, unless allowed.

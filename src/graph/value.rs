@@ -5,13 +5,14 @@
 
 use crate::error::{Error, Result};
 use crate::heightfield::{Crs, GeoRef, Heightfield, check_size};
+use crate::nets::Latent;
 
 /// A blake3 digest.
 pub type Digest = [u8; 32];
 
 /// Bumped whenever the serialisation (and so every digest) changes, so old
 /// cache entries can never be mistaken for new ones.
-pub const VALUE_FORMAT_VERSION: u32 = 1;
+pub const VALUE_FORMAT_VERSION: u32 = 2;
 
 const MAGIC: &[u8; 6] = b"SDVAL\0";
 
@@ -19,12 +20,15 @@ const MAGIC: &[u8; 6] = b"SDVAL\0";
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ValueType {
     Heightfield,
+    /// A W+ latent of one model.
+    Latent,
 }
 
 impl ValueType {
     pub fn name(self) -> &'static str {
         match self {
             ValueType::Heightfield => "heightfield",
+            ValueType::Latent => "latent",
         }
     }
 }
@@ -39,6 +43,7 @@ impl std::fmt::Display for ValueType {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Value {
     Heightfield(Heightfield),
+    Latent(Latent),
 }
 
 /// Hex form of a digest.
@@ -50,6 +55,7 @@ impl Value {
     pub fn value_type(&self) -> ValueType {
         match self {
             Value::Heightfield(_) => ValueType::Heightfield,
+            Value::Latent(_) => ValueType::Latent,
         }
     }
 
@@ -61,6 +67,14 @@ impl Value {
     pub fn as_heightfield(&self) -> Option<&Heightfield> {
         match self {
             Value::Heightfield(h) => Some(h),
+            _ => None,
+        }
+    }
+
+    pub fn as_latent(&self) -> Option<&Latent> {
+        match self {
+            Value::Latent(l) => Some(l),
+            _ => None,
         }
     }
 
@@ -68,6 +82,7 @@ impl Value {
     pub fn size_bytes(&self) -> usize {
         match self {
             Value::Heightfield(h) => h.len() * 5 + 128,
+            Value::Latent(l) => l.ws.len() * 4 + 160,
         }
     }
 
@@ -82,30 +97,7 @@ impl Value {
                 b.extend_from_slice(&(hf.width() as u64).to_le_bytes());
                 b.extend_from_slice(&(hf.height() as u64).to_le_bytes());
                 b.extend_from_slice(&hf.cell_size().to_bits().to_le_bytes());
-                match hf.georef() {
-                    Some(g) => {
-                        b.push(1);
-                        for t in g.transform {
-                            b.extend_from_slice(&t.to_bits().to_le_bytes());
-                        }
-                        match g.crs {
-                            Some(c) => {
-                                b.push(1);
-                                b.push(c.geographic as u8);
-                                match c.epsg {
-                                    Some(e) => {
-                                        b.push(1);
-                                        b.extend_from_slice(&e.to_le_bytes());
-                                    }
-                                    None => b.push(0),
-                                }
-                            }
-                            None => b.push(0),
-                        }
-                        b.push(g.pixel_is_point as u8);
-                    }
-                    None => b.push(0),
-                }
+                write_georef(&mut b, hf.georef());
                 for v in hf.data() {
                     b.extend_from_slice(&v.to_bits().to_le_bytes());
                 }
@@ -115,6 +107,18 @@ impl Value {
                         b.extend(m.iter().map(|&v| v as u8));
                     }
                     None => b.push(0),
+                }
+            }
+            Value::Latent(l) => {
+                b.push(2);
+                b.extend_from_slice(&l.model);
+                b.extend_from_slice(&(l.num_ws as u64).to_le_bytes());
+                b.extend_from_slice(&(l.w_dim as u64).to_le_bytes());
+                b.extend_from_slice(&l.range.0.to_bits().to_le_bytes());
+                b.extend_from_slice(&l.range.1.to_bits().to_le_bytes());
+                write_georef(&mut b, l.georef.as_ref());
+                for v in &l.ws {
+                    b.extend_from_slice(&v.to_bits().to_le_bytes());
                 }
             }
         }
@@ -138,32 +142,7 @@ impl Value {
                 let h = r.u64().ok_or_else(short)?;
                 let n = check_size(w, h).map_err(|e| bad(&e))?;
                 let cell = f64::from_bits(r.u64().ok_or_else(short)?);
-                let georef = match r.u8().ok_or_else(short)? {
-                    1 => {
-                        let mut t = [0.0; 6];
-                        for v in &mut t {
-                            *v = f64::from_bits(r.u64().ok_or_else(short)?);
-                        }
-                        let crs = match r.u8().ok_or_else(short)? {
-                            1 => {
-                                let geographic = r.u8().ok_or_else(short)? == 1;
-                                let epsg = match r.u8().ok_or_else(short)? {
-                                    1 => Some(r.u32().ok_or_else(short)?),
-                                    _ => None,
-                                };
-                                Some(Crs { epsg, geographic })
-                            }
-                            _ => None,
-                        };
-                        let pixel_is_point = r.u8().ok_or_else(short)? == 1;
-                        Some(GeoRef {
-                            crs,
-                            transform: t,
-                            pixel_is_point,
-                        })
-                    }
-                    _ => None,
-                };
+                let georef = read_georef(&mut r).ok_or_else(short)?;
                 let raw = r.take(n * 4).ok_or_else(short)?;
                 let data: Vec<f32> = raw
                     .chunks_exact(4)
@@ -180,6 +159,36 @@ impl Value {
                 }
                 Ok(Value::Heightfield(hf))
             }
+            Some(2) => {
+                let short = || bad("short");
+                let mut model = [0u8; 32];
+                model.copy_from_slice(r.take(32).ok_or_else(short)?);
+                let num_ws = r.u64().ok_or_else(short)? as usize;
+                let w_dim = r.u64().ok_or_else(short)? as usize;
+                let lo = f32::from_bits(r.u32().ok_or_else(short)?);
+                let hi = f32::from_bits(r.u32().ok_or_else(short)?);
+                let georef = read_georef(&mut r).ok_or_else(short)?;
+                let n = num_ws
+                    .checked_mul(w_dim)
+                    .filter(|&n| n <= 1 << 24)
+                    .ok_or_else(|| bad("latent too large"))?;
+                let raw = r.take(n * 4).ok_or_else(short)?;
+                let ws = raw
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect();
+                if r.at != bytes.len() {
+                    return Err(bad("trailing bytes"));
+                }
+                Ok(Value::Latent(Latent {
+                    model,
+                    num_ws,
+                    w_dim,
+                    ws,
+                    range: (lo, hi),
+                    georef,
+                }))
+            }
             _ => Err(bad("unknown value kind")),
         }
     }
@@ -188,6 +197,63 @@ impl Value {
     pub fn digest(&self) -> Digest {
         *blake3::hash(&self.to_bytes()).as_bytes()
     }
+}
+
+fn write_georef(b: &mut Vec<u8>, georef: Option<&GeoRef>) {
+    match georef {
+        Some(g) => {
+            b.push(1);
+            for t in g.transform {
+                b.extend_from_slice(&t.to_bits().to_le_bytes());
+            }
+            match g.crs {
+                Some(c) => {
+                    b.push(1);
+                    b.push(c.geographic as u8);
+                    match c.epsg {
+                        Some(e) => {
+                            b.push(1);
+                            b.extend_from_slice(&e.to_le_bytes());
+                        }
+                        None => b.push(0),
+                    }
+                }
+                None => b.push(0),
+            }
+            b.push(g.pixel_is_point as u8);
+        }
+        None => b.push(0),
+    }
+}
+
+/// `None` when the bytes run out; `Some(None)` for no georeferencing.
+fn read_georef(r: &mut Reader<'_>) -> Option<Option<GeoRef>> {
+    Some(match r.u8()? {
+        1 => {
+            let mut t = [0.0; 6];
+            for v in &mut t {
+                *v = f64::from_bits(r.u64()?);
+            }
+            let crs = match r.u8()? {
+                1 => {
+                    let geographic = r.u8()? == 1;
+                    let epsg = match r.u8()? {
+                        1 => Some(r.u32()?),
+                        _ => None,
+                    };
+                    Some(Crs { epsg, geographic })
+                }
+                _ => None,
+            };
+            let pixel_is_point = r.u8()? == 1;
+            Some(GeoRef {
+                crs,
+                transform: t,
+                pixel_is_point,
+            })
+        }
+        _ => None,
+    })
 }
 
 struct Reader<'a> {
@@ -220,6 +286,29 @@ impl<'a> Reader<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn latents_round_trip_and_differ_by_model() {
+        let l = Latent {
+            model: [7; 32],
+            num_ws: 2,
+            w_dim: 3,
+            ws: vec![0.5, -1.0, 2.0, 0.0, -0.0, 3.25],
+            range: (10.0, 900.0),
+            georef: Some(GeoRef {
+                crs: Some(Crs::from_epsg(32633)),
+                transform: [1.0, 540.0, 0.0, 2.0, 0.0, -540.0],
+                pixel_is_point: true,
+            }),
+        };
+        let v = Value::Latent(l.clone());
+        assert_eq!(Value::from_bytes(&v.to_bytes()).unwrap(), v);
+        let mut other = l.clone();
+        other.model[0] = 8;
+        assert_ne!(Value::Latent(other).digest(), v.digest());
+        let bytes = v.to_bytes();
+        assert!(Value::from_bytes(&bytes[..bytes.len() - 1]).is_err());
+    }
 
     #[test]
     fn digest_follows_content_bits() {

@@ -11,7 +11,7 @@ use candle_core::Tensor;
 
 use super::card::ModelCard;
 use super::kernels::Act;
-use super::ops::{Backend, ConvWeights, lrelu};
+use super::ops::{Backend, ConvWeights};
 use super::weights::Weights;
 use crate::error::Result;
 
@@ -125,10 +125,12 @@ impl Encoder {
         let mut x = self.input.forward(x, LRELU, be)?;
         let mut feats = Vec::with_capacity(4);
         for s in &self.stages {
-            let a = s.skip.forward(&x, Act::None, be)?;
+            // lrelu((skip(x) + conv1(lrelu(conv0(x)))) · √½)
+            let skip = s.skip.forward(&x, Act::None, be)?;
             let b = s.conv0.forward(&x, LRELU, be)?;
-            let b = s.conv1.forward(&b, Act::None, be)?;
-            x = lrelu(&((a + b)? * std::f64::consts::FRAC_1_SQRT_2)?, 1.0)?;
+            x = s
+                .conv1
+                .forward_residual(&b, &skip, std::f32::consts::FRAC_1_SQRT_2, LRELU, be)?;
             feats.push(x.clone());
         }
         let up = |t: &Tensor| {

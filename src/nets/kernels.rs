@@ -71,20 +71,46 @@ pub struct Fused<'a> {
     pub noise: Option<(&'a [f32], f32)>,
     /// `[cout]`, added after noise.
     pub bias: Option<&'a [f32]>,
+    /// `[n, cout, oh, ow]` added after bias, then everything times the
+    /// factor (a residual connection: `(conv + skip) · post`).
+    pub residual: Option<(&'a [f32], f32)>,
 }
 
 thread_local! {
-    // Reused unfold and GEMM buffers: fresh allocations of this size cost page
-    // faults on every call.
+    // Reused unfold and GEMM buffers, one pair per thread: fresh allocations
+    // of this size cost page faults on every call.
     static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
 }
 
-/// Largest unfolded chunk, in floats (16 MiB): big enough for one GEMM to use
-/// every core, small enough to stay near the cache.
-const CHUNK_FLOATS: usize = 4 << 20;
+/// Target size of one unfolded tile, in floats (512 KiB): it stays in the
+/// core's L2 cache between the unfold that writes it and the GEMM that reads it.
+const TILE_FLOATS: usize = 128 << 10;
+
+/// Multiply-adds below which a convolution is not split across threads.
+const SEQUENTIAL_FLOPS: usize = 1 << 19;
+
+/// A raw pointer to the output that tiles write disjoint parts of.
+#[derive(Clone, Copy)]
+struct OutPtr(*mut f32);
+// SAFETY: every tile writes a disjoint set of output elements.
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+
+impl OutPtr {
+    // A method, so closures capture the whole (Sync) wrapper, not the field.
+    fn at(self, offset: usize) -> *mut f32 {
+        // SAFETY: callers pass offsets inside the allocation.
+        unsafe { self.0.add(offset) }
+    }
+}
 
 /// `x` `[n, cin, h, w]` convolved with `weight` `[cout, cin, k, k]`, with the
 /// fused terms and activation; returns `[n, cout, oh, ow]`.
+///
+/// The output is cut into tiles of whole output rows of one sample, sized so
+/// that a tile's unfolded input fits in L2; each thread unfolds, multiplies
+/// and finishes its tiles on its own. With fewer tiles than threads, the
+/// GEMM of each tile is itself parallel.
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d(
     x: &[f32],
@@ -106,73 +132,122 @@ pub fn conv2d(
     if n == 0 || p == 0 {
         return out;
     }
-    let per_sample = kk * p;
-    let chunk = (CHUNK_FLOATS / per_sample.max(1)).clamp(1, n);
-    SCRATCH.with(|s| {
-        let (col, dst) = &mut *s.borrow_mut();
-        for n0 in (0..n).step_by(chunk) {
-            let cn = chunk.min(n - n0);
-            let np = cn * p;
-            resize(col, kk * np);
-            resize(dst, cout * np);
-            unfold(x, n0, cn, h, w, shape, fused.in_scale, col);
-            // dst[cout, np] = weight[cout, kk] · col[kk, np]
+    let rows = (TILE_FLOATS / (kk * ow).max(1)).clamp(1, oh);
+    let row_tiles = oh.div_ceil(rows);
+    let tiles = n * row_tiles;
+    let threads = rayon::current_num_threads();
+    let inner = if tiles < threads && n * cout * kk * p >= SEQUENTIAL_FLOPS {
+        parallelism(cout * kk * rows * ow)
+    } else {
+        gemm::Parallelism::None
+    };
+    let outp = OutPtr(out.as_mut_ptr());
+    let run = |t: usize| {
+        let (sample, rt) = (t / row_tiles, t % row_tiles);
+        let oy0 = rt * rows;
+        let oy1 = (oy0 + rows).min(oh);
+        let tp = (oy1 - oy0) * ow;
+        SCRATCH.with(|s| {
+            let (col, dst) = &mut *s.borrow_mut();
+            resize(col, kk * tp);
+            resize(dst, cout * tp);
+            unfold(
+                x,
+                sample,
+                oy0,
+                oy1,
+                h,
+                w,
+                shape,
+                fused.in_scale,
+                &mut col[..kk * tp],
+            );
+            // dst[cout, tp] = weight[cout, kk] · col[kk, tp]
             // SAFETY: the pointers and strides describe the three buffers,
             // sized above; dst does not alias the inputs.
             unsafe {
                 gemm::gemm(
                     cout,
-                    np,
+                    tp,
                     kk,
                     dst.as_mut_ptr(),
                     1,
-                    np as isize,
+                    tp as isize,
                     false,
                     weight.as_ptr(),
                     1,
                     kk as isize,
                     col.as_ptr(),
                     1,
-                    np as isize,
+                    tp as isize,
                     0.0,
                     1.0,
                     false,
                     false,
                     false,
-                    parallelism(cout * np * kk),
+                    inner,
                 );
             }
-            let dst = &dst[..cout * np];
-            out[n0 * cout * p..(n0 + cn) * cout * p]
-                .par_chunks_mut(p)
-                .enumerate()
-                .for_each(|(row, o)| {
-                    let (s, c) = (row / cout, row % cout);
-                    let sample = n0 + s;
-                    let src = &dst[c * np + s * p..c * np + (s + 1) * p];
-                    let scale = fused.out_scale.map_or(1.0, |d| d[sample * cout + c]);
-                    let bias = fused.bias.map_or(0.0, |b| b[c]);
-                    match fused.noise {
-                        Some((noise, strength)) => {
-                            let nz = if noise.len() == p {
-                                noise
-                            } else {
-                                &noise[sample * p..(sample + 1) * p]
-                            };
-                            for ((o, &v), &z) in o.iter_mut().zip(src).zip(nz) {
-                                *o = act.apply(v * scale + z * strength + bias);
-                            }
-                        }
-                        None => {
-                            for (o, &v) in o.iter_mut().zip(src) {
-                                *o = act.apply(v * scale + bias);
-                            }
-                        }
-                    }
+            for c in 0..cout {
+                let src = &dst[c * tp..(c + 1) * tp];
+                let at = (sample * cout + c) * p + oy0 * ow;
+                // SAFETY: output rows oy0..oy1 of (sample, c) belong to this
+                // tile alone, and lie inside `out`.
+                let o = unsafe { std::slice::from_raw_parts_mut(outp.at(at), tp) };
+                let scale = fused.out_scale.map_or(1.0, |d| d[sample * cout + c]);
+                let bias = fused.bias.map_or(0.0, |b| b[c]);
+                let res = fused.residual.map(|(r, post)| (&r[at..at + tp], post));
+                let noise = fused.noise.map(|(nz, strength)| {
+                    let base = if nz.len() == p { 0 } else { sample * p };
+                    (&nz[base + oy0 * ow..base + oy0 * ow + tp], strength)
                 });
-        }
-    });
+                finish(o, src, scale, bias, noise, res, act);
+            }
+        });
+    };
+    // Small convolutions run on the calling thread: handing them to the
+    // pool costs more than they take.
+    if tiles == 1 || n * cout * kk * p < SEQUENTIAL_FLOPS {
+        (0..tiles).for_each(run);
+    } else {
+        (0..tiles).into_par_iter().for_each(run);
+    }
     out
+}
+
+/// `o = act(((v · scale + noise · strength + bias) + residual) · post)`.
+#[inline]
+fn finish(
+    o: &mut [f32],
+    src: &[f32],
+    scale: f32,
+    bias: f32,
+    noise: Option<(&[f32], f32)>,
+    res: Option<(&[f32], f32)>,
+    act: Act,
+) {
+    match (noise, res) {
+        (None, None) => {
+            for (o, &v) in o.iter_mut().zip(src) {
+                *o = act.apply(v * scale + bias);
+            }
+        }
+        (Some((nz, st)), None) => {
+            for ((o, &v), &z) in o.iter_mut().zip(src).zip(nz) {
+                *o = act.apply(v * scale + z * st + bias);
+            }
+        }
+        (None, Some((r, post))) => {
+            for ((o, &v), &rv) in o.iter_mut().zip(src).zip(r) {
+                *o = act.apply((v * scale + bias + rv) * post);
+            }
+        }
+        (Some((nz, st)), Some((r, post))) => {
+            for (((o, &v), &z), &rv) in o.iter_mut().zip(src).zip(nz).zip(r) {
+                *o = act.apply((v * scale + z * st + bias + rv) * post);
+            }
+        }
+    }
 }
 
 fn resize(v: &mut Vec<f32>, len: usize) {
@@ -190,13 +265,15 @@ fn parallelism(flops: usize) -> gemm::Parallelism {
     }
 }
 
-/// Unfolds samples `n0..n0 + cn` of `x` into `col[cin·k·k, cn·p]` (im2col),
-/// scaling channel `c` of sample `s` by `in_scale[s, c]`.
+/// Unfolds output rows `oy0..oy1` of sample `sample` of `x` into
+/// `col[cin·k·k, (oy1 − oy0)·ow]` (im2col), scaling channel `c` by
+/// `in_scale[sample, c]`.
 #[allow(clippy::too_many_arguments)]
 fn unfold(
     x: &[f32],
-    n0: usize,
-    cn: usize,
+    sample: usize,
+    oy0: usize,
+    oy1: usize,
     h: usize,
     w: usize,
     shape: ConvShape,
@@ -210,51 +287,46 @@ fn unfold(
         pad,
         ..
     } = shape;
-    let (oh, ow) = shape.out_size(h, w);
-    let p = oh * ow;
-    let np = cn * p;
-    col[..cin * k * k * np]
-        .par_chunks_mut(np)
-        .enumerate()
-        .for_each(|(r, row)| {
-            let (c, ky, kx) = (r / (k * k), (r / k) % k, r % k);
-            for s in 0..cn {
-                let sample = n0 + s;
-                let scale = in_scale.map_or(1.0, |sc| sc[sample * cin + c]);
-                let plane = &x[(sample * cin + c) * h * w..(sample * cin + c + 1) * h * w];
-                let dst = &mut row[s * p..(s + 1) * p];
-                for oy in 0..oh {
-                    let d = &mut dst[oy * ow..(oy + 1) * ow];
-                    let iy = (oy * stride + ky) as isize - pad as isize;
-                    if iy < 0 || iy >= h as isize {
-                        d.fill(0.0);
-                        continue;
-                    }
-                    let src = &plane[iy as usize * w..(iy as usize + 1) * w];
-                    if stride == 1 {
-                        // ix = ox + kx - pad: a shifted copy with zero borders.
-                        let shift = kx as isize - pad as isize;
-                        let lo = (-shift).clamp(0, ow as isize) as usize;
-                        let hi = (w as isize - shift).clamp(lo as isize, ow as isize) as usize;
-                        d[..lo].fill(0.0);
-                        d[hi..].fill(0.0);
-                        let s0 = (lo as isize + shift) as usize;
-                        for (o, &v) in d[lo..hi].iter_mut().zip(&src[s0..s0 + (hi - lo)]) {
-                            *o = v * scale;
-                        }
-                    } else {
-                        for (ox, o) in d.iter_mut().enumerate() {
-                            let ix = (ox * stride + kx) as isize - pad as isize;
-                            *o = if ix < 0 || ix >= w as isize {
-                                0.0
-                            } else {
-                                src[ix as usize] * scale
-                            };
-                        }
+    let (_, ow) = shape.out_size(h, w);
+    let tp = (oy1 - oy0) * ow;
+    for (r, row) in col.chunks_exact_mut(tp).enumerate() {
+        let (c, ky, kx) = (r / (k * k), (r / k) % k, r % k);
+        let scale = in_scale.map_or(1.0, |sc| sc[sample * cin + c]);
+        let plane = &x[(sample * cin + c) * h * w..(sample * cin + c + 1) * h * w];
+        // Output columns whose input column ox·stride + kx − pad is inside.
+        let lo = pad.saturating_sub(kx).div_ceil(stride).min(ow);
+        let hi = if w + pad > kx {
+            ((w + pad - kx - 1) / stride + 1).clamp(lo, ow)
+        } else {
+            lo
+        };
+        for (i, oy) in (oy0..oy1).enumerate() {
+            let d = &mut row[i * ow..(i + 1) * ow];
+            let iy = (oy * stride + ky) as isize - pad as isize;
+            if iy < 0 || iy >= h as isize {
+                d.fill(0.0);
+                continue;
+            }
+            let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+            d[..lo].fill(0.0);
+            d[hi..].fill(0.0);
+            let s0 = lo * stride + kx - pad;
+            if stride == 1 {
+                let s = &src[s0..s0 + (hi - lo)];
+                if in_scale.is_none() {
+                    d[lo..hi].copy_from_slice(s);
+                } else {
+                    for (o, &v) in d[lo..hi].iter_mut().zip(s) {
+                        *o = v * scale;
                     }
                 }
+            } else {
+                for (o, &v) in d[lo..hi].iter_mut().zip(src[s0..].iter().step_by(stride)) {
+                    *o = v * scale;
+                }
             }
-        });
+        }
+    }
 }
 
 /// StyleGAN2's 2× upsampling of every plane of `x` (`planes` planes of
@@ -264,27 +336,50 @@ fn unfold(
 pub fn upsample2x(x: &[f32], planes: usize, h: usize, w: usize) -> Vec<f32> {
     let (oh, ow) = (2 * h, 2 * w);
     let mut out = vec![0.0f32; planes * oh * ow];
-    out.par_chunks_mut(oh * ow)
-        .zip(x.par_chunks(h * w))
+    let per_task = (1usize << 16).div_ceil(oh * ow).max(1);
+    out.par_chunks_mut(oh * ow * per_task)
+        .zip(x.par_chunks(h * w * per_task))
         .for_each(|(o, src)| {
-            // Rows first (along x), into the even output rows, then columns.
             let mut tmp = vec![0.0f32; h * ow];
-            for y in 0..h {
-                up_line(&src[y * w..(y + 1) * w], &mut tmp[y * ow..(y + 1) * ow]);
-            }
-            let mut colbuf = vec![0.0f32; h];
-            let mut outcol = vec![0.0f32; oh];
-            for x in 0..ow {
+            for (o, src) in o.chunks_exact_mut(oh * ow).zip(src.chunks_exact(h * w)) {
+                // Along x into tmp, then along y on whole rows.
                 for y in 0..h {
-                    colbuf[y] = tmp[y * ow + x];
+                    up_line(&src[y * w..(y + 1) * w], &mut tmp[y * ow..(y + 1) * ow]);
                 }
-                up_line(&colbuf, &mut outcol);
-                for y in 0..oh {
-                    o[y * ow + x] = outcol[y];
+                for m in 0..h {
+                    let cur = &tmp[m * ow..(m + 1) * ow];
+                    let (even, odd) = o[2 * m * ow..(2 * m + 2) * ow].split_at_mut(ow);
+                    // Rows outside the input are zero.
+                    let zero = &[][..];
+                    let prev = if m > 0 {
+                        &tmp[(m - 1) * ow..m * ow]
+                    } else {
+                        zero
+                    };
+                    let next = if m + 1 < h {
+                        &tmp[(m + 1) * ow..(m + 2) * ow]
+                    } else {
+                        zero
+                    };
+                    blend_rows(even, cur, prev);
+                    blend_rows(odd, cur, next);
                 }
             }
         });
     out
+}
+
+/// `out = ¾·cur + ¼·other` (other empty: zero).
+fn blend_rows(out: &mut [f32], cur: &[f32], other: &[f32]) {
+    if other.is_empty() {
+        for (e, &c) in out.iter_mut().zip(cur) {
+            *e = 0.75 * c;
+        }
+    } else {
+        for ((e, &c), &v) in out.iter_mut().zip(cur).zip(other) {
+            *e = 0.75 * c + 0.25 * v;
+        }
+    }
 }
 
 fn up_line(src: &[f32], dst: &mut [f32]) {
@@ -411,6 +506,35 @@ mod tests {
     }
 
     #[test]
+    fn conv_tiles_rows_and_samples_exactly() {
+        // Large enough that the output is cut into several row tiles per sample.
+        for &(stride, h) in &[(1usize, 48usize), (2, 47)] {
+            let s = ConvShape {
+                cin: 32,
+                cout: 6,
+                k: 3,
+                stride,
+                pad: 1,
+            };
+            let n = 3;
+            let x = pseudo(n * 32 * h * h, 5);
+            let wt = pseudo(6 * 32 * 9, 6);
+            let (oh, ow) = s.out_size(h, h);
+            let res = pseudo(n * 6 * oh * ow, 7);
+            let fused = Fused {
+                residual: Some((&res, 0.5)),
+                ..Fused::default()
+            };
+            let got = conv2d(&x, n, h, h, &wt, s, fused, Act::None);
+            let want = direct(&x, n, h, h, &wt, s);
+            for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                let b = (b + res[i]) * 0.5;
+                assert!((a - b).abs() < 1e-4, "stride {stride} at {i}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
     fn fused_terms_are_applied_in_order() {
         let s = ConvShape {
             cin: 2,
@@ -427,6 +551,7 @@ mod tests {
             out_scale: Some(&[1.0, 3.0]),
             noise: Some((&[1.0, -1.0], 0.5)),
             bias: Some(&[0.25, 0.0]),
+            residual: None,
         };
         let got = conv2d(&x, 1, 1, 2, &wt, s, fused, Act::LeakyRelu { gain: 1.0 });
         let want = [

@@ -185,7 +185,7 @@ impl Model {
                 w_dim: self.card.w_dim,
                 ws: w.to_vec(),
                 range,
-                georef: hf.georef().cloned(),
+                georef: hf.georef().copied(),
             })
             .collect())
     }
@@ -211,7 +211,7 @@ impl Model {
                     .map(|&v| lo + (v + 1.0) * 0.5 * (hi - lo))
                     .collect();
                 let georef = l.georef.as_ref().map(|g| {
-                    let mut g = g.clone();
+                    let mut g = *g;
                     let sx = g.transform[1].signum();
                     let sy = g.transform[5].signum();
                     if !g.is_geographic() {

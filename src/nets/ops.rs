@@ -85,6 +85,7 @@ impl ConvWeights {
             Backend::Fast => x.apply_op1_no_bwd(&ConvOp {
                 w: self.clone(),
                 act,
+                post: 1.0,
             }),
             Backend::Candle => {
                 let mut y = x.conv2d(&self.weight, self.shape.pad, self.shape.stride, 1, 1)?;
@@ -98,11 +99,87 @@ impl ConvWeights {
             }
         }
     }
+
+    /// `act((conv(x) + bias + residual) · post)`: a residual connection
+    /// fused into the convolution.
+    pub fn forward_residual(
+        self: &Arc<Self>,
+        x: &Tensor,
+        residual: &Tensor,
+        post: f32,
+        act: Act,
+        backend: Backend,
+    ) -> candle_core::Result<Tensor> {
+        match backend {
+            Backend::Fast => x.apply_op2_no_bwd(
+                residual,
+                &ConvOp {
+                    w: self.clone(),
+                    act,
+                    post,
+                },
+            ),
+            Backend::Candle => {
+                let y = ((self.forward(x, Act::None, backend)? + residual)? * post as f64)?;
+                match act {
+                    Act::None => Ok(y),
+                    Act::LeakyRelu { gain } => lrelu(&y, gain as f64),
+                }
+            }
+        }
+    }
 }
 
 struct ConvOp {
     w: Arc<ConvWeights>,
     act: Act,
+    post: f32,
+}
+
+impl ConvOp {
+    fn run(
+        &self,
+        s: &CpuStorage,
+        l: &Layout,
+        residual: Option<&[f32]>,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = contiguous(s, l)?;
+        let (n, c, h, w) = dims4(l)?;
+        let shape = self.w.shape;
+        if c != shape.cin {
+            candle_core::bail!("convolution expects {} channels, got {c}", shape.cin);
+        }
+        let (oh, ow) = shape.out_size(h, w);
+        if let Some(r) = residual
+            && r.len() != n * shape.cout * oh * ow
+        {
+            candle_core::bail!("residual has the wrong size");
+        }
+        let fused = Fused {
+            bias: self.w.flat_bias.as_deref(),
+            residual: residual.map(|r| (r, self.post)),
+            ..Fused::default()
+        };
+        let y = kernels::conv2d(x, n, h, w, &self.w.flat, shape, fused, self.act);
+        Ok((CpuStorage::F32(y), Shape::from((n, shape.cout, oh, ow))))
+    }
+}
+
+impl CustomOp2 for ConvOp {
+    fn name(&self) -> &'static str {
+        "styledem-conv2d-residual"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let r = contiguous(s2, l2)?;
+        self.run(s1, l1, Some(r))
+    }
 }
 
 impl CustomOp1 for ConvOp {
@@ -111,19 +188,7 @@ impl CustomOp1 for ConvOp {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let x = contiguous(s, l)?;
-        let (n, c, h, w) = dims4(l)?;
-        let shape = self.w.shape;
-        if c != shape.cin {
-            candle_core::bail!("convolution expects {} channels, got {c}", shape.cin);
-        }
-        let (oh, ow) = shape.out_size(h, w);
-        let fused = Fused {
-            bias: self.w.flat_bias.as_deref(),
-            ..Fused::default()
-        };
-        let y = kernels::conv2d(x, n, h, w, &self.w.flat, shape, fused, self.act);
-        Ok((CpuStorage::F32(y), Shape::from((n, shape.cout, oh, ow))))
+        self.run(s, l, None)
     }
 }
 
@@ -351,6 +416,7 @@ impl CustomOp2 for ModConvOp {
             out_scale: demod.as_deref(),
             noise: self.noise.as_deref().map(|z| (z, layer.noise_strength)),
             bias: layer.conv.flat_bias.as_deref(),
+            residual: None,
         };
         let act = if layer.act {
             Act::LeakyRelu {

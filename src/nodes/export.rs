@@ -64,7 +64,7 @@ pub fn write_if_changed(
     preview: bool,
     dry_run: bool,
 ) -> Result<(Outcome, [u8; 32])> {
-    let Value::Heightfield(hf) = value;
+    let hf = super::heightfield(value)?;
     let dir = target.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let name = target

@@ -6,7 +6,7 @@ use crate::graph::Value;
 pub const VERSION: u32 = 1;
 
 pub fn run(input: &Value) -> Result<Value> {
-    let Value::Heightfield(hf) = input;
+    let hf = super::heightfield(input)?;
     let mut hf = hf.clone();
     crate::terrain::fill_voids(&mut hf)?;
     Ok(Value::Heightfield(hf))

@@ -6,7 +6,9 @@
 pub mod blend;
 pub mod export;
 pub mod fill_voids;
+pub mod latent;
 pub mod load;
+pub mod models;
 pub mod resample;
 pub mod retarget;
 
@@ -14,8 +16,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::graph::{Value, ValueType};
+use crate::heightfield::Heightfield;
 
 pub use export::{CompressionParam, SampleTypeParam};
 
@@ -47,8 +50,36 @@ pub enum Node {
         #[serde(default)]
         mean_range: bool,
     },
-    /// (1 − alpha)·a + alpha·b.
+    /// (1 − alpha)·a + alpha·b, of two heightfields or two latents of one model.
     Lerp { a: String, b: String, alpha: f32 },
+    /// A latent from a seed: z drawn from `seed`, mapped to w and truncated
+    /// towards the mean by `truncation` (ψ, 1 = none); the terrain generated
+    /// from it spans `range` metres (default 0 to 1000).
+    Sample {
+        model: String,
+        seed: u64,
+        #[serde(default = "latent::default_truncation")]
+        truncation: f32,
+        #[serde(default)]
+        range: Option<(f32, f32)>,
+    },
+    /// The latent of a heightfield of the model's patch size, by the model's
+    /// encoder; it keeps the input's elevation range and georeferencing.
+    Encode { input: String, model: String },
+    /// The terrain of a latent, in metres at the model's cell size. Noise
+    /// maps are the model's stored ones, or fresh ones from `noise_seed`.
+    Generate {
+        latent: String,
+        model: String,
+        #[serde(default)]
+        noise_seed: Option<u64>,
+    },
+    /// W+ layers 0..level from `structure` and level.. from `style`.
+    StyleMix {
+        structure: String,
+        style: String,
+        level: usize,
+    },
     /// `a` where the brush strokes paint nothing, `b` where they paint fully
     /// (the style brush); stroke coordinates are in cells of `a`.
     MaskBlend {
@@ -77,23 +108,59 @@ pub const KINDS: &[&str] = &[
     "FillVoids",
     "Retarget",
     "Lerp",
+    "Sample",
+    "Encode",
+    "Generate",
+    "StyleMix",
     "MaskBlend",
     "Export",
 ];
 
 /// One input of a node: the field that names it, the node it names, and the
-/// value type it accepts.
+/// value types it accepts.
 #[derive(Debug, Clone, Copy)]
 pub struct Input<'a> {
     pub field: &'static str,
     pub node: &'a str,
-    pub accepts: ValueType,
+    pub accepts: &'static [ValueType],
+}
+
+/// The static type of a node's value: its kind and, for latents, the model
+/// directory whose W space it lives in.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Ty {
+    pub kind: ValueType,
+    pub model: Option<PathBuf>,
+}
+
+/// The value as a heightfield (the graph's types were checked before it ran).
+pub(crate) fn heightfield(v: &Value) -> Result<&Heightfield> {
+    v.as_heightfield()
+        .ok_or_else(|| Error::parameter(format!("a heightfield was expected, not a {}", v.kind())))
+}
+
+/// The value as a latent.
+pub(crate) fn latent_value(v: &Value) -> Result<&crate::nets::Latent> {
+    v.as_latent()
+        .ok_or_else(|| Error::parameter(format!("a latent was expected, not a {}", v.kind())))
+}
+
+/// A model path as written in a graph, resolved against the graph's directory
+/// and tidied, so two spellings of one directory compare equal.
+pub fn model_dir(graph_dir: &Path, model: &str) -> PathBuf {
+    let p = graph_dir.join(model);
+    p.canonicalize().unwrap_or(p)
 }
 
 /// What a node needs from the engine when it runs.
 pub struct RunContext<'a> {
     /// The graph file's directory: `Load` paths are relative to it.
     pub graph_dir: &'a Path,
+}
+
+fn show(p: &Option<PathBuf>) -> String {
+    p.as_ref()
+        .map_or("none".into(), |p| p.display().to_string())
 }
 
 impl Node {
@@ -104,6 +171,10 @@ impl Node {
             Node::FillVoids { .. } => "FillVoids",
             Node::Retarget { .. } => "Retarget",
             Node::Lerp { .. } => "Lerp",
+            Node::Sample { .. } => "Sample",
+            Node::Encode { .. } => "Encode",
+            Node::Generate { .. } => "Generate",
+            Node::StyleMix { .. } => "StyleMix",
             Node::MaskBlend { .. } => "MaskBlend",
             Node::Export { .. } => "Export",
         }
@@ -118,40 +189,101 @@ impl Node {
             Node::FillVoids { .. } => fill_voids::VERSION,
             Node::Retarget { .. } => retarget::VERSION,
             Node::Lerp { .. } | Node::MaskBlend { .. } => blend::VERSION,
+            Node::Sample { .. }
+            | Node::Encode { .. }
+            | Node::Generate { .. }
+            | Node::StyleMix { .. } => latent::VERSION,
             Node::Export { .. } => export::VERSION,
         }
     }
 
     pub fn inputs(&self) -> Vec<Input<'_>> {
-        fn hf<'a>(field: &'static str, node: &'a str) -> Input<'a> {
-            Input {
-                field,
-                node,
-                accepts: ValueType::Heightfield,
-            }
-        }
+        const HF: &[ValueType] = &[ValueType::Heightfield];
+        const LATENT: &[ValueType] = &[ValueType::Latent];
+        const ANY: &[ValueType] = &[ValueType::Heightfield, ValueType::Latent];
+        let input = |field, node, accepts| Input {
+            field,
+            node,
+            accepts,
+        };
         match self {
-            Node::Load { .. } => vec![],
-            Node::Resample { input, .. }
-            | Node::FillVoids { input }
-            | Node::Export { input, .. } => {
-                vec![hf("input", input)]
-            }
+            Node::Load { .. } | Node::Sample { .. } => vec![],
+            Node::Resample { input: i, .. }
+            | Node::FillVoids { input: i }
+            | Node::Export { input: i, .. }
+            | Node::Encode { input: i, .. } => vec![input("input", i, HF)],
             Node::Retarget {
-                input, reference, ..
-            } => vec![hf("input", input), hf("reference", reference)],
-            Node::Lerp { a, b, .. } | Node::MaskBlend { a, b, .. } => vec![hf("a", a), hf("b", b)],
+                input: i,
+                reference,
+                ..
+            } => vec![input("input", i, HF), input("reference", reference, HF)],
+            Node::MaskBlend { a, b, .. } => vec![input("a", a, HF), input("b", b, HF)],
+            Node::Lerp { a, b, .. } => vec![input("a", a, ANY), input("b", b, ANY)],
+            Node::Generate { latent, .. } => vec![input("latent", latent, LATENT)],
+            Node::StyleMix {
+                structure, style, ..
+            } => vec![
+                input("structure", structure, LATENT),
+                input("style", style, LATENT),
+            ],
         }
     }
 
-    pub fn output_type(&self) -> ValueType {
-        ValueType::Heightfield
+    /// The node's output type from its inputs' types (in [`Self::inputs`]
+    /// order, each already one the input accepts); an error names the field
+    /// at fault. Latents must all come from one model.
+    pub fn output_type(
+        &self,
+        graph_dir: &Path,
+        inputs: &[Ty],
+    ) -> std::result::Result<Ty, (&'static str, String)> {
+        let hf = Ty {
+            kind: ValueType::Heightfield,
+            model: None,
+        };
+        let latent_of = |model: &str| Ty {
+            kind: ValueType::Latent,
+            model: Some(model_dir(graph_dir, model)),
+        };
+        let same = |field: &'static str, a: &Ty, b: &Ty, what: &str| {
+            if a.kind != b.kind {
+                return Err((field, format!("{what} are a {} and a {}", a.kind, b.kind)));
+            }
+            if a.model != b.model {
+                return Err((
+                    field,
+                    format!(
+                        "{what} are latents of different models ({} and {})",
+                        show(&a.model),
+                        show(&b.model)
+                    ),
+                ));
+            }
+            Ok(a.clone())
+        };
+        match self {
+            Node::Sample { model, .. } | Node::Encode { model, .. } => Ok(latent_of(model)),
+            Node::Generate { model, .. } => same(
+                "model",
+                &latent_of(model),
+                &inputs[0],
+                "the model and the latent's model",
+            )
+            .map(|_| hf),
+            Node::StyleMix { .. } => same("style", &inputs[0], &inputs[1], "structure and style"),
+            Node::Lerp { .. } => same("b", &inputs[0], &inputs[1], "a and b"),
+            _ => Ok(hf),
+        }
     }
 
     /// Files the node reads, whose bytes are part of its cache key.
     pub fn files(&self, graph_dir: &Path) -> Vec<PathBuf> {
         match self {
             Node::Load { path } => vec![graph_dir.join(path)],
+            Node::Sample { model, .. } | Node::Generate { model, .. } => {
+                models::files(&graph_dir.join(model), false)
+            }
+            Node::Encode { model, .. } => models::files(&graph_dir.join(model), true),
             _ => vec![],
         }
     }
@@ -169,6 +301,9 @@ impl Node {
             Node::Lerp { alpha, .. } if !alpha.is_finite() => {
                 Err(("alpha", "alpha must be a number".into()))
             }
+            Node::Sample {
+                truncation, range, ..
+            } => latent::check_sample(*truncation, *range),
             _ => Ok(()),
         }
     }
@@ -186,6 +321,17 @@ impl Node {
             Node::FillVoids { .. } => fill_voids::run(inputs[0]),
             Node::Retarget { mean_range, .. } => retarget::run(inputs[0], inputs[1], *mean_range),
             Node::Lerp { alpha, .. } => blend::lerp(inputs[0], inputs[1], *alpha),
+            Node::Sample {
+                model,
+                seed,
+                truncation,
+                range,
+            } => latent::sample(&ctx.graph_dir.join(model), *seed, *truncation, *range),
+            Node::Encode { model, .. } => latent::encode(&ctx.graph_dir.join(model), inputs[0]),
+            Node::Generate {
+                model, noise_seed, ..
+            } => latent::generate(&ctx.graph_dir.join(model), inputs[0], *noise_seed),
+            Node::StyleMix { level, .. } => latent::style_mix(inputs[0], inputs[1], *level),
             Node::MaskBlend { strokes, .. } => blend::mask_blend(inputs[0], inputs[1], strokes),
             // The engine writes exports; the node's value is its input's.
             Node::Export { .. } => Ok(inputs[0].clone()),

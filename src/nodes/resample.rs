@@ -33,7 +33,7 @@ pub fn run(
     width: Option<usize>,
     height: Option<usize>,
 ) -> Result<Value> {
-    let Value::Heightfield(hf) = input;
+    let hf = super::heightfield(input)?;
     let out = match (cell_size, width, height) {
         (Some(c), _, _) => resample_to_cell_size(hf, c)?,
         (None, Some(w), Some(h)) => resample_to_size(hf, w, h)?,

@@ -7,7 +7,7 @@ use crate::terrain::retarget::{match_histogram, match_mean_range};
 pub const VERSION: u32 = 1;
 
 pub fn run(input: &Value, reference: &Value, mean_range: bool) -> Result<Value> {
-    let (Value::Heightfield(a), Value::Heightfield(r)) = (input, reference);
+    let (a, r) = (super::heightfield(input)?, super::heightfield(reference)?);
     let out = if mean_range {
         match_mean_range(a, r)?
     } else {

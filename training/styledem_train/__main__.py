@@ -46,6 +46,12 @@ def main():
     r.add_argument("--preset", default="tiny")
     r.add_argument("--out", required=True)
     r.add_argument("--seed", type=int, default=0)
+    bi = sub.add_parser("bench-infer", help="inference time of a random model (JSON), for the Rust benches")
+    bi.add_argument("--preset", default="coarse")
+    bi.add_argument("--seed", type=int, default=0)
+    bi.add_argument("--batches", default="1,16")
+    bi.add_argument("--iters", type=int, default=10)
+    bi.add_argument("--threads", type=int, default=2)
     c = sub.add_parser("compact", help="write a run's weights as a small checkpoint to commit")
     c.add_argument("--run", required=True)
     c.add_argument("--out", required=True)
@@ -71,6 +77,10 @@ def main():
         from .export import export
 
         export(a.run, a.out, a.name, a.encoder_run)
+    elif a.cmd == "bench-infer":
+        from .export import bench_inference
+
+        bench_inference(a.preset, a.seed, [int(b) for b in a.batches.split(",")], a.iters, a.threads)
     elif a.cmd == "export-random":
         from .export import export_random
 

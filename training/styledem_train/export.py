@@ -1,5 +1,5 @@
 """Export a trained run as a styledem model directory: `generator.safetensors`
-(effective EMA weights, float32), `golden.safetensors` (fixed inputs and the
+(effective EMA weights, float16), `golden.safetensors` (fixed inputs and the
 trainer's outputs for them, for parity tests in Rust) and `card.ron`."""
 import json
 import os
@@ -66,6 +66,14 @@ def export(run, out, name, encoder_run=None):
 def export_random(preset, out, seed=0, cell_size_m=540.0):
     """A randomly initialised model (generator and encoder) with non-trivial
     biases, noise strengths and w_avg, for parity tests of the Rust networks."""
+    G, E, cfg = random_modules(preset, seed)
+    write_model(G, E, cfg, out, f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed})
+    print(f"exported a random {preset} model to {out}")
+
+
+def random_modules(preset, seed):
+    """The generator and encoder that `export_random` writes (the same seed
+    gives the same weights)."""
     from .encoder import Encoder
     from .train import PRESETS
 
@@ -83,14 +91,73 @@ def export_random(preset, out, seed=0, cell_size_m=540.0):
             if name.endswith("bias"):
                 p.normal_(0.0, 0.05)
         E.w_avg.copy_(G.mapping.w_avg)
-    write_model(G, E, cfg, out, f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed})
-    print(f"exported a random {preset} model to {out}")
+    return G.eval(), E.eval(), cfg
+
+
+def bench_inference(preset, seed, batches, iters, threads):
+    """Median milliseconds of generator synthesis (W+ → heights, const noise)
+    and encoder forward passes, per batch size, as JSON on stdout."""
+    import time
+
+    torch.set_num_threads(threads)
+    G, E, cfg = random_modules(preset, seed)
+    r = cfg["resolution"]
+    out = {"preset": preset, "threads": threads, "torch": torch.__version__, "batches": {}}
+    with torch.no_grad():
+        for n in batches:
+            ws = torch.randn(n, G.num_ws, cfg["w_dim"])
+            x = torch.tanh(torch.randn(n, 1, r, r))
+            res = {}
+            for name, fn in (("generator", lambda: G.synthesis(ws, noise_mode="const")), ("encoder", lambda: E(x))):
+                for _ in range(2):
+                    fn()
+                ts = []
+                for _ in range(iters):
+                    t = time.perf_counter()
+                    fn()
+                    ts.append((time.perf_counter() - t) * 1000)
+                res[name] = sorted(ts)[len(ts) // 2]
+            out["batches"][str(n)] = res
+    print(json.dumps(out))
+
+
+def _half(t):
+    return t.half().float()
+
+
+@torch.no_grad()
+def round_to_half(G, E=None):
+    """Rounds the networks so that their effective tensors (gains baked in)
+    are float16 values: the model ships in float16 at half the size, and the
+    golden outputs below are computed with exactly the weights that ship."""
+    from .nets import ModConv
+
+    fcs = list(G.mapping.fcs)
+    convs = [m for m in G.modules() if isinstance(m, ModConv)]
+    fcs += [m.affine for m in convs]
+    for fc in fcs:
+        fc.weight.copy_(_half(fc.weight * fc.gain) / fc.gain)
+        fc.bias.copy_(_half(fc.bias * fc.lr_mul) / fc.lr_mul)
+    for m in convs:
+        m.weight.copy_(_half(m.weight * m.wgain) / m.wgain)
+        m.bias.copy_(_half(m.bias))
+        if m.use_noise:
+            m.noise_strength.copy_(_half(m.noise_strength))
+            m.noise_const.copy_(_half(m.noise_const))
+    for blk in G.blocks:
+        if blk.res == 4:
+            blk.const.copy_(_half(blk.const))
+    G.mapping.w_avg.copy_(_half(G.mapping.w_avg))
+    if E is not None:
+        for p in list(E.parameters()) + list(E.buffers()):
+            p.copy_(_half(p))
 
 
 def write_model(G, E, cfg, out, name, cell_size_m, training):
     G.eval()
+    round_to_half(G, E)
     os.makedirs(out, exist_ok=True)
-    save_file(G.export(), os.path.join(out, "generator.safetensors"))
+    save_file({k: v.half() for k, v in G.export().items()}, os.path.join(out, "generator.safetensors"))
 
     # Golden data: z → w (mapping), a style-mixed W+, and images with const noise.
     g = torch.Generator().manual_seed(2024)
@@ -113,7 +180,7 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
         }
         if E is not None:
             E.eval()
-            save_file(E.export(), os.path.join(out, "encoder.safetensors"))
+            save_file({k: v.half() for k, v in E.export().items()}, os.path.join(out, "encoder.safetensors"))
             x = torch.tanh(torch.randn(4, 1, cfg["resolution"], cfg["resolution"], generator=g))
             golden["encoder_in"] = x.contiguous()
             golden["encoder_out"] = E(x).contiguous()

@@ -1,0 +1,227 @@
+//! The networks against PyTorch on the same weights, in one run on this CPU:
+//! generator synthesis (W+ → heights) and encoder forward passes at batch 1
+//! and 16 for the 64² (coarse) and 128² (fine) architectures, on our fused
+//! kernels, on candle's built-in operations, and in PyTorch; then the hottest
+//! convolution shapes against a plain GEMM of the same size.
+//!
+//! `cargo bench --bench nets`. Models are randomly initialised by the trainer
+//! (`python3 -m styledem_train export-random`, into `target/bench-models/`),
+//! so the bench needs Python with torch; without it, only the Rust side runs
+//! on models already there.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use styledem::nets::kernels::{self, Act, ConvShape, Fused};
+use styledem::nets::rng::normal_vec;
+use styledem::nets::{Backend, Model, Noise};
+
+fn time(runs: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut v: Vec<f64> = (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn training_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("training")
+}
+
+fn model_dir(preset: &str) -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("target/bench-models")
+        .join(preset);
+    if !dir.join("card.ron").exists() {
+        let ok = Command::new("python3")
+            .args([
+                "-m",
+                "styledem_train",
+                "export-random",
+                "--preset",
+                preset,
+                "--out",
+            ])
+            .arg(&dir)
+            .current_dir(training_dir())
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        if !ok {
+            return None;
+        }
+    }
+    Some(dir)
+}
+
+/// PyTorch's medians: {batch: (generator ms, encoder ms)}.
+fn pytorch(preset: &str, threads: usize) -> Option<serde_json::Value> {
+    let out = Command::new("python3")
+        .args([
+            "-m",
+            "styledem_train",
+            "bench-infer",
+            "--preset",
+            preset,
+            "--batches",
+            "1,16",
+        ])
+        .args(["--threads", &threads.to_string(), "--iters", "15"])
+        .current_dir(training_dir())
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    serde_json::from_slice(&out.stdout).ok()
+}
+
+fn main() {
+    let threads = rayon::current_num_threads();
+    println!("threads: {threads}");
+    println!(
+        "{:<8} {:>5} {:<10} {:>9} {:>9} {:>9} {:>8}",
+        "model", "batch", "network", "fast ms", "candle ms", "torch ms", "fast/torch"
+    );
+    for preset in ["coarse", "fine"] {
+        let Some(dir) = model_dir(preset) else {
+            println!("{preset}: skipped (no model, and the trainer could not write one)");
+            continue;
+        };
+        let mut fast = Model::load(&dir).expect("load");
+        let mut reference = Model::load(&dir).expect("load");
+        fast.set_backend(Backend::Fast);
+        reference.set_backend(Backend::Candle);
+        let torch = pytorch(preset, threads);
+        let (l, d, r) = (fast.card.num_ws, fast.card.w_dim, fast.card.resolution);
+        for n in [1usize, 16] {
+            let ws = normal_vec(1, 0, n * l * d);
+            let x: Vec<f32> = normal_vec(2, 0, n * r * r)
+                .iter()
+                .map(|v| v.tanh())
+                .collect();
+            let runs = if n == 1 { 30 } else { 8 };
+            let rows: [(&str, f64, f64); 2] = [
+                (
+                    "generator",
+                    time(runs, || {
+                        fast.synthesize(&ws, n, Noise::Const).expect("run");
+                    }),
+                    time(runs.min(8), || {
+                        reference.synthesize(&ws, n, Noise::Const).expect("run");
+                    }),
+                ),
+                (
+                    "encoder",
+                    time(runs, || {
+                        fast.encode_normalised(&x, n).expect("run");
+                    }),
+                    time(runs.min(8), || {
+                        reference.encode_normalised(&x, n).expect("run");
+                    }),
+                ),
+            ];
+            for (net, f, c) in rows {
+                let t = torch
+                    .as_ref()
+                    .and_then(|j| j["batches"][n.to_string()][net].as_f64());
+                println!(
+                    "{:<8} {:>5} {:<10} {:>9.2} {:>9.2} {:>9} {:>8}",
+                    preset,
+                    n,
+                    net,
+                    f,
+                    c,
+                    t.map_or("skipped".into(), |t| format!("{t:.2}")),
+                    t.map_or("-".into(), |t| format!("{:.2}", f / t)),
+                );
+            }
+        }
+    }
+
+    // The convolution kernel against a plain GEMM of the same size
+    // ([cout × cin·9] · [cin·9 × n·h·w]), for the generator's widest layers.
+    println!();
+    println!(
+        "{:<24} {:>9} {:>9} {:>10} {:>10} {:>6}",
+        "conv (cin→cout @ h², n)", "conv ms", "gemm ms", "conv GF/s", "gemm GF/s", "ratio"
+    );
+    for &(cin, cout, h, n) in &[
+        (128, 128, 8, 16),
+        (128, 64, 16, 16),
+        (64, 32, 32, 16),
+        (32, 16, 64, 16),
+        (16, 8, 128, 16),
+        (64, 32, 32, 1),
+    ] {
+        let shape = ConvShape {
+            cin,
+            cout,
+            k: 3,
+            stride: 1,
+            pad: 1,
+        };
+        let x = normal_vec(3, 0, n * cin * h * h);
+        let w = normal_vec(4, 0, cout * cin * 9);
+        let s = normal_vec(5, 0, n * cin);
+        let dm = vec![1.0f32; n * cout];
+        let b = vec![0.1f32; cout];
+        let fused = Fused {
+            in_scale: Some(&s),
+            out_scale: Some(&dm),
+            noise: None,
+            bias: Some(&b),
+            residual: None,
+        };
+        let act = Act::LeakyRelu {
+            gain: kernels::LRELU_GAIN,
+        };
+        let runs = 20;
+        let conv = time(runs, || {
+            std::hint::black_box(kernels::conv2d(&x, n, h, h, &w, shape, fused, act));
+        });
+        let (m, k, p) = (cout, cin * 9, n * h * h);
+        let lhs = normal_vec(6, 0, m * k);
+        let rhs = normal_vec(7, 0, k * p);
+        let mut dst = vec![0.0f32; m * p];
+        let gemm_ms = time(runs, || unsafe {
+            gemm::gemm(
+                m,
+                p,
+                k,
+                dst.as_mut_ptr(),
+                1,
+                p as isize,
+                false,
+                lhs.as_ptr(),
+                1,
+                k as isize,
+                rhs.as_ptr(),
+                1,
+                p as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::Rayon(threads),
+            );
+        });
+        let flops = 2.0 * (m * k * p) as f64;
+        println!(
+            "{:<24} {:>9.3} {:>9.3} {:>10.1} {:>10.1} {:>5.0}%",
+            format!("{cin}→{cout} @ {h}², {n}"),
+            conv,
+            gemm_ms,
+            flops / conv / 1e6,
+            flops / gemm_ms / 1e6,
+            100.0 * gemm_ms / conv
+        );
+    }
+}

@@ -1,0 +1,208 @@
+//! The latent nodes in graphs, through `styledem build --report`: Sample,
+//! Encode, Generate, StyleMix and Lerp on latents build and cache like every
+//! node; a changed seed or model recomputes exactly what depends on it; type
+//! errors (a heightfield where a latent belongs, latents of two models) are
+//! located in the graph file. Uses the fixture model in `tests/fixtures`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use styledem::io::{self, WriteOptions};
+use styledem::{Crs, GeoRef, Heightfield};
+
+const GRAPH: &str = r#"Graph(
+    format: 1,
+    nodes: {
+        "dem":     Load(path: "in.tif"),
+        "patch":   Resample(input: "dem", width: 16, height: 16),
+        "enc":     Encode(input: "patch", model: "models/tiny"),
+        "style":   Sample(model: "models/tiny", seed: 7, range: (100.0, 900.0)),
+        "mixed":   StyleMix(structure: "enc", style: "style", level: 2),
+        "half":    Lerp(a: "enc", b: "style", alpha: 0.5),
+        "terrain": Generate(latent: "mixed", model: "models/tiny"),
+        "blend":   Generate(latent: "half", model: "models/tiny", noise_seed: 3),
+        "out_a":   Export(input: "terrain", path: "mixed.tif"),
+        "out_b":   Export(input: "blend", path: "half.tif"),
+    },
+)
+"#;
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+}
+
+fn copy_model(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for f in [
+        "card.ron",
+        "generator.safetensors",
+        "encoder.safetensors",
+        "golden.safetensors",
+    ] {
+        std::fs::copy(from.join(f), to.join(f)).unwrap();
+    }
+}
+
+impl Fixture {
+    fn new(graph: &str) -> Fixture {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
+        copy_model(&model, &root.join("models/tiny"));
+        copy_model(&model, &root.join("models/other"));
+        let data: Vec<f32> = (0..40 * 30)
+            .map(|i| {
+                let (x, y) = ((i % 40) as f32, (i / 40) as f32);
+                300.0 + 200.0 * (x * 0.2).sin() + 5.0 * y
+            })
+            .collect();
+        let hf = Heightfield::new(40, 30, data, 540.0)
+            .unwrap()
+            .with_georef(Some(GeoRef {
+                crs: Some(Crs::from_epsg(32645)),
+                transform: [500_000.0, 540.0, 0.0, 3_100_000.0, 0.0, -540.0],
+                pixel_is_point: false,
+            }));
+        io::write(&hf, &root.join("in.tif"), &WriteOptions::default()).unwrap();
+        std::fs::write(root.join("g.ron"), graph).unwrap();
+        Fixture { _dir: dir, root }
+    }
+
+    fn build(&self) -> (Output, serde_json::Value) {
+        let report = self.root.join("report.json");
+        let _ = std::fs::remove_file(&report);
+        let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
+            .arg("build")
+            .arg(self.root.join("g.ron"))
+            .arg("--report")
+            .arg(&report)
+            .output()
+            .unwrap();
+        let json = std::fs::read(&report)
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+            .unwrap_or(serde_json::Value::Null);
+        (out, json)
+    }
+
+    fn build_ok(&self) -> serde_json::Value {
+        let (out, json) = self.build();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        json
+    }
+
+    fn build_err(&self) -> String {
+        let (out, _) = self.build();
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).to_string()
+    }
+}
+
+fn computed(report: &serde_json::Value) -> Vec<String> {
+    let mut v: Vec<String> = report["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|n| n["status"] == "computed")
+        .map(|n| n["id"].as_str().unwrap().to_string())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn latent_nodes_build_cache_and_recompute_downstream_only() {
+    let f = Fixture::new(GRAPH);
+    let first = f.build_ok();
+    assert_eq!(computed(&first).len(), 10);
+    let out = f.root.clone();
+    let a = io::read(&out.join("mixed.tif")).unwrap();
+    assert_eq!((a.width(), a.height(), a.cell_size()), (16, 16, 540.0));
+    assert!(a.data().iter().all(|v| v.is_finite()));
+    // The encoded patch's origin is kept, with the model's cell size.
+    let t = a.georef().unwrap().transform;
+    assert_eq!(
+        (t[0], t[1], t[3], t[5]),
+        (500_000.0, 540.0, 3_100_000.0, -540.0)
+    );
+    let b = io::read(&out.join("half.tif")).unwrap();
+    assert_ne!(a.data(), b.data());
+
+    assert!(
+        computed(&f.build_ok()).is_empty(),
+        "a second build is cached"
+    );
+
+    // A new seed: the sample and what depends on it, not the encoding.
+    let g = GRAPH.replace("seed: 7", "seed: 8");
+    std::fs::write(f.root.join("g.ron"), g).unwrap();
+    let third = f.build_ok();
+    assert_eq!(
+        computed(&third),
+        [
+            "blend", "half", "mixed", "out_a", "out_b", "style", "terrain"
+        ]
+    );
+
+    // New weights (another model's bytes under the same name): every node
+    // that uses the model recomputes.
+    let mut card = std::fs::read_to_string(f.root.join("models/tiny/card.ron")).unwrap();
+    card = card.replace("\"random-tiny\"", "\"random-tiny-renamed\"");
+    std::fs::write(f.root.join("models/tiny/card.ron"), card).unwrap();
+    let fourth = f.build_ok();
+    for id in ["enc", "style", "mixed", "half", "terrain", "blend"] {
+        assert!(
+            computed(&fourth).contains(&id.to_string()),
+            "{id} recomputes"
+        );
+    }
+    assert!(!computed(&fourth).contains(&"patch".to_string()));
+}
+
+#[test]
+fn type_errors_are_located_in_the_graph_file() {
+    // A heightfield where a latent belongs.
+    let f =
+        Fixture::new(&GRAPH.replace(r#"Generate(latent: "mixed""#, r#"Generate(latent: "patch""#));
+    let e = f.build_err();
+    assert!(
+        e.contains("needs a latent") && e.contains("produces a heightfield"),
+        "{e}"
+    );
+    assert!(e.contains("g.ron:10:"), "located: {e}");
+
+    // Latents of two models.
+    let f = Fixture::new(&GRAPH.replace(
+        r#"Sample(model: "models/tiny""#,
+        r#"Sample(model: "models/other""#,
+    ));
+    let e = f.build_err();
+    assert!(e.contains("latents of different models"), "{e}");
+    assert!(e.contains("g.ron:8:"), "located: {e}");
+
+    // A latent generated with another model than its own.
+    let f = Fixture::new(&GRAPH.replace(
+        r#"Generate(latent: "half", model: "models/tiny""#,
+        r#"Generate(latent: "half", model: "models/other""#,
+    ));
+    let e = f.build_err();
+    assert!(e.contains("latent's model"), "{e}");
+
+    // Lerp of a heightfield and a latent.
+    let f = Fixture::new(&GRAPH.replace(r#"Lerp(a: "enc""#, r#"Lerp(a: "patch""#));
+    let e = f.build_err();
+    assert!(e.contains("a heightfield and a latent"), "{e}");
+
+    // A missing model directory names the file.
+    let f = Fixture::new(&GRAPH.replace(
+        r#"Sample(model: "models/tiny""#,
+        r#"Sample(model: "models/none""#,
+    ));
+    let e = f.build_err();
+    assert!(e.contains("models/none"), "{e}");
+}
