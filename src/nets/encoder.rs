@@ -8,6 +8,7 @@
 use std::sync::Arc;
 
 use candle_core::Tensor;
+use rayon::prelude::*;
 
 use super::card::ModelCard;
 use super::kernels::Act;
@@ -140,24 +141,27 @@ impl Encoder {
         let p3 = feats[3].clone();
         let p2 = (up(&p3)? + self.lat2.forward(&feats[2], Act::None, be)?)?;
         let p1 = (up(&p2)? + self.lat1.forward(&feats[1], Act::None, be)?)?;
-        let mut ws = Vec::with_capacity(self.heads.len());
-        for (k, head) in self.heads.iter().enumerate() {
-            let mut t = if k < COARSE_END {
-                p3.clone()
-            } else if k < MEDIUM_END {
-                p2.clone()
-            } else {
-                p1.clone()
-            };
-            for c in &head.convs {
-                t = c.forward(&t, LRELU, be)?;
-            }
-            let t = t.flatten_from(1)?;
-            ws.push(
-                t.matmul(&head.linear_w.t()?)?
-                    .broadcast_add(&head.linear_b)?,
-            );
-        }
+        // The heads are independent and small: run them side by side.
+        let ws = self
+            .heads
+            .par_iter()
+            .enumerate()
+            .map(|(k, head)| {
+                let mut t = if k < COARSE_END {
+                    p3.clone()
+                } else if k < MEDIUM_END {
+                    p2.clone()
+                } else {
+                    p1.clone()
+                };
+                for c in &head.convs {
+                    t = c.forward(&t, LRELU, be)?;
+                }
+                t.flatten_from(1)?
+                    .matmul(&head.linear_w.t()?)?
+                    .broadcast_add(&head.linear_b)
+            })
+            .collect::<candle_core::Result<Vec<Tensor>>>()?;
         Tensor::stack(&ws, 1)?.broadcast_add(&self.w_avg.reshape((1, 1, ()))?)
     }
 }

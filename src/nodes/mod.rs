@@ -4,6 +4,7 @@
 //! implementation version. Only [`load`] and [`export`] touch files.
 
 pub mod blend;
+pub mod crop;
 pub mod export;
 pub mod fill_voids;
 pub mod latent;
@@ -39,6 +40,14 @@ pub enum Node {
         width: Option<usize>,
         #[serde(default)]
         height: Option<usize>,
+    },
+    /// A `width`×`height` window whose top-left cell is (`x`, `y`).
+    Crop {
+        input: String,
+        x: usize,
+        y: usize,
+        width: usize,
+        height: usize,
     },
     /// Fills void cells by multigrid membrane inpainting.
     FillVoids { input: String },
@@ -105,6 +114,7 @@ pub enum Node {
 pub const KINDS: &[&str] = &[
     "Load",
     "Resample",
+    "Crop",
     "FillVoids",
     "Retarget",
     "Lerp",
@@ -168,6 +178,7 @@ impl Node {
         match self {
             Node::Load { .. } => "Load",
             Node::Resample { .. } => "Resample",
+            Node::Crop { .. } => "Crop",
             Node::FillVoids { .. } => "FillVoids",
             Node::Retarget { .. } => "Retarget",
             Node::Lerp { .. } => "Lerp",
@@ -186,6 +197,7 @@ impl Node {
         match self {
             Node::Load { .. } => load::VERSION,
             Node::Resample { .. } => resample::VERSION,
+            Node::Crop { .. } => crop::VERSION,
             Node::FillVoids { .. } => fill_voids::VERSION,
             Node::Retarget { .. } => retarget::VERSION,
             Node::Lerp { .. } | Node::MaskBlend { .. } => blend::VERSION,
@@ -209,6 +221,7 @@ impl Node {
         match self {
             Node::Load { .. } | Node::Sample { .. } => vec![],
             Node::Resample { input: i, .. }
+            | Node::Crop { input: i, .. }
             | Node::FillVoids { input: i }
             | Node::Export { input: i, .. }
             | Node::Encode { input: i, .. } => vec![input("input", i, HF)],
@@ -304,6 +317,9 @@ impl Node {
             Node::Sample {
                 truncation, range, ..
             } => latent::check_sample(*truncation, *range),
+            Node::Crop { width, height, .. } if *width == 0 || *height == 0 => {
+                Err(("width", "the window must be at least 1×1".into()))
+            }
             _ => Ok(()),
         }
     }
@@ -319,6 +335,13 @@ impl Node {
                 ..
             } => resample::run(inputs[0], *cell_size, *width, *height),
             Node::FillVoids { .. } => fill_voids::run(inputs[0]),
+            Node::Crop {
+                x,
+                y,
+                width,
+                height,
+                ..
+            } => crop::run(inputs[0], *x, *y, *width, *height),
             Node::Retarget { mean_range, .. } => retarget::run(inputs[0], inputs[1], *mean_range),
             Node::Lerp { alpha, .. } => blend::lerp(inputs[0], inputs[1], *alpha),
             Node::Sample {

@@ -40,13 +40,14 @@ def export(run, out, name, encoder_run=None):
     cfg = ck["cfg"]
     G = Generator(cfg)
     G.load_state_dict(ck["G_ema"])
-    E = None
+    E, encoder_kimg = None, None
     if encoder_run:
         from .encoder import Encoder
 
         eck = torch.load(os.path.join(encoder_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
         E = Encoder(cfg)
         E.load_state_dict(eck["E"])
+        encoder_kimg = eck["kimg"]
     meta = cfg.get("dataset_meta", {})
     hours = ck.get("elapsed_s", 0.0) / 3600
     training = {
@@ -59,6 +60,8 @@ def export(run, out, name, encoder_run=None):
         "dataset": cfg.get("dataset", ""),
         "excluded_tiles": json.loads(meta.get("excluded", "[]")),
     }
+    if encoder_kimg is not None:
+        training["encoder_images_shown"] = int(round(encoder_kimg * 1000))
     write_model(G, E, cfg, out, name, float(meta.get("cell_size_m", 0.0)), training)
     print(f"exported {name} at {ck['kimg']:.1f} kimg to {out}")
 
