@@ -12,6 +12,7 @@
 
 pub mod dataset;
 pub mod error;
+pub mod eval;
 pub mod graph;
 pub mod heightfield;
 pub mod io;

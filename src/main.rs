@@ -83,6 +83,32 @@ enum Command {
         #[arg(long)]
         fill_voids: bool,
     },
+    /// How real a model's terrains are: breaching volume, slope distribution
+    /// and power-spectrum slope of generated samples and encoder reconstructions
+    /// against real patches cut from the reference tiles (a table; --json FILE
+    /// for the full report).
+    Eval {
+        /// A model directory (card.ron, generator.safetensors, encoder.safetensors).
+        #[arg(long)]
+        model: PathBuf,
+        /// Reference DEM tiles (typically the held-out ones).
+        #[arg(long, num_args = 1.., required = true)]
+        reference: Vec<PathBuf>,
+        /// Generated samples (seeds SEED..SEED+N).
+        #[arg(long, default_value_t = 64)]
+        samples: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Truncation ψ of the samples (1 = none).
+        #[arg(long, default_value_t = 1.0)]
+        truncation: f32,
+        /// At most this many real patches.
+        #[arg(long, default_value_t = 64)]
+        max_real: usize,
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Build a terrain graph: compute what changed (everything else comes from
     /// the cache) and write the exports whose content changed.
     Build(BuildArgs),
@@ -345,6 +371,66 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             let m = terrain::metrics::metrics(&hf)?;
             println!("{}", serde_json::to_string_pretty(&m)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Eval {
+            model,
+            reference,
+            samples,
+            seed,
+            truncation,
+            max_real,
+            json,
+        } => {
+            let m = styledem::nets::Model::load(&model)?;
+            let opts = styledem::eval::EvalOptions {
+                samples,
+                seed,
+                truncation,
+                max_real,
+            };
+            let r = styledem::eval::evaluate(&m, &reference, &opts)?;
+            println!(
+                "{} ({}², {} m cells) against {} real patches from {} tiles",
+                r.model,
+                r.resolution,
+                r.cell_size_m,
+                r.real.patches,
+                r.reference_tiles.len()
+            );
+            println!(
+                "{:<10} {:>8} {:>16} {:>8} {:>12} {:>10} {:>9}",
+                "set", "patches", "breach m³/km²", "ratio", "slope mean°", "slope EMD°", "spectrum"
+            );
+            let row = |name: &str, s: &styledem::eval::SetStats, ratio: Option<f64>| {
+                println!(
+                    "{:<10} {:>8} {:>16.0} {:>8} {:>12.2} {:>10.2} {:>9.2}",
+                    name,
+                    s.patches,
+                    s.breach_volume_m3_per_km2,
+                    ratio.map_or("-".into(), |v| format!("{v:.2}")),
+                    s.slope_mean_deg,
+                    s.slope_emd_deg,
+                    s.spectrum_slope
+                )
+            };
+            row("real", &r.real, None);
+            row("generated", &r.generated, Some(r.breach_ratio_generated));
+            if let Some(e) = &r.encoded {
+                row("encoded", e, r.breach_ratio_encoded);
+            }
+            if let Some(v) = r.encoder_rmse_of_relief {
+                println!("encoder reconstruction RMSE: {:.2} % of relief", 100.0 * v);
+            }
+            if let Some(path) = json {
+                let text = serde_json::to_vec_pretty(&r)?;
+                styledem::io::write_atomic(&path, |w| {
+                    std::io::Write::write_all(w, &text).map_err(|e| styledem::Error::Io {
+                        path: path.clone(),
+                        source: e,
+                    })
+                })?;
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Watch {

@@ -4,6 +4,8 @@
 //! errors (a heightfield where a latent belongs, latents of two models) are
 //! located in the graph file. Uses the fixture model in `tests/fixtures`.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -205,4 +207,42 @@ fn type_errors_are_located_in_the_graph_file() {
     ));
     let e = f.build_err();
     assert!(e.contains("models/none"), "{e}");
+}
+
+#[test]
+fn eval_compares_generated_and_encoded_terrains_with_real_patches() {
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("eval.json");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
+    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
+        .args(["eval", "--model"])
+        .arg(&model)
+        .arg("--reference")
+        .arg(dem.join("srtm3/N28E083.tif"))
+        .args(["--samples", "8", "--max-real", "8", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("generated") && table.contains("encoded"),
+        "{table}"
+    );
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(r["generated"]["patches"], 8);
+    assert_eq!(r["real"]["patches"], 8);
+    let real = r["real"]["breach_volume_m3_per_km2"].as_f64().unwrap();
+    let gen_ = r["generated"]["breach_volume_m3_per_km2"].as_f64().unwrap();
+    let ratio = r["breach_ratio_generated"].as_f64().unwrap();
+    assert!(real > 0.0 && (ratio - gen_ / real).abs() < 1e-9 * ratio.max(1.0));
+    assert_eq!(r["real"]["slope_emd_deg"], 0.0);
+    assert!(r["encoder_rmse_of_relief"].as_f64().unwrap() > 0.0);
 }

@@ -1,0 +1,234 @@
+//! `styledem eval`: how real a model's terrains are. Real patches are cut from
+//! reference tiles exactly as the training set was (same cell size, size and
+//! filters; typically the held-out tiles), and compared with terrains the
+//! generator samples (given the elevation ranges of real patches, in turn) and
+//! with the encoder's reconstructions of the real patches:
+//!
+//! - complete-breaching volume per km² (Lindsay 2016), the paper's
+//!   drainage-consistency measure, as means and as ratios to real;
+//! - the slope distribution: its distance to the real one (the earth mover's
+//!   distance between the pooled slope histograms, in degrees) and the means;
+//! - the log-log slope of the radially averaged power spectrum;
+//! - for the encoder, the reconstruction RMSE as a share of each patch's relief.
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use crate::dataset::{self, DatasetOptions};
+use crate::error::{Error, Result};
+use crate::heightfield::Heightfield;
+use crate::nets::{Model, Noise};
+use crate::terrain::metrics::{metrics, slopes_deg};
+
+/// What to compare.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Generated samples (seeds `seed..seed + samples`).
+    pub samples: usize,
+    pub seed: u64,
+    /// Truncation ψ of the samples (1 = none).
+    pub truncation: f32,
+    /// At most this many real patches (evenly spread over those cut).
+    pub max_real: usize,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions {
+            samples: 64,
+            seed: 0,
+            truncation: 1.0,
+            max_real: 64,
+        }
+    }
+}
+
+/// One set of terrains' statistics.
+#[derive(Debug, Clone, Serialize)]
+pub struct SetStats {
+    pub patches: usize,
+    pub breach_volume_m3_per_km2: f64,
+    pub slope_mean_deg: f64,
+    /// Earth mover's distance between this set's pooled slope histogram and
+    /// the real one, in degrees (0 for the real set).
+    pub slope_emd_deg: f64,
+    pub spectrum_slope: f64,
+}
+
+/// The evaluation's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    pub model: String,
+    pub cell_size_m: f64,
+    pub resolution: usize,
+    pub reference_tiles: Vec<String>,
+    pub real: SetStats,
+    pub generated: SetStats,
+    pub encoded: Option<SetStats>,
+    pub breach_ratio_generated: f64,
+    pub breach_ratio_encoded: Option<f64>,
+    /// Mean RMSE of the encoder's reconstructions, as a share of relief.
+    pub encoder_rmse_of_relief: Option<f64>,
+    pub truncation: f32,
+}
+
+fn histogram(slopes: &[f64]) -> Vec<f64> {
+    let mut h = vec![0.0; 90];
+    for &s in slopes {
+        h[(s.max(0.0) as usize).min(89)] += 1.0;
+    }
+    let n = slopes.len().max(1) as f64;
+    h.iter_mut().for_each(|v| *v /= n);
+    h
+}
+
+/// Earth mover's distance between two histograms of 1° bins, in degrees.
+fn emd(a: &[f64], b: &[f64]) -> f64 {
+    let (mut ca, mut cb, mut d) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        ca += x;
+        cb += y;
+        d += f64::abs(ca - cb);
+    }
+    d
+}
+
+fn stats(set: &[Heightfield], real_hist: Option<&[f64]>) -> Result<(SetStats, Vec<f64>)> {
+    let ms = set.iter().map(metrics).collect::<Result<Vec<_>>>()?;
+    let mut slopes = Vec::new();
+    for hf in set {
+        slopes.extend(slopes_deg(hf));
+    }
+    let hist = histogram(&slopes);
+    let n = ms.len().max(1) as f64;
+    let mean =
+        |f: &dyn Fn(&crate::terrain::metrics::Metrics) -> f64| ms.iter().map(f).sum::<f64>() / n;
+    Ok((
+        SetStats {
+            patches: set.len(),
+            breach_volume_m3_per_km2: mean(&|m| m.breach_volume_m3_per_km2),
+            slope_mean_deg: mean(&|m| m.slope_mean_deg),
+            slope_emd_deg: real_hist.map_or(0.0, |r| emd(&hist, r)),
+            spectrum_slope: mean(&|m| m.spectrum_slope),
+        },
+        hist,
+    ))
+}
+
+/// Compares the model's terrains with real patches cut from `reference`.
+pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Result<EvalReport> {
+    let card = &model.card;
+    let r = card.resolution;
+    let ds = dataset::build(
+        reference,
+        &DatasetOptions {
+            cell_size: card.cell_size_m,
+            size: r,
+            stride: r,
+            max_void_fraction: 0.1,
+            max_sea_fraction: 0.5,
+            min_relief_m: 10.0,
+            exclude: vec![],
+        },
+    )?;
+    if ds.patches.is_empty() {
+        return Err(Error::parameter(
+            "the reference tiles give no patch of the model's size with enough relief",
+        ));
+    }
+    let step = ds.patches.len().div_ceil(opts.max_real.max(1));
+    let real: Vec<Heightfield> = ds
+        .patches
+        .iter()
+        .step_by(step.max(1))
+        .map(|p| {
+            let span = p.max_m - p.min_m;
+            let data = p
+                .values
+                .iter()
+                .map(|v| p.min_m + (v + 1.0) * 0.5 * span)
+                .collect();
+            Heightfield::new(r, r, data, card.cell_size_m)
+        })
+        .collect::<Result<_>>()?;
+    let (real_stats, real_hist) = stats(&real, None)?;
+
+    // Samples, each with the range of a real patch in turn, in batches.
+    let mut generated = Vec::with_capacity(opts.samples);
+    let seeds: Vec<u64> = (0..opts.samples as u64).map(|i| opts.seed + i).collect();
+    for chunk in seeds.chunks(16) {
+        let latents = chunk
+            .iter()
+            .enumerate()
+            .map(|(i, &s)| {
+                let p = &real[(generated.len() + i) % real.len()];
+                let st = p.stats();
+                model.sample(s, opts.truncation, (st.min, st.max))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let refs: Vec<_> = latents.iter().collect();
+        generated.extend(model.generate(&refs, Noise::Const)?);
+    }
+    let (gen_stats, _) = stats(&generated, Some(&real_hist))?;
+
+    let (encoded, rmse) = if model.encoder.is_some() {
+        let mut out = Vec::with_capacity(real.len());
+        let mut rmse = 0.0;
+        for chunk in real.chunks(16) {
+            let refs: Vec<&Heightfield> = chunk.iter().collect();
+            let latents = model.encode(&refs)?;
+            let lrefs: Vec<_> = latents.iter().collect();
+            let rec = model.generate(&lrefs, Noise::Const)?;
+            for (a, b) in chunk.iter().zip(&rec) {
+                let st = a.stats();
+                let relief = (st.max - st.min).max(1e-3) as f64;
+                let mse = a
+                    .data()
+                    .iter()
+                    .zip(b.data())
+                    .map(|(x, y)| ((x - y) as f64).powi(2))
+                    .sum::<f64>()
+                    / a.len() as f64;
+                rmse += mse.sqrt() / relief;
+            }
+            out.extend(rec);
+        }
+        let (s, _) = stats(&out, Some(&real_hist))?;
+        (Some(s), Some(rmse / real.len() as f64))
+    } else {
+        (None, None)
+    };
+    let ratio =
+        |s: &SetStats| s.breach_volume_m3_per_km2 / real_stats.breach_volume_m3_per_km2.max(1e-9);
+    Ok(EvalReport {
+        model: card.name.clone(),
+        cell_size_m: card.cell_size_m,
+        resolution: r,
+        reference_tiles: ds.tiles.clone(),
+        breach_ratio_generated: ratio(&gen_stats),
+        breach_ratio_encoded: encoded.as_ref().map(ratio),
+        real: real_stats,
+        generated: gen_stats,
+        encoded,
+        encoder_rmse_of_relief: rmse,
+        truncation: opts.truncation,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn emd_is_the_shift_between_histograms() {
+        let mut a = vec![0.0; 90];
+        let mut b = vec![0.0; 90];
+        a[10] = 1.0;
+        b[13] = 1.0;
+        assert!((emd(&a, &b) - 3.0).abs() < 1e-12);
+        assert_eq!(emd(&a, &a), 0.0);
+        let h = histogram(&[0.5, 1.5, 1.7, 95.0]);
+        assert_eq!((h[0], h[1], h[89]), (0.25, 0.5, 0.25));
+    }
+}
