@@ -235,3 +235,18 @@ fn srtm1_hgt_tiles_round_trip_with_their_position() {
     let (_, dy) = back.ground_cell_size();
     assert!((dy - 30.7).abs() < 0.2, "{dy}");
 }
+
+#[test]
+fn geotiff_without_georeferencing_keeps_its_cell_size() {
+    // Sketches and sampled terrains have no place, but they have a cell size.
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("local.tif");
+    let hf = styledem::Heightfield::new(4, 3, (0..12).map(|v| v as f32).collect(), 540.0).unwrap();
+    styledem::io::write(&hf, &path, &styledem::io::WriteOptions::default()).unwrap();
+    let back = styledem::io::read(&path).unwrap();
+    assert_eq!(back.cell_size(), 540.0);
+    assert_eq!(back.data(), hf.data());
+    let g = back.georef().unwrap();
+    assert!(g.crs.is_none());
+    assert_eq!(g.transform, [0.0, 540.0, 0.0, 1620.0, 0.0, -540.0]);
+}

@@ -527,7 +527,24 @@ fn geotags(hf: &Heightfield) -> Vec<(u16, TagValue)> {
         305,
         TagValue::Ascii(concat!("styledem ", env!("CARGO_PKG_VERSION")).to_string()),
     )];
-    if let Some(g) = hf.georef() {
+    // A grid without georeferencing still keeps its cell size: a local
+    // transform (origin at the top-left corner, no CRS), as GDAL reads it.
+    let local = GeoRef {
+        crs: None,
+        transform: [
+            0.0,
+            hf.cell_size(),
+            0.0,
+            hf.height() as f64 * hf.cell_size(),
+            0.0,
+            -hf.cell_size(),
+        ],
+        pixel_is_point: false,
+    };
+    let georef = hf
+        .georef()
+        .or((hf.cell_size() != 1.0 && hf.cell_size().is_finite()).then_some(&local));
+    if let Some(g) = georef {
         let t = g.transform;
         if g.is_north_up() {
             let (mut x, mut y) = (t[0], t[3]);

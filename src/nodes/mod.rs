@@ -12,6 +12,7 @@ pub mod load;
 pub mod models;
 pub mod resample;
 pub mod retarget;
+pub mod sketch;
 
 use std::path::{Path, PathBuf};
 
@@ -48,6 +49,26 @@ pub enum Node {
         y: usize,
         width: usize,
         height: usize,
+    },
+    /// A heightfield from vector strokes (ridges, valleys, peaks, basins,
+    /// level sets; diffusion curves) on a `width`×`height` grid, or from a
+    /// painted grayscale PNG `image` mapped to `range`.
+    Sketch {
+        #[serde(default)]
+        width: Option<usize>,
+        #[serde(default)]
+        height: Option<usize>,
+        cell_size: f64,
+        #[serde(default)]
+        base: f32,
+        #[serde(default)]
+        edges: crate::terrain::sketch::Edges,
+        #[serde(default)]
+        strokes: Vec<crate::terrain::sketch::SketchStroke>,
+        #[serde(default)]
+        image: Option<String>,
+        #[serde(default)]
+        range: Option<(f32, f32)>,
     },
     /// Fills void cells by multigrid membrane inpainting.
     FillVoids { input: String },
@@ -115,6 +136,7 @@ pub const KINDS: &[&str] = &[
     "Load",
     "Resample",
     "Crop",
+    "Sketch",
     "FillVoids",
     "Retarget",
     "Lerp",
@@ -179,6 +201,7 @@ impl Node {
             Node::Load { .. } => "Load",
             Node::Resample { .. } => "Resample",
             Node::Crop { .. } => "Crop",
+            Node::Sketch { .. } => "Sketch",
             Node::FillVoids { .. } => "FillVoids",
             Node::Retarget { .. } => "Retarget",
             Node::Lerp { .. } => "Lerp",
@@ -198,6 +221,7 @@ impl Node {
             Node::Load { .. } => load::VERSION,
             Node::Resample { .. } => resample::VERSION,
             Node::Crop { .. } => crop::VERSION,
+            Node::Sketch { .. } => sketch::VERSION,
             Node::FillVoids { .. } => fill_voids::VERSION,
             Node::Retarget { .. } => retarget::VERSION,
             Node::Lerp { .. } | Node::MaskBlend { .. } => blend::VERSION,
@@ -219,7 +243,7 @@ impl Node {
             accepts,
         };
         match self {
-            Node::Load { .. } | Node::Sample { .. } => vec![],
+            Node::Load { .. } | Node::Sample { .. } | Node::Sketch { .. } => vec![],
             Node::Resample { input: i, .. }
             | Node::Crop { input: i, .. }
             | Node::FillVoids { input: i }
@@ -293,6 +317,9 @@ impl Node {
     pub fn files(&self, graph_dir: &Path) -> Vec<PathBuf> {
         match self {
             Node::Load { path } => vec![graph_dir.join(path)],
+            Node::Sketch {
+                image: Some(img), ..
+            } => vec![graph_dir.join(img)],
             Node::Sample { model, .. } | Node::Generate { model, .. } => {
                 models::files(&graph_dir.join(model), false)
             }
@@ -320,6 +347,24 @@ impl Node {
             Node::Crop { width, height, .. } if *width == 0 || *height == 0 => {
                 Err(("width", "the window must be at least 1×1".into()))
             }
+            Node::Sketch {
+                cell_size,
+                width,
+                height,
+                image,
+                ..
+            } => {
+                if !(cell_size.is_finite() && *cell_size > 0.0) {
+                    Err((
+                        "cell_size",
+                        "cell_size must be a positive number of metres".into(),
+                    ))
+                } else if image.is_none() && (width.is_none() || height.is_none()) {
+                    Err(("width", "a vector sketch needs width and height".into()))
+                } else {
+                    Ok(())
+                }
+            }
             _ => Ok(()),
         }
     }
@@ -335,6 +380,26 @@ impl Node {
                 ..
             } => resample::run(inputs[0], *cell_size, *width, *height),
             Node::FillVoids { .. } => fill_voids::run(inputs[0]),
+            Node::Sketch {
+                width,
+                height,
+                cell_size,
+                base,
+                edges,
+                strokes,
+                image,
+                range,
+            } => sketch::run(
+                ctx.graph_dir,
+                *width,
+                *height,
+                *cell_size,
+                *base,
+                *edges,
+                strokes,
+                image.as_deref(),
+                *range,
+            ),
             Node::Crop {
                 x,
                 y,

@@ -14,6 +14,7 @@ pub mod hydrology;
 pub mod metrics;
 pub mod resample;
 pub mod retarget;
+pub mod sketch;
 pub mod tiling;
 
 pub use fill::fill_voids;
