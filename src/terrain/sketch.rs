@@ -195,7 +195,7 @@ pub fn sketch(
             } => (*x, *y, *elevation, *radius),
             _ => continue,
         };
-        if !(radius > 0.0) {
+        if radius.is_nan() || radius <= 0.0 {
             return Err(Error::parameter("a peak or basin needs a positive radius"));
         }
         let (cx, cy) = (x - 0.5, y - 0.5);
