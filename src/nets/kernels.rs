@@ -268,6 +268,10 @@ fn parallelism(flops: usize) -> gemm::Parallelism {
 /// Unfolds output rows `oy0..oy1` of sample `sample` of `x` into
 /// `col[cin·k·k, (oy1 − oy0)·ow]` (im2col), scaling channel `c` by
 /// `in_scale[sample, c]`.
+///
+/// Every copy is contiguous: for stride s, each input row is first split into
+/// its s phases (`phase[p][j] = row[j·s + p]`), and input column
+/// `ox·s + kx − pad` is then `phase[p][ox + q]` with `kx − pad = q·s + p`.
 #[allow(clippy::too_many_arguments)]
 fn unfold(
     x: &[f32],
@@ -289,40 +293,55 @@ fn unfold(
     } = shape;
     let (_, ow) = shape.out_size(h, w);
     let tp = (oy1 - oy0) * ow;
-    for (r, row) in col.chunks_exact_mut(tp).enumerate() {
-        let (c, ky, kx) = (r / (k * k), (r / k) % k, r % k);
+    let plen = w.div_ceil(stride);
+    let mut phases = vec![0.0f32; stride * plen];
+    for c in 0..cin {
         let scale = in_scale.map_or(1.0, |sc| sc[sample * cin + c]);
         let plane = &x[(sample * cin + c) * h * w..(sample * cin + c + 1) * h * w];
-        // Output columns whose input column ox·stride + kx − pad is inside.
-        let lo = pad.saturating_sub(kx).div_ceil(stride).min(ow);
-        let hi = if w + pad > kx {
-            ((w + pad - kx - 1) / stride + 1).clamp(lo, ow)
-        } else {
-            lo
-        };
-        for (i, oy) in (oy0..oy1).enumerate() {
-            let d = &mut row[i * ow..(i + 1) * ow];
-            let iy = (oy * stride + ky) as isize - pad as isize;
-            if iy < 0 || iy >= h as isize {
-                d.fill(0.0);
-                continue;
-            }
-            let src = &plane[iy as usize * w..(iy as usize + 1) * w];
-            d[..lo].fill(0.0);
-            d[hi..].fill(0.0);
-            let s0 = lo * stride + kx - pad;
-            if stride == 1 {
-                let s = &src[s0..s0 + (hi - lo)];
-                if in_scale.is_none() {
-                    d[lo..hi].copy_from_slice(s);
-                } else {
-                    for (o, &v) in d[lo..hi].iter_mut().zip(s) {
+        for ky in 0..k {
+            let base = (c * k + ky) * k;
+            for (i, oy) in (oy0..oy1).enumerate() {
+                let iy = (oy * stride + ky) as isize - pad as isize;
+                if iy < 0 || iy >= h as isize {
+                    for kx in 0..k {
+                        col[(base + kx) * tp + i * ow..(base + kx) * tp + (i + 1) * ow].fill(0.0);
+                    }
+                    continue;
+                }
+                let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+                // The row's phases, scaled.
+                let row: &[f32] = if stride == 1 && scale == 1.0 {
+                    src
+                } else if stride == 1 {
+                    for (o, &v) in phases.iter_mut().zip(src) {
                         *o = v * scale;
                     }
-                }
-            } else {
-                for (o, &v) in d[lo..hi].iter_mut().zip(src[s0..].iter().step_by(stride)) {
-                    *o = v * scale;
+                    &phases
+                } else {
+                    for (j, chunk) in src.chunks(stride).enumerate() {
+                        for (p, &v) in chunk.iter().enumerate() {
+                            phases[p * plen + j] = v * scale;
+                        }
+                    }
+                    &phases
+                };
+                for kx in 0..k {
+                    let off = kx as isize - pad as isize;
+                    let (q, p) = (
+                        off.div_euclid(stride as isize),
+                        off.rem_euclid(stride as isize) as usize,
+                    );
+                    // Valid columns of this phase: j = ox + q in 0..len.
+                    let len = if p < w { (w - p).div_ceil(stride) } else { 0 };
+                    let lo = (-q).clamp(0, ow as isize) as usize;
+                    let hi = (len as isize - q).clamp(lo as isize, ow as isize) as usize;
+                    let d = &mut col[(base + kx) * tp + i * ow..(base + kx) * tp + (i + 1) * ow];
+                    d[..lo].fill(0.0);
+                    d[hi..].fill(0.0);
+                    if hi > lo {
+                        let s0 = p * plen + (lo as isize + q) as usize;
+                        d[lo..hi].copy_from_slice(&row[s0..s0 + (hi - lo)]);
+                    }
                 }
             }
         }
