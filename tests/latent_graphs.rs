@@ -14,11 +14,12 @@ use styledem::{Crs, GeoRef, Heightfield};
 
 const GRAPH: &str = r#"Graph(
     format: 1,
+    models: { "tiny": "models/tiny" },
     nodes: {
         "dem":     Load(path: "in.tif"),
         "patch":   Resample(input: "dem", width: 16, height: 16),
         "enc":     Encode(input: "patch", model: "models/tiny"),
-        "style":   Sample(model: "models/tiny", seed: 7, range: (100.0, 900.0)),
+        "style":   Sample(model: "tiny", seed: 7, range: (100.0, 900.0)),
         "mixed":   StyleMix(structure: "enc", style: "style", level: 2),
         "half":    Lerp(a: "enc", b: "style", alpha: 0.5),
         "terrain": Generate(latent: "mixed", model: "models/tiny"),
@@ -176,16 +177,14 @@ fn type_errors_are_located_in_the_graph_file() {
         e.contains("needs a latent") && e.contains("produces a heightfield"),
         "{e}"
     );
-    assert!(e.contains("g.ron:10:"), "located: {e}");
+    assert!(e.contains("g.ron:11:"), "located: {e}");
 
     // Latents of two models.
-    let f = Fixture::new(&GRAPH.replace(
-        r#"Sample(model: "models/tiny""#,
-        r#"Sample(model: "models/other""#,
-    ));
+    let f =
+        Fixture::new(&GRAPH.replace(r#"Sample(model: "tiny""#, r#"Sample(model: "models/other""#));
     let e = f.build_err();
     assert!(e.contains("latents of different models"), "{e}");
-    assert!(e.contains("g.ron:8:"), "located: {e}");
+    assert!(e.contains("g.ron:9:"), "located: {e}");
 
     // A latent generated with another model than its own.
     let f = Fixture::new(&GRAPH.replace(
@@ -201,10 +200,8 @@ fn type_errors_are_located_in_the_graph_file() {
     assert!(e.contains("a heightfield and a latent"), "{e}");
 
     // A missing model directory names the file.
-    let f = Fixture::new(&GRAPH.replace(
-        r#"Sample(model: "models/tiny""#,
-        r#"Sample(model: "models/none""#,
-    ));
+    let f =
+        Fixture::new(&GRAPH.replace(r#"Sample(model: "tiny""#, r#"Sample(model: "models/none""#));
     let e = f.build_err();
     assert!(e.contains("models/none"), "{e}");
 }

@@ -23,6 +23,7 @@ use super::format::{FORMAT_VERSION, Graph};
 use super::hash::hash_params;
 use super::validate::{check_export_paths, validate};
 use super::value::{Digest, VALUE_FORMAT_VERSION, Value, hex};
+use crate::heightfield::Heightfield;
 use crate::nodes::export::{Outcome, options as export_options, write_if_changed};
 use crate::nodes::{Node, RunContext};
 
@@ -59,6 +60,16 @@ pub struct NodeReport {
     pub digest: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
+    /// For nodes that work tile by tile: tiles computed and taken from the cache.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tiles: Option<TileCounts>,
+}
+
+/// Per-tile work of one node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct TileCounts {
+    pub computed: usize,
+    pub cached: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -278,6 +289,62 @@ pub fn build_cancellable(
     })
 }
 
+/// The per-tile cache of one node's run: a tile's result is cached under a key
+/// of the node's kind, version and parameters and the digests of that tile's
+/// inputs alone.
+pub struct TileMemo<'a> {
+    cache: &'a Cache,
+    params_key: Digest,
+    computed: std::sync::atomic::AtomicUsize,
+    cached: std::sync::atomic::AtomicUsize,
+}
+
+impl<'a> TileMemo<'a> {
+    fn new(cache: &'a Cache, params_key: Digest) -> Self {
+        TileMemo {
+            cache,
+            params_key,
+            computed: Default::default(),
+            cached: Default::default(),
+        }
+    }
+
+    fn counts(&self) -> Option<TileCounts> {
+        use std::sync::atomic::Ordering::Relaxed;
+        let (computed, cached) = (self.computed.load(Relaxed), self.cached.load(Relaxed));
+        (computed + cached > 0).then_some(TileCounts { computed, cached })
+    }
+
+    /// The cached result for a tile whose inputs are `parts`, or `f()`'s.
+    pub fn get_or_compute(
+        &self,
+        parts: &[&Heightfield],
+        f: impl FnOnce() -> crate::error::Result<Heightfield>,
+    ) -> crate::error::Result<Heightfield> {
+        use std::sync::atomic::Ordering::Relaxed;
+        let mut h = blake3::Hasher::new();
+        h.update(b"styledem-tile-key");
+        h.update(&self.params_key);
+        for p in parts {
+            h.update(&crate::graph::value::heightfield_digest(p));
+        }
+        let key = *h.finalize().as_bytes();
+        if let Lookup::Hit(v, _) = self.cache.get(&key)
+            && let Value::Heightfield(hf) = v.as_ref()
+        {
+            self.cached.fetch_add(1, Relaxed);
+            return Ok(hf.clone());
+        }
+        let hf = f()?;
+        self.computed.fetch_add(1, Relaxed);
+        // A tile that cannot be cached is still a correct result.
+        let _ = self
+            .cache
+            .put(&key, Arc::new(Value::Heightfield(hf.clone())));
+        Ok(hf)
+    }
+}
+
 fn run_node(
     g: &Graph,
     id: &str,
@@ -302,6 +369,9 @@ fn run_node(
     h.update(node.kind().as_bytes());
     h.update(&node.version().to_le_bytes());
     hash_params(node, &mut h);
+    // Per-tile keys cover the same kind, version and parameters, but only the
+    // tile's own inputs (so one changed tile recomputes alone).
+    let params_key = *h.clone().finalize().as_bytes();
     let mut inputs = Vec::new();
     let mut input_digests = BTreeMap::new();
     for input in node.inputs() {
@@ -327,15 +397,21 @@ fn run_node(
         inputs: input_digests,
         files,
     };
+    let mut tile_counts = None;
     let (value, digest, status, corrupt) = match cache.get(&key) {
         Lookup::Hit(v, d) => (v, d, Status::Cached, false),
         Lookup::Miss { corrupt } => {
             let refs: Vec<&Value> = inputs.iter().map(|v| v.as_ref()).collect();
-            let ctx = RunContext { graph_dir: &g.dir };
+            let memo = TileMemo::new(cache, params_key);
+            let ctx = RunContext {
+                graph_dir: &g.dir,
+                tiles: Some(&memo),
+            };
             let v = Arc::new(
                 node.run(&ctx, &refs)
                     .map_err(|e| node_err("input", e.to_string()))?,
             );
+            tile_counts = memo.counts();
             let d = cache
                 .put(&key, v.clone())
                 .map_err(|e| node_err("input", format!("cannot write the cache: {e}")))?;
@@ -352,6 +428,7 @@ fn run_node(
             ms: t.elapsed().as_secs_f64() * 1e3,
             digest: hex(&digest),
             reason,
+            tiles: tile_counts,
         },
         value,
         digest,

@@ -234,13 +234,23 @@ pub fn parse(path: &Path, source: &str) -> Result<Graph, GraphError> {
         })
         .unwrap_or(Path::new("."))
         .to_path_buf();
+    // A node's `model` may name an entry of `models:`; it then means that
+    // entry's directory (relative to the graph file, like any model path).
+    let mut nodes = file.nodes;
+    for node in nodes.values_mut() {
+        if let Some(m) = node.model_mut()
+            && let Some(dir) = file.models.get(m.as_str())
+        {
+            *m = dir.clone();
+        }
+    }
     Ok(Graph {
         path: path.to_path_buf(),
         dir,
         source: text,
         format: file.format,
         models: file.models,
-        nodes: file.nodes,
+        nodes,
         locations: scan.nodes,
     })
 }

@@ -6,6 +6,7 @@
 use crate::error::{Error, Result};
 use crate::heightfield::{Crs, GeoRef, Heightfield, check_size};
 use crate::nets::Latent;
+use crate::terrain::tiling::{Layout, Tiles};
 
 /// A blake3 digest.
 pub type Digest = [u8; 32];
@@ -22,6 +23,8 @@ pub enum ValueType {
     Heightfield,
     /// A W+ latent of one model.
     Latent,
+    /// Half-overlapping patches of a heightfield, with their layout.
+    Tiles,
 }
 
 impl ValueType {
@@ -29,6 +32,7 @@ impl ValueType {
         match self {
             ValueType::Heightfield => "heightfield",
             ValueType::Latent => "latent",
+            ValueType::Tiles => "tiling",
         }
     }
 }
@@ -44,6 +48,7 @@ impl std::fmt::Display for ValueType {
 pub enum Value {
     Heightfield(Heightfield),
     Latent(Latent),
+    Tiles(Tiles),
 }
 
 /// Hex form of a digest.
@@ -56,6 +61,7 @@ impl Value {
         match self {
             Value::Heightfield(_) => ValueType::Heightfield,
             Value::Latent(_) => ValueType::Latent,
+            Value::Tiles(_) => ValueType::Tiles,
         }
     }
 
@@ -67,6 +73,13 @@ impl Value {
     pub fn as_heightfield(&self) -> Option<&Heightfield> {
         match self {
             Value::Heightfield(h) => Some(h),
+            _ => None,
+        }
+    }
+
+    pub fn as_tiles(&self) -> Option<&Tiles> {
+        match self {
+            Value::Tiles(t) => Some(t),
             _ => None,
         }
     }
@@ -83,6 +96,7 @@ impl Value {
         match self {
             Value::Heightfield(h) => h.len() * 5 + 128,
             Value::Latent(l) => l.ws.len() * 4 + 160,
+            Value::Tiles(t) => t.patches.iter().map(|p| p.len() * 5 + 128).sum::<usize>() + 160,
         }
     }
 
@@ -94,19 +108,18 @@ impl Value {
         match self {
             Value::Heightfield(hf) => {
                 b.push(1);
-                b.extend_from_slice(&(hf.width() as u64).to_le_bytes());
-                b.extend_from_slice(&(hf.height() as u64).to_le_bytes());
-                b.extend_from_slice(&hf.cell_size().to_bits().to_le_bytes());
-                write_georef(&mut b, hf.georef());
-                for v in hf.data() {
-                    b.extend_from_slice(&v.to_bits().to_le_bytes());
+                write_heightfield(&mut b, hf);
+            }
+            Value::Tiles(t) => {
+                b.push(3);
+                let l = &t.layout;
+                for n in [l.patch, l.nx, l.ny, l.width, l.height, t.patches.len()] {
+                    b.extend_from_slice(&(n as u64).to_le_bytes());
                 }
-                match hf.voids() {
-                    Some(m) => {
-                        b.push(1);
-                        b.extend(m.iter().map(|&v| v as u8));
-                    }
-                    None => b.push(0),
+                b.extend_from_slice(&t.cell_size.to_bits().to_le_bytes());
+                write_georef(&mut b, t.georef.as_ref());
+                for p in &t.patches {
+                    write_heightfield(&mut b, p);
                 }
             }
             Value::Latent(l) => {
@@ -137,27 +150,43 @@ impl Value {
         }
         match r.u8() {
             Some(1) => {
-                let short = || bad("short");
-                let w = r.u64().ok_or_else(short)?;
-                let h = r.u64().ok_or_else(short)?;
-                let n = check_size(w, h).map_err(|e| bad(&e))?;
-                let cell = f64::from_bits(r.u64().ok_or_else(short)?);
-                let georef = read_georef(&mut r).ok_or_else(short)?;
-                let raw = r.take(n * 4).ok_or_else(short)?;
-                let data: Vec<f32> = raw
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect();
-                let mut hf =
-                    Heightfield::new(w as usize, h as usize, data, cell)?.with_georef(georef);
-                if r.u8().ok_or_else(short)? == 1 {
-                    let m = r.take(n).ok_or_else(short)?;
-                    hf = hf.with_voids(m.iter().map(|&v| v != 0).collect())?;
-                }
+                let hf = read_heightfield(&mut r)?;
                 if r.at != bytes.len() {
                     return Err(bad("trailing bytes"));
                 }
                 Ok(Value::Heightfield(hf))
+            }
+            Some(3) => {
+                let short = || bad("short");
+                let mut n = [0usize; 6];
+                for v in &mut n {
+                    *v = r.u64().ok_or_else(short)? as usize;
+                }
+                let [patch, nx, ny, width, height, count] = n;
+                let cell_size = f64::from_bits(r.u64().ok_or_else(short)?);
+                let georef = read_georef(&mut r).ok_or_else(short)?;
+                if count != nx.saturating_mul(ny) || count > 1 << 20 {
+                    return Err(bad("tile count does not match the layout"));
+                }
+                let mut patches = Vec::with_capacity(count);
+                for _ in 0..count {
+                    patches.push(read_heightfield(&mut r)?);
+                }
+                if r.at != bytes.len() {
+                    return Err(bad("trailing bytes"));
+                }
+                Ok(Value::Tiles(Tiles {
+                    layout: Layout {
+                        patch,
+                        nx,
+                        ny,
+                        width,
+                        height,
+                    },
+                    patches,
+                    cell_size,
+                    georef,
+                }))
             }
             Some(2) => {
                 let short = || bad("short");
@@ -197,6 +226,55 @@ impl Value {
     pub fn digest(&self) -> Digest {
         *blake3::hash(&self.to_bytes()).as_bytes()
     }
+}
+
+fn write_heightfield(b: &mut Vec<u8>, hf: &Heightfield) {
+    b.extend_from_slice(&(hf.width() as u64).to_le_bytes());
+    b.extend_from_slice(&(hf.height() as u64).to_le_bytes());
+    b.extend_from_slice(&hf.cell_size().to_bits().to_le_bytes());
+    write_georef(b, hf.georef());
+    for v in hf.data() {
+        b.extend_from_slice(&v.to_bits().to_le_bytes());
+    }
+    match hf.voids() {
+        Some(m) => {
+            b.push(1);
+            b.extend(m.iter().map(|&v| v as u8));
+        }
+        None => b.push(0),
+    }
+}
+
+/// The digest of one heightfield's canonical bytes, as a value (without
+/// building the value): per-tile cache keys use it.
+pub fn heightfield_digest(hf: &Heightfield) -> Digest {
+    let mut b = Vec::with_capacity(hf.len() * 4 + 128);
+    b.extend_from_slice(MAGIC);
+    b.extend_from_slice(&VALUE_FORMAT_VERSION.to_le_bytes());
+    b.push(1);
+    write_heightfield(&mut b, hf);
+    *blake3::hash(&b).as_bytes()
+}
+
+fn read_heightfield(r: &mut Reader<'_>) -> Result<Heightfield> {
+    let bad = |why: &str| Error::parameter(format!("corrupt cache entry: {why}"));
+    let short = || bad("short");
+    let w = r.u64().ok_or_else(short)?;
+    let h = r.u64().ok_or_else(short)?;
+    let n = check_size(w, h).map_err(|e| bad(&e))?;
+    let cell = f64::from_bits(r.u64().ok_or_else(short)?);
+    let georef = read_georef(r).ok_or_else(short)?;
+    let raw = r.take(n * 4).ok_or_else(short)?;
+    let data: Vec<f32> = raw
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    let mut hf = Heightfield::new(w as usize, h as usize, data, cell)?.with_georef(georef);
+    if r.u8().ok_or_else(short)? == 1 {
+        let m = r.take(n).ok_or_else(short)?;
+        hf = hf.with_voids(m.iter().map(|&v| v != 0).collect())?;
+    }
+    Ok(hf)
 }
 
 fn write_georef(b: &mut Vec<u8>, georef: Option<&GeoRef>) {

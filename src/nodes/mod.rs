@@ -13,6 +13,7 @@ pub mod models;
 pub mod resample;
 pub mod retarget;
 pub mod sketch;
+pub mod tiles;
 
 use std::path::{Path, PathBuf};
 
@@ -73,7 +74,8 @@ pub enum Node {
     /// Fills void cells by multigrid membrane inpainting.
     FillVoids { input: String },
     /// Gives `input` the elevation distribution of `reference`: exact
-    /// histogram matching, or (`mean_range: true`) only mean and range.
+    /// histogram matching, or (`mean_range: true`) only mean and range; of
+    /// two heightfields, or tile by tile of two tilings of one layout.
     Retarget {
         input: String,
         reference: String,
@@ -117,6 +119,16 @@ pub enum Node {
         b: String,
         strokes: Vec<crate::terrain::blend::Stroke>,
     },
+    /// Cuts `input` into (2k−1)² half-overlapping `size`×`size` patches.
+    Tile { input: String, size: usize },
+    /// Reassembles tiles into a heightfield of the tiled input's extent.
+    Stitch {
+        tiles: String,
+        #[serde(default)]
+        method: tiles::StitchMethod,
+        #[serde(default = "tiles::default_blend")]
+        blend: usize,
+    },
     /// Writes its input to `path` (relative to the output directory) when the
     /// content changed, and optionally a hillshade preview PNG.
     Export {
@@ -145,6 +157,8 @@ pub const KINDS: &[&str] = &[
     "Generate",
     "StyleMix",
     "MaskBlend",
+    "Tile",
+    "Stitch",
     "Export",
 ];
 
@@ -188,6 +202,23 @@ pub fn model_dir(graph_dir: &Path, model: &str) -> PathBuf {
 pub struct RunContext<'a> {
     /// The graph file's directory: `Load` paths are relative to it.
     pub graph_dir: &'a Path,
+    /// The per-tile cache, for nodes that work tile by tile (none: compute).
+    pub tiles: Option<&'a crate::graph::eval::TileMemo<'a>>,
+}
+
+impl RunContext<'_> {
+    /// A tile's result: from the per-tile cache when its inputs `parts` were
+    /// seen with the same parameters, otherwise `f()`'s.
+    pub fn per_tile(
+        &self,
+        parts: &[&Heightfield],
+        f: impl FnOnce() -> Result<Heightfield>,
+    ) -> Result<Heightfield> {
+        match self.tiles {
+            Some(m) => m.get_or_compute(parts, f),
+            None => f(),
+        }
+    }
 }
 
 fn show(p: &Option<PathBuf>) -> String {
@@ -210,6 +241,8 @@ impl Node {
             Node::Generate { .. } => "Generate",
             Node::StyleMix { .. } => "StyleMix",
             Node::MaskBlend { .. } => "MaskBlend",
+            Node::Tile { .. } => "Tile",
+            Node::Stitch { .. } => "Stitch",
             Node::Export { .. } => "Export",
         }
     }
@@ -229,6 +262,7 @@ impl Node {
             | Node::Encode { .. }
             | Node::Generate { .. }
             | Node::StyleMix { .. } => latent::VERSION,
+            Node::Tile { .. } | Node::Stitch { .. } => tiles::VERSION,
             Node::Export { .. } => export::VERSION,
         }
     }
@@ -237,6 +271,8 @@ impl Node {
         const HF: &[ValueType] = &[ValueType::Heightfield];
         const LATENT: &[ValueType] = &[ValueType::Latent];
         const ANY: &[ValueType] = &[ValueType::Heightfield, ValueType::Latent];
+        const TILES: &[ValueType] = &[ValueType::Tiles];
+        const HF_OR_TILES: &[ValueType] = &[ValueType::Heightfield, ValueType::Tiles];
         let input = |field, node, accepts| Input {
             field,
             node,
@@ -248,12 +284,17 @@ impl Node {
             | Node::Crop { input: i, .. }
             | Node::FillVoids { input: i }
             | Node::Export { input: i, .. }
-            | Node::Encode { input: i, .. } => vec![input("input", i, HF)],
+            | Node::Encode { input: i, .. }
+            | Node::Tile { input: i, .. } => vec![input("input", i, HF)],
             Node::Retarget {
                 input: i,
                 reference,
                 ..
-            } => vec![input("input", i, HF), input("reference", reference, HF)],
+            } => vec![
+                input("input", i, HF_OR_TILES),
+                input("reference", reference, HF_OR_TILES),
+            ],
+            Node::Stitch { tiles: t, .. } => vec![input("tiles", t, TILES)],
             Node::MaskBlend { a, b, .. } => vec![input("a", a, HF), input("b", b, HF)],
             Node::Lerp { a, b, .. } => vec![input("a", a, ANY), input("b", b, ANY)],
             Node::Generate { latent, .. } => vec![input("latent", latent, LATENT)],
@@ -309,7 +350,24 @@ impl Node {
             .map(|_| hf),
             Node::StyleMix { .. } => same("style", &inputs[0], &inputs[1], "structure and style"),
             Node::Lerp { .. } => same("b", &inputs[0], &inputs[1], "a and b"),
+            Node::Retarget { .. } => {
+                same("reference", &inputs[0], &inputs[1], "input and reference")
+            }
+            Node::Tile { .. } => Ok(Ty {
+                kind: ValueType::Tiles,
+                model: None,
+            }),
             _ => Ok(hf),
+        }
+    }
+
+    /// The node's `model` field, for nodes that use a model.
+    pub fn model_mut(&mut self) -> Option<&mut String> {
+        match self {
+            Node::Sample { model, .. }
+            | Node::Encode { model, .. }
+            | Node::Generate { model, .. } => Some(model),
+            _ => None,
         }
     }
 
@@ -344,6 +402,9 @@ impl Node {
             Node::Sample {
                 truncation, range, ..
             } => latent::check_sample(*truncation, *range),
+            Node::Tile { size, .. } if *size < 2 || !size.is_multiple_of(2) => {
+                Err(("size", format!("size {size} must be even and at least 2")))
+            }
             Node::Crop { width, height, .. } if *width == 0 || *height == 0 => {
                 Err(("width", "the window must be at least 1×1".into()))
             }
@@ -407,7 +468,11 @@ impl Node {
                 height,
                 ..
             } => crop::run(inputs[0], *x, *y, *width, *height),
-            Node::Retarget { mean_range, .. } => retarget::run(inputs[0], inputs[1], *mean_range),
+            Node::Retarget { mean_range, .. } => {
+                retarget::run(ctx, inputs[0], inputs[1], *mean_range)
+            }
+            Node::Tile { size, .. } => tiles::run_tile(inputs[0], *size),
+            Node::Stitch { method, blend, .. } => tiles::run_stitch(inputs[0], *method, *blend),
             Node::Lerp { alpha, .. } => blend::lerp(inputs[0], inputs[1], *alpha),
             Node::Sample {
                 model,

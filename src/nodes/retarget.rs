@@ -1,17 +1,50 @@
-//! `Retarget(input, reference, mean_range)`: histogram matching to a reference.
+//! `Retarget(input, reference, mean_range)`: histogram matching to a
+//! reference, of a heightfield or of each tile to the matching reference tile
+//! (cached tile by tile).
 
-use crate::error::Result;
+use rayon::prelude::*;
+
+use super::RunContext;
+use crate::error::{Error, Result};
 use crate::graph::Value;
+use crate::heightfield::Heightfield;
 use crate::terrain::retarget::{match_histogram, match_mean_range};
 
 pub const VERSION: u32 = 1;
 
-pub fn run(input: &Value, reference: &Value, mean_range: bool) -> Result<Value> {
-    let (a, r) = (super::heightfield(input)?, super::heightfield(reference)?);
-    let out = if mean_range {
-        match_mean_range(a, r)?
+fn one(a: &Heightfield, r: &Heightfield, mean_range: bool) -> Result<Heightfield> {
+    if mean_range {
+        match_mean_range(a, r)
     } else {
-        match_histogram(a, r)?
-    };
-    Ok(Value::Heightfield(out))
+        match_histogram(a, r)
+    }
+}
+
+pub fn run(
+    ctx: &RunContext<'_>,
+    input: &Value,
+    reference: &Value,
+    mean_range: bool,
+) -> Result<Value> {
+    match (input, reference) {
+        (Value::Tiles(a), Value::Tiles(r)) => {
+            if a.layout != r.layout {
+                return Err(Error::parameter(
+                    "input and reference are tiled differently (patch size or extent)",
+                ));
+            }
+            let patches = a
+                .patches
+                .par_iter()
+                .zip(&r.patches)
+                .map(|(p, q)| ctx.per_tile(&[p, q], || one(p, q, mean_range)))
+                .collect::<Result<Vec<_>>>()?;
+            Ok(Value::Tiles(a.with_patches(patches)?))
+        }
+        (a, r) => Ok(Value::Heightfield(one(
+            super::heightfield(a)?,
+            super::heightfield(r)?,
+            mean_range,
+        )?)),
+    }
 }

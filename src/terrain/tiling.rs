@@ -15,7 +15,7 @@
 //! input exactly. [`stitch_feathered`] is a plain weighted blend, for comparison.
 
 use crate::error::{Error, Result};
-use crate::heightfield::Heightfield;
+use crate::heightfield::{GeoRef, Heightfield};
 
 /// How the patches lie on the padded grid.
 #[derive(Debug, Clone, PartialEq)]
@@ -45,14 +45,33 @@ impl Layout {
 
 /// Patches in raster order (j major), with their layout and the input's
 /// georeferencing (carried so the stitched result keeps it).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Tiles {
     pub layout: Layout,
     pub patches: Vec<Heightfield>,
-    template: Heightfield,
+    /// The input's cell size and georeferencing, for the stitched result.
+    pub cell_size: f64,
+    pub georef: Option<GeoRef>,
 }
 
 impl Tiles {
+    /// The same layout with other patches (of the same size), for per-tile
+    /// operations.
+    pub fn with_patches(&self, patches: Vec<Heightfield>) -> Result<Tiles> {
+        let s = self.layout.patch;
+        if patches.len() != self.patches.len()
+            || patches.iter().any(|p| p.width() != s || p.height() != s)
+        {
+            return Err(Error::parameter(
+                "per-tile results must keep the number and size of the tiles",
+            ));
+        }
+        Ok(Tiles {
+            patches,
+            ..self.clone()
+        })
+    }
+
     pub fn len(&self) -> usize {
         self.patches.len()
     }
@@ -103,12 +122,11 @@ pub fn tile(hf: &Heightfield, patch: usize) -> Result<Tiles> {
             patches.push(Heightfield::new(patch, patch, data, hf.cell_size())?.with_georef(geo));
         }
     }
-    let template =
-        Heightfield::filled(1, 1, 0.0, hf.cell_size())?.with_georef(hf.georef().copied());
     Ok(Tiles {
         layout,
         patches,
-        template,
+        cell_size: hf.cell_size(),
+        georef: hf.georef().copied(),
     })
 }
 
@@ -266,10 +284,7 @@ fn finish(tiles: &Tiles, canvas: Vec<f32>) -> Result<Heightfield> {
     for y in 0..l.height {
         data.extend_from_slice(&canvas[y * pw..y * pw + l.width]);
     }
-    Ok(
-        Heightfield::new(l.width, l.height, data, tiles.template.cell_size())?
-            .with_georef(tiles.template.georef().copied()),
-    )
+    Ok(Heightfield::new(l.width, l.height, data, tiles.cell_size)?.with_georef(tiles.georef))
 }
 
 /// Box blur of radius `r` (clamped at the borders), separable.

@@ -1,0 +1,153 @@
+//! Tile → Retarget (tile by tile) → Stitch in a graph: untouched tiles stitch
+//! back to the input exactly, and editing one corner of the input recomputes
+//! only the tiles that hold it (the build report counts tiles computed and
+//! cached per node).
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use styledem::Heightfield;
+use styledem::io::{self, WriteOptions};
+
+const GRAPH: &str = r#"Graph(
+    format: 1,
+    nodes: {
+        "dem":      Load(path: "in.tif"),
+        "ref":      Load(path: "ref.tif"),
+        "tiles":    Tile(input: "dem", size: 64),
+        "refs":     Tile(input: "ref", size: 64),
+        "matched":  Retarget(input: "tiles", reference: "refs"),
+        "back":     Stitch(tiles: "tiles"),
+        "joined":   Stitch(tiles: "matched", method: Cut, blend: 2),
+        "feather":  Stitch(tiles: "matched", method: Feather),
+        "out_back": Export(input: "back", path: "back.tif"),
+        "out_join": Export(input: "joined", path: "joined.tif"),
+        "out_fth":  Export(input: "feather", path: "feather.tif"),
+    },
+)
+"#;
+
+fn terrain(w: usize, h: usize, phase: f32) -> Heightfield {
+    let data = (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w) as f32, (i / w) as f32);
+            500.0 + 300.0 * (x * 0.05 + phase).sin() * (y * 0.04).cos() + 2.0 * x
+        })
+        .collect();
+    Heightfield::new(w, h, data, 90.0).unwrap()
+}
+
+fn build(root: &PathBuf) -> serde_json::Value {
+    let report = root.join("report.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
+        .arg("build")
+        .arg(root.join("g.ron"))
+        .arg("--report")
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap()
+}
+
+fn node<'a>(report: &'a serde_json::Value, id: &str) -> &'a serde_json::Value {
+    report["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["id"] == id)
+        .unwrap()
+}
+
+#[test]
+fn tiles_stitch_back_exactly_and_recompute_only_edited_tiles() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().to_path_buf();
+    let input = terrain(200, 150, 0.0);
+    io::write(&input, &root.join("in.tif"), &WriteOptions::default()).unwrap();
+    io::write(
+        &terrain(200, 150, 1.3),
+        &root.join("ref.tif"),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    std::fs::write(root.join("g.ron"), GRAPH).unwrap();
+
+    let first = build(&root);
+    // 200×150 in 64² tiles: k = 4 × 3, so 7 × 5 = 35 patches.
+    assert_eq!(node(&first, "matched")["tiles"]["computed"], 35);
+    assert_eq!(node(&first, "matched")["tiles"]["cached"], 0);
+    let back = io::read(&root.join("back.tif")).unwrap();
+    assert_eq!(
+        back.data(),
+        input.data(),
+        "untouched tiles stitch back exactly"
+    );
+    let joined = io::read(&root.join("joined.tif")).unwrap();
+    assert_eq!((joined.width(), joined.height()), (200, 150));
+    assert!(joined.data().iter().all(|v| v.is_finite()));
+
+    // Edit the top-left corner: only the tile holding it is matched again.
+    let mut edited = input.clone();
+    for y in 0..10 {
+        for x in 0..10 {
+            edited.set(x, y, 2000.0);
+        }
+    }
+    io::write(&edited, &root.join("in.tif"), &WriteOptions::default()).unwrap();
+    let second = build(&root);
+    let m = node(&second, "matched");
+    assert_eq!(m["status"], "computed");
+    assert_eq!(m["tiles"]["computed"], 1, "{m}");
+    assert_eq!(m["tiles"]["cached"], 34);
+    let back = io::read(&root.join("back.tif")).unwrap();
+    assert_eq!(back.data(), edited.data());
+}
+
+#[test]
+fn tiles_are_typed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().to_path_buf();
+    io::write(
+        &terrain(70, 70, 0.0),
+        &root.join("in.tif"),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    io::write(
+        &terrain(70, 70, 1.0),
+        &root.join("ref.tif"),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    // Retarget of tiles against a heightfield, and exporting tiles, are refused.
+    let g = GRAPH.replace(r#"reference: "refs""#, r#"reference: "ref""#);
+    std::fs::write(root.join("g.ron"), g).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
+        .arg("check")
+        .arg(root.join("g.ron"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        e.contains("input and reference are a tiling and a heightfield"),
+        "{e}"
+    );
+    let g = GRAPH.replace(r#"Export(input: "back""#, r#"Export(input: "tiles""#);
+    std::fs::write(root.join("g.ron"), g).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
+        .arg("check")
+        .arg(root.join("g.ron"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("needs a heightfield but \"tiles\" (Tile) produces a tiling"),
+        "{e}"
+    );
+}
