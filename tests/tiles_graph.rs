@@ -3,7 +3,7 @@
 //! only the tiles that hold it (the build report counts tiles computed and
 //! cached per node).
 
-use std::path::PathBuf;
+use std::path::Path;
 use std::process::Command;
 
 use styledem::Heightfield;
@@ -37,7 +37,7 @@ fn terrain(w: usize, h: usize, phase: f32) -> Heightfield {
     Heightfield::new(w, h, data, 90.0).unwrap()
 }
 
-fn build(root: &PathBuf) -> serde_json::Value {
+fn build(root: &Path) -> serde_json::Value {
     let report = root.join("report.json");
     let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
         .arg("build")
