@@ -23,6 +23,10 @@ const GRAPH: &str = r#"Graph(
         "out_back": Export(input: "back", path: "back.tif"),
         "out_join": Export(input: "joined", path: "joined.tif"),
         "out_fth":  Export(input: "feather", path: "feather.tif"),
+        "breached": Breach(input: "joined"),
+        "filled":   FillDepressions(input: "joined"),
+        "out_br":   Export(input: "breached", path: "breached.tif", metrics: "joined-metrics.json"),
+        "out_fl":   Export(input: "filled", path: "filled.tif"),
     },
 )
 "#;
@@ -90,6 +94,26 @@ fn tiles_stitch_back_exactly_and_recompute_only_edited_tiles() {
     let joined = io::read(&root.join("joined.tif")).unwrap();
     assert_eq!((joined.width(), joined.height()), (200, 150));
     assert!(joined.data().iter().all(|v| v.is_finite()));
+    // Filling only raises cells; the metrics file is the breached DEM's.
+    let breached = io::read(&root.join("breached.tif")).unwrap();
+    let filled = io::read(&root.join("filled.tif")).unwrap();
+    let (mut lowered, mut raised) = (0, 0);
+    for ((b, f), j) in breached.data().iter().zip(filled.data()).zip(joined.data()) {
+        assert!(f >= j, "filling only raises");
+        lowered += (b < j) as usize;
+        raised += (b > j) as usize;
+    }
+    // Breaching lowers channels (and raises single-cell pits to their lowest
+    // neighbour, as RichDEM does); the result drains completely.
+    assert!(
+        lowered > raised && raised > 0,
+        "lowered {lowered}, raised {raised}"
+    );
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("joined-metrics.json")).unwrap()).unwrap();
+    assert_eq!(m["breach_volume_m3"], 0.0);
+    assert_eq!(m["fill_volume_m3"], 0.0);
+    assert_eq!(m["width"], 200);
 
     // Edit the top-left corner: only the tile holding it is matched again.
     let mut edited = input.clone();

@@ -24,7 +24,7 @@ use super::hash::hash_params;
 use super::validate::{check_export_paths, validate};
 use super::value::{Digest, VALUE_FORMAT_VERSION, Value, hex};
 use crate::heightfield::Heightfield;
-use crate::nodes::export::{Outcome, options as export_options, write_if_changed};
+use crate::nodes::export::{Artifact, Outcome, options as export_options, write_if_changed};
 use crate::nodes::{Node, RunContext};
 
 /// Bumped when the cache key's composition changes.
@@ -230,6 +230,7 @@ pub fn build_cancellable(
         let Node::Export {
             path,
             preview,
+            metrics,
             sample_type,
             compression,
             ..
@@ -239,15 +240,16 @@ pub fn build_cancellable(
         };
         let value = &done[id].value;
         let wopts = export_options(*sample_type, *compression);
-        for (p, is_preview) in
-            std::iter::once((path, false)).chain(preview.iter().map(|p| (p, true)))
-        {
+        let files = std::iter::once((path, Artifact::Heightfield, "path"))
+            .chain(preview.iter().map(|p| (p, Artifact::Preview, "preview")))
+            .chain(metrics.iter().map(|p| (p, Artifact::Metrics, "metrics")));
+        for (p, artifact, field) in files {
             let target = opts.out_dir.join(p);
-            let (outcome, digest) =
-                write_if_changed(value, &target, &wopts, is_preview, opts.locked).map_err(|e| {
+            let (outcome, digest) = write_if_changed(value, &target, &wopts, artifact, opts.locked)
+                .map_err(|e| {
                     g.error(
                         GraphErrorKind::Node,
-                        g.field_span(id, if is_preview { "preview" } else { "path" }),
+                        g.field_span(id, field),
                         format!("node {id:?} (Export): {e}"),
                     )
                 })?;

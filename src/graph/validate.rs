@@ -114,11 +114,18 @@ pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
 pub fn check_export_paths(g: &Graph, allow_outside: bool) -> Result<(), GraphError> {
     let mut seen: HashMap<String, &str> = HashMap::new();
     for (id, node) in &g.nodes {
-        let Node::Export { path, preview, .. } = node else {
+        let Node::Export {
+            path,
+            preview,
+            metrics,
+            ..
+        } = node
+        else {
             continue;
         };
-        for (field, p) in
-            std::iter::once(("path", path)).chain(preview.iter().map(|p| ("preview", p)))
+        for (field, p) in std::iter::once(("path", path))
+            .chain(preview.iter().map(|p| ("preview", p)))
+            .chain(metrics.iter().map(|p| ("metrics", p)))
         {
             let escapes = Path::new(p).components().any(|c| {
                 matches!(

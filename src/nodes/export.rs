@@ -1,6 +1,7 @@
 //! `Export(input, path, preview, sample_type, compression)`: the engine writes
 //! the input's value to `path` under the output directory, atomically and only
-//! when the bytes change, and its hillshade preview when `preview` is given.
+//! when the bytes change, its hillshade preview when `preview` is given, and
+//! its realism metrics (JSON) when `metrics` is given.
 
 use std::path::{Path, PathBuf};
 
@@ -43,6 +44,17 @@ pub fn options(
     }
 }
 
+/// Which file of an Export is written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Artifact {
+    /// The heightfield, in the format of the path's extension.
+    Heightfield,
+    /// The hillshade preview (PNG).
+    Preview,
+    /// The realism metrics of [`crate::terrain::metrics`], as JSON.
+    Metrics,
+}
+
 /// What happened to one output file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -61,7 +73,7 @@ pub fn write_if_changed(
     value: &Value,
     target: &Path,
     options: &WriteOptions,
-    preview: bool,
+    artifact: Artifact,
     dry_run: bool,
 ) -> Result<(Outcome, [u8; 32])> {
     let hf = super::heightfield(value)?;
@@ -78,10 +90,16 @@ pub fn write_if_changed(
         COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     ));
     let result = (|| {
-        if preview {
-            crate::io::preview::write(hf, &tmp, None)?;
-        } else {
-            crate::io::write(hf, &tmp, options)?;
+        match artifact {
+            Artifact::Preview => crate::io::preview::write(hf, &tmp, None)?,
+            Artifact::Heightfield => crate::io::write(hf, &tmp, options)?,
+            Artifact::Metrics => {
+                let m = crate::terrain::metrics::metrics(hf)?;
+                let mut text = serde_json::to_vec_pretty(&m)
+                    .map_err(|e| Error::encode(&tmp, e.to_string()))?;
+                text.push(b'\n');
+                std::fs::write(&tmp, text).map_err(|e| Error::io(&tmp, e))?;
+            }
         }
         let pairs: Vec<(PathBuf, PathBuf)> = std::iter::once((tmp.clone(), target.to_path_buf()))
             .chain(

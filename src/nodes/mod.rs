@@ -7,6 +7,7 @@ pub mod blend;
 pub mod crop;
 pub mod export;
 pub mod fill_voids;
+pub mod hydrology;
 pub mod latent;
 pub mod load;
 pub mod models;
@@ -119,6 +120,11 @@ pub enum Node {
         b: String,
         strokes: Vec<crate::terrain::blend::Stroke>,
     },
+    /// Complete breaching (Lindsay 2016): every depression drained by
+    /// lowering a path to its outlet.
+    Breach { input: String },
+    /// Priority-flood depression filling (Barnes et al. 2014).
+    FillDepressions { input: String },
     /// Cuts `input` into (2k−1)² half-overlapping `size`×`size` patches.
     Tile { input: String, size: usize },
     /// Reassembles tiles into a heightfield of the tiled input's extent.
@@ -136,6 +142,10 @@ pub enum Node {
         path: String,
         #[serde(default)]
         preview: Option<String>,
+        /// Realism metrics of the input (breaching and filling volumes, slope
+        /// histogram, spectrum slope) as JSON.
+        #[serde(default)]
+        metrics: Option<String>,
         #[serde(default)]
         sample_type: Option<SampleTypeParam>,
         #[serde(default)]
@@ -157,6 +167,8 @@ pub const KINDS: &[&str] = &[
     "Generate",
     "StyleMix",
     "MaskBlend",
+    "Breach",
+    "FillDepressions",
     "Tile",
     "Stitch",
     "Export",
@@ -241,6 +253,8 @@ impl Node {
             Node::Generate { .. } => "Generate",
             Node::StyleMix { .. } => "StyleMix",
             Node::MaskBlend { .. } => "MaskBlend",
+            Node::Breach { .. } => "Breach",
+            Node::FillDepressions { .. } => "FillDepressions",
             Node::Tile { .. } => "Tile",
             Node::Stitch { .. } => "Stitch",
             Node::Export { .. } => "Export",
@@ -263,6 +277,7 @@ impl Node {
             | Node::Generate { .. }
             | Node::StyleMix { .. } => latent::VERSION,
             Node::Tile { .. } | Node::Stitch { .. } => tiles::VERSION,
+            Node::Breach { .. } | Node::FillDepressions { .. } => hydrology::VERSION,
             Node::Export { .. } => export::VERSION,
         }
     }
@@ -285,7 +300,9 @@ impl Node {
             | Node::FillVoids { input: i }
             | Node::Export { input: i, .. }
             | Node::Encode { input: i, .. }
-            | Node::Tile { input: i, .. } => vec![input("input", i, HF)],
+            | Node::Tile { input: i, .. }
+            | Node::Breach { input: i }
+            | Node::FillDepressions { input: i } => vec![input("input", i, HF)],
             Node::Retarget {
                 input: i,
                 reference,
@@ -472,6 +489,8 @@ impl Node {
                 retarget::run(ctx, inputs[0], inputs[1], *mean_range)
             }
             Node::Tile { size, .. } => tiles::run_tile(inputs[0], *size),
+            Node::Breach { .. } => hydrology::breach(inputs[0]),
+            Node::FillDepressions { .. } => hydrology::fill(inputs[0]),
             Node::Stitch { method, blend, .. } => tiles::run_stitch(inputs[0], *method, *blend),
             Node::Lerp { alpha, .. } => blend::lerp(inputs[0], inputs[1], *alpha),
             Node::Sample {
