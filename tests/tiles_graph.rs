@@ -175,3 +175,50 @@ fn tiles_are_typed() {
         "{e}"
     );
 }
+
+#[test]
+fn mask_blend_takes_an_image_mask_and_strokes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().to_path_buf();
+    let flat = |v: f32| Heightfield::new(40, 30, vec![v; 1200], 90.0).unwrap();
+    io::write(&flat(0.0), &root.join("a.tif"), &WriteOptions::default()).unwrap();
+    io::write(&flat(100.0), &root.join("b.tif"), &WriteOptions::default()).unwrap();
+    // An 8-bit mask at half the size: white on the right half.
+    let (mw, mh) = (20u32, 15u32);
+    let pixels: Vec<u8> = (0..mw * mh)
+        .map(|i| if i % mw >= 10 { 255 } else { 0 })
+        .collect();
+    let file = std::fs::File::create(root.join("mask.png")).unwrap();
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), mw, mh);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.write_header()
+        .unwrap()
+        .write_image_data(&pixels)
+        .unwrap();
+    let graph = r#"Graph(
+        format: 1,
+        nodes: {
+            "a": Load(path: "a.tif"),
+            "b": Load(path: "b.tif"),
+            "m": MaskBlend(a: "a", b: "b", mask: "mask.png",
+                           strokes: [Circle(x: 5.0, y: 5.0, radius: 2.0, falloff: 0.0)]),
+            "f": MaskBlend(a: "a", b: "b", mask: "mask.png", feather: 4),
+            "out": Export(input: "m", path: "m.tif"),
+            "out_f": Export(input: "f", path: "f.tif"),
+        },
+    )"#;
+    std::fs::write(root.join("g.ron"), graph).unwrap();
+    build(&root);
+    let m = io::read(&root.join("m.tif")).unwrap();
+    assert!(m.get(2, 20).abs() < 1e-3, "black keeps a");
+    assert!((m.get(37, 20) - 100.0).abs() < 1e-3, "white takes b");
+    assert!(
+        (m.get(5, 5) - 100.0).abs() < 1e-3,
+        "the stroke paints over the mask"
+    );
+    let f = io::read(&root.join("f.tif")).unwrap();
+    let edge = f.get(20, 20);
+    assert!(edge > 10.0 && edge < 90.0, "feathered edge {edge}");
+    assert!(f.get(2, 20).abs() < 1e-3);
+}

@@ -118,7 +118,15 @@ pub enum Node {
     MaskBlend {
         a: String,
         b: String,
+        #[serde(default)]
         strokes: Vec<crate::terrain::blend::Stroke>,
+        /// A grayscale PNG alpha mask (black: `a`, white: `b`), relative to
+        /// the graph file; resampled to `a`'s size; strokes paint over it.
+        #[serde(default)]
+        mask: Option<String>,
+        /// Feathering: the mask is box-blurred over this many cells.
+        #[serde(default)]
+        feather: usize,
     },
     /// Complete breaching (Lindsay 2016): every depression drained by
     /// lowering a path to its outlet.
@@ -394,6 +402,9 @@ impl Node {
             Node::Load { path } => vec![graph_dir.join(path)],
             Node::Sketch {
                 image: Some(img), ..
+            }
+            | Node::MaskBlend {
+                mask: Some(img), ..
             } => vec![graph_dir.join(img)],
             Node::Sample { model, .. } | Node::Generate { model, .. } => {
                 models::files(&graph_dir.join(model), false)
@@ -504,7 +515,19 @@ impl Node {
                 model, noise_seed, ..
             } => latent::generate(&ctx.graph_dir.join(model), inputs[0], *noise_seed),
             Node::StyleMix { level, .. } => latent::style_mix(inputs[0], inputs[1], *level),
-            Node::MaskBlend { strokes, .. } => blend::mask_blend(inputs[0], inputs[1], strokes),
+            Node::MaskBlend {
+                strokes,
+                mask,
+                feather,
+                ..
+            } => blend::mask_blend(
+                ctx.graph_dir,
+                inputs[0],
+                inputs[1],
+                strokes,
+                mask.as_deref(),
+                *feather,
+            ),
             // The engine writes exports; the node's value is its input's.
             Node::Export { .. } => Ok(inputs[0].clone()),
         }

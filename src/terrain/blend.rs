@@ -100,6 +100,28 @@ impl Stroke {
     }
 }
 
+/// The mask box-blurred over `r` cells (separable, edges clamped), so its
+/// edges fall off smoothly; `r = 0` returns it unchanged.
+pub fn feather(mask: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    if r == 0 || w == 0 || h == 0 {
+        return mask.to_vec();
+    }
+    let pass = |src: &[f32], len: usize, stride: usize, lines: usize, step: usize| {
+        let mut out = vec![0.0f32; src.len()];
+        for l in 0..lines {
+            for i in 0..len {
+                let lo = i.saturating_sub(r);
+                let hi = (i + r).min(len - 1);
+                let sum: f32 = (lo..=hi).map(|k| src[l * step + k * stride]).sum();
+                out[l * step + i * stride] = sum / (hi - lo + 1) as f32;
+            }
+        }
+        out
+    };
+    let rows = pass(mask, w, 1, h, w);
+    pass(&rows, h, w, w, 1)
+}
+
 /// The alpha mask (0..1) the strokes paint on a `w`×`h` grid (cell centres).
 pub fn paint(strokes: &[Stroke], w: usize, h: usize) -> Vec<f32> {
     (0..w * h)
@@ -128,6 +150,20 @@ pub fn mask_blend(a: &Heightfield, b: &Heightfield, mask: &[f32]) -> Result<Heig
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn feathering_keeps_mass_and_smooths_edges() {
+        let mut m = vec![0.0f32; 10 * 4];
+        for y in 0..4 {
+            for x in 5..10 {
+                m[y * 10 + x] = 1.0;
+            }
+        }
+        let f = feather(&m, 10, 4, 1);
+        assert_eq!(feather(&m, 10, 4, 0), m);
+        assert!((f[4] - 1.0 / 3.0).abs() < 1e-6 && (f[5] - 2.0 / 3.0).abs() < 1e-6);
+        assert_eq!((f[0], f[9]), (0.0, 1.0));
+    }
 
     #[test]
     fn lerp_ends_are_exact() {
