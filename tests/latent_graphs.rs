@@ -243,3 +243,89 @@ fn eval_compares_generated_and_encoded_terrains_with_real_patches() {
     assert_eq!(r["real"]["slope_emd_deg"], 0.0);
     assert!(r["encoder_rmse_of_relief"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn super_resolve_keeps_the_extent_and_recomputes_only_edited_patches() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().to_path_buf();
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
+    copy_model(&model, &root.join("models/tiny"));
+    // 40×30 cells of 1620 m: three times the model's 540 m.
+    let coarse = |edit: bool| {
+        let data: Vec<f32> = (0..40 * 30)
+            .map(|i| {
+                let (x, y) = ((i % 40) as f32, (i / 40) as f32);
+                let v = 800.0 + 400.0 * (x * 0.3).sin() * (y * 0.25).cos();
+                if edit && x < 3.0 && y < 3.0 {
+                    v + 500.0
+                } else {
+                    v
+                }
+            })
+            .collect();
+        Heightfield::new(40, 30, data, 1620.0)
+            .unwrap()
+            .with_georef(Some(GeoRef {
+                crs: Some(Crs::from_epsg(32645)),
+                transform: [500_000.0, 1620.0, 0.0, 3_100_000.0, 0.0, -1620.0],
+                pixel_is_point: false,
+            }))
+    };
+    io::write(
+        &coarse(false),
+        &root.join("in.tif"),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    let graph = r#"Graph(
+        format: 1,
+        models: { "tiny": "models/tiny" },
+        nodes: {
+            "low":   Load(path: "in.tif"),
+            "style": Sample(model: "tiny", seed: 3),
+            "sr":    SuperResolve(input: "low", model: "tiny"),
+            "sr2":   SuperResolve(input: "low", model: "tiny", style: "style", level: 2),
+            "out":   Export(input: "sr", path: "sr.tif"),
+            "out2":  Export(input: "sr2", path: "sr2.tif"),
+        },
+    )"#;
+    std::fs::write(root.join("g.ron"), graph).unwrap();
+    let f = Fixture {
+        _dir: tmp,
+        root: root.clone(),
+    };
+    let first = f.build_ok();
+    let tiles = |r: &serde_json::Value, id: &str| {
+        r["nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|n| n["id"] == id)
+            .unwrap()["tiles"]
+            .clone()
+    };
+    // 120×90 cells of 540 m in 16² patches: 15 × 11 half-overlapping patches.
+    assert_eq!(tiles(&first, "sr")["computed"], 165);
+    let sr = io::read(&root.join("sr.tif")).unwrap();
+    assert_eq!((sr.width(), sr.height(), sr.cell_size()), (120, 90, 540.0));
+    let t = sr.georef().unwrap().transform;
+    assert_eq!((t[0], t[3]), (500_000.0, 3_100_000.0));
+    // Retargeting keeps each patch's elevations: the output stays in range.
+    let (lo, hi) = (390.0, 1210.0);
+    assert!(sr.data().iter().all(|&v| (lo..=hi).contains(&v)));
+    let sr2 = io::read(&root.join("sr2.tif")).unwrap();
+    assert_ne!(sr.data(), sr2.data(), "the style changes the detail");
+
+    // Edit one corner of the input: only the patches that hold it recompute.
+    io::write(
+        &coarse(true),
+        &root.join("in.tif"),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    let second = f.build_ok();
+    let t2 = tiles(&second, "sr");
+    let computed = t2["computed"].as_u64().unwrap();
+    assert!((1..=9).contains(&computed), "{t2}");
+    assert_eq!(computed + t2["cached"].as_u64().unwrap(), 165);
+}

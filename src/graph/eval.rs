@@ -28,7 +28,7 @@ use crate::nodes::export::{Artifact, Outcome, options as export_options, write_i
 use crate::nodes::{Node, RunContext};
 
 /// Bumped when the cache key's composition changes.
-pub const KEY_VERSION: u32 = 1;
+pub const KEY_VERSION: u32 = 2;
 
 /// How to build.
 #[derive(Debug, Clone)]
@@ -317,10 +317,12 @@ impl<'a> TileMemo<'a> {
         (computed + cached > 0).then_some(TileCounts { computed, cached })
     }
 
-    /// The cached result for a tile whose inputs are `parts`, or `f()`'s.
+    /// The cached result for a tile whose inputs are `parts` (plus the
+    /// digests `shared` of whole values every tile uses), or `f()`'s.
     pub fn get_or_compute(
         &self,
         parts: &[&Heightfield],
+        shared: &[Digest],
         f: impl FnOnce() -> crate::error::Result<Heightfield>,
     ) -> crate::error::Result<Heightfield> {
         use std::sync::atomic::Ordering::Relaxed;
@@ -329,6 +331,9 @@ impl<'a> TileMemo<'a> {
         h.update(&self.params_key);
         for p in parts {
             h.update(&crate::graph::value::heightfield_digest(p));
+        }
+        for d in shared {
+            h.update(d);
         }
         let key = *h.finalize().as_bytes();
         if let Lookup::Hit(v, _) = self.cache.get(&key)
@@ -371,17 +376,6 @@ fn run_node(
     h.update(node.kind().as_bytes());
     h.update(&node.version().to_le_bytes());
     hash_params(node, &mut h);
-    // Per-tile keys cover the same kind, version and parameters, but only the
-    // tile's own inputs (so one changed tile recomputes alone).
-    let params_key = *h.clone().finalize().as_bytes();
-    let mut inputs = Vec::new();
-    let mut input_digests = BTreeMap::new();
-    for input in node.inputs() {
-        let d = &done[input.node];
-        h.update(&d.digest);
-        inputs.push(d.value.clone());
-        input_digests.insert(input.field.to_string(), hex(&d.digest));
-    }
     let mut files = BTreeMap::new();
     for f in node.files(&g.dir) {
         let bytes =
@@ -390,6 +384,18 @@ fn run_node(
         h.update(f.to_string_lossy().as_bytes());
         h.update(fd.as_bytes());
         files.insert(f.display().to_string(), fd.to_hex().to_string());
+    }
+    // Per-tile keys cover the same kind, version, parameters and files (model
+    // weights), but only the tile's own inputs (so one changed tile
+    // recomputes alone).
+    let params_key = *h.clone().finalize().as_bytes();
+    let mut inputs = Vec::new();
+    let mut input_digests = BTreeMap::new();
+    for input in node.inputs() {
+        let d = &done[input.node];
+        h.update(&d.digest);
+        inputs.push(d.value.clone());
+        input_digests.insert(input.field.to_string(), hex(&d.digest));
     }
     let key = *h.finalize().as_bytes();
     let record = NodeRecord {

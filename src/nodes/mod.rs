@@ -14,6 +14,7 @@ pub mod models;
 pub mod resample;
 pub mod retarget;
 pub mod sketch;
+pub mod super_resolve;
 pub mod tiles;
 
 use std::path::{Path, PathBuf};
@@ -107,6 +108,20 @@ pub enum Node {
         #[serde(default)]
         noise_seed: Option<u64>,
     },
+    /// The paper's super-resolution: `input` enlarged to the model's cell
+    /// size, tiled into half-overlapping patches, each encoded (optionally
+    /// style-mixed with `style` from `level` on), generated and retargeted to
+    /// its input patch, then stitched with the minimum-error cut.
+    SuperResolve {
+        input: String,
+        model: String,
+        #[serde(default)]
+        style: Option<String>,
+        #[serde(default)]
+        level: Option<usize>,
+        #[serde(default)]
+        noise_seed: Option<u64>,
+    },
     /// W+ layers 0..level from `structure` and level.. from `style`.
     StyleMix {
         structure: String,
@@ -174,6 +189,7 @@ pub const KINDS: &[&str] = &[
     "Encode",
     "Generate",
     "StyleMix",
+    "SuperResolve",
     "MaskBlend",
     "Breach",
     "FillDepressions",
@@ -227,15 +243,17 @@ pub struct RunContext<'a> {
 }
 
 impl RunContext<'_> {
-    /// A tile's result: from the per-tile cache when its inputs `parts` were
-    /// seen with the same parameters, otherwise `f()`'s.
+    /// A tile's result: from the per-tile cache when its inputs `parts` (and
+    /// the whole values of digests `shared`) were seen with the same
+    /// parameters and files, otherwise `f()`'s.
     pub fn per_tile(
         &self,
         parts: &[&Heightfield],
+        shared: &[crate::graph::Digest],
         f: impl FnOnce() -> Result<Heightfield>,
     ) -> Result<Heightfield> {
         match self.tiles {
-            Some(m) => m.get_or_compute(parts, f),
+            Some(m) => m.get_or_compute(parts, shared, f),
             None => f(),
         }
     }
@@ -260,6 +278,7 @@ impl Node {
             Node::Encode { .. } => "Encode",
             Node::Generate { .. } => "Generate",
             Node::StyleMix { .. } => "StyleMix",
+            Node::SuperResolve { .. } => "SuperResolve",
             Node::MaskBlend { .. } => "MaskBlend",
             Node::Breach { .. } => "Breach",
             Node::FillDepressions { .. } => "FillDepressions",
@@ -284,6 +303,7 @@ impl Node {
             | Node::Encode { .. }
             | Node::Generate { .. }
             | Node::StyleMix { .. } => latent::VERSION,
+            Node::SuperResolve { .. } => super_resolve::VERSION,
             Node::Tile { .. } | Node::Stitch { .. } => tiles::VERSION,
             Node::Breach { .. } | Node::FillDepressions { .. } => hydrology::VERSION,
             Node::Export { .. } => export::VERSION,
@@ -320,6 +340,15 @@ impl Node {
                 input("reference", reference, HF_OR_TILES),
             ],
             Node::Stitch { tiles: t, .. } => vec![input("tiles", t, TILES)],
+            Node::SuperResolve {
+                input: i, style, ..
+            } => {
+                let mut v = vec![input("input", i, HF)];
+                if let Some(s) = style {
+                    v.push(input("style", s, LATENT));
+                }
+                v
+            }
             Node::MaskBlend { a, b, .. } => vec![input("a", a, HF), input("b", b, HF)],
             Node::Lerp { a, b, .. } => vec![input("a", a, ANY), input("b", b, ANY)],
             Node::Generate { latent, .. } => vec![input("latent", latent, LATENT)],
@@ -374,6 +403,16 @@ impl Node {
             )
             .map(|_| hf),
             Node::StyleMix { .. } => same("style", &inputs[0], &inputs[1], "structure and style"),
+            Node::SuperResolve { model, .. } => match inputs.get(1) {
+                Some(style) => same(
+                    "style",
+                    &latent_of(model),
+                    style,
+                    "the model and the style's model",
+                )
+                .map(|_| hf),
+                None => Ok(hf),
+            },
             Node::Lerp { .. } => same("b", &inputs[0], &inputs[1], "a and b"),
             Node::Retarget { .. } => {
                 same("reference", &inputs[0], &inputs[1], "input and reference")
@@ -391,7 +430,8 @@ impl Node {
         match self {
             Node::Sample { model, .. }
             | Node::Encode { model, .. }
-            | Node::Generate { model, .. } => Some(model),
+            | Node::Generate { model, .. }
+            | Node::SuperResolve { model, .. } => Some(model),
             _ => None,
         }
     }
@@ -409,7 +449,9 @@ impl Node {
             Node::Sample { model, .. } | Node::Generate { model, .. } => {
                 models::files(&graph_dir.join(model), false)
             }
-            Node::Encode { model, .. } => models::files(&graph_dir.join(model), true),
+            Node::Encode { model, .. } | Node::SuperResolve { model, .. } => {
+                models::files(&graph_dir.join(model), true)
+            }
             _ => vec![],
         }
     }
@@ -515,6 +557,19 @@ impl Node {
                 model, noise_seed, ..
             } => latent::generate(&ctx.graph_dir.join(model), inputs[0], *noise_seed),
             Node::StyleMix { level, .. } => latent::style_mix(inputs[0], inputs[1], *level),
+            Node::SuperResolve {
+                model,
+                level,
+                noise_seed,
+                ..
+            } => super_resolve::run(
+                ctx,
+                &ctx.graph_dir.join(model),
+                inputs[0],
+                inputs.get(1).copied(),
+                *level,
+                *noise_seed,
+            ),
             Node::MaskBlend {
                 strokes,
                 mask,

@@ -37,7 +37,7 @@ pub fn run(
                 .patches
                 .par_iter()
                 .zip(&r.patches)
-                .map(|(p, q)| ctx.per_tile(&[p, q], || one(p, q, mean_range)))
+                .map(|(p, q)| ctx.per_tile(&[p, q], &[], || one(p, q, mean_range)))
                 .collect::<Result<Vec<_>>>()?;
             Ok(Value::Tiles(a.with_patches(patches)?))
         }
