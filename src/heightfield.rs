@@ -86,6 +86,17 @@ impl GeoRef {
         }
     }
 
+    /// A local, north-up frame without a CRS: origin at the grid's top-left
+    /// corner, `cell` metres per cell (for sketches and other grids without
+    /// a place, so files still record their cell size).
+    pub fn local(height: usize, cell: f64) -> GeoRef {
+        GeoRef {
+            crs: None,
+            transform: [0.0, cell, 0.0, height as f64 * cell, 0.0, -cell],
+            pixel_is_point: false,
+        }
+    }
+
     /// The same georeferencing for the sub-grid whose top-left cell is (col, row).
     pub fn offset(&self, col: f64, row: f64) -> GeoRef {
         let t = self.transform;

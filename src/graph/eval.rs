@@ -204,6 +204,9 @@ pub fn build_cancellable(
         .unwrap_or_default();
 
     let mut done: HashMap<String, Done> = HashMap::new();
+    // Each file is read and hashed once per build, however many nodes use it
+    // (every node of a model hashes the model's weights into its key).
+    let file_digests = FileDigests::default();
     for l in 0..depth {
         if cancelled() {
             return Err(superseded());
@@ -211,7 +214,10 @@ pub fn build_cancellable(
         let ids: Vec<&String> = order.iter().filter(|id| level[id.as_str()] == l).collect();
         let results: Vec<Result<Done, GraphError>> = pool.install(|| {
             ids.par_iter()
-                .map(|id| run_node(g, id, &done, cache, opts, previous.get(id.as_str())))
+                .map(|id| {
+                    let prev = previous.get(id.as_str());
+                    run_node(g, id, &done, cache, opts, prev, &file_digests)
+                })
                 .collect()
         });
         for r in results {
@@ -291,6 +297,23 @@ pub fn build_cancellable(
     })
 }
 
+/// The digests of the files one build reads, each computed once.
+#[derive(Default)]
+struct FileDigests(std::sync::Mutex<HashMap<std::path::PathBuf, blake3::Hash>>);
+
+impl FileDigests {
+    fn get(&self, path: &std::path::Path) -> std::io::Result<blake3::Hash> {
+        if let Some(d) = self.0.lock().ok().and_then(|m| m.get(path).copied()) {
+            return Ok(d);
+        }
+        let d = blake3::hash(&std::fs::read(path)?);
+        if let Ok(mut m) = self.0.lock() {
+            m.insert(path.to_path_buf(), d);
+        }
+        Ok(d)
+    }
+}
+
 /// The per-tile cache of one node's run: a tile's result is cached under a key
 /// of the node's kind, version and parameters and the digests of that tile's
 /// inputs alone.
@@ -359,6 +382,7 @@ fn run_node(
     cache: &Cache,
     opts: &BuildOptions,
     previous: Option<&NodeRecord>,
+    file_digests: &FileDigests,
 ) -> Result<Done, GraphError> {
     let t = Instant::now();
     let node = &g.nodes[id];
@@ -378,9 +402,9 @@ fn run_node(
     hash_params(node, &mut h);
     let mut files = BTreeMap::new();
     for f in node.files(&g.dir) {
-        let bytes =
-            std::fs::read(&f).map_err(|e| node_err("path", format!("{}: {e}", f.display())))?;
-        let fd = blake3::hash(&bytes);
+        let fd = file_digests
+            .get(&f)
+            .map_err(|e| node_err("path", format!("{}: {e}", f.display())))?;
         h.update(f.to_string_lossy().as_bytes());
         h.update(fd.as_bytes());
         files.insert(f.display().to_string(), fd.to_hex().to_string());

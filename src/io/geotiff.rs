@@ -529,18 +529,7 @@ fn geotags(hf: &Heightfield) -> Vec<(u16, TagValue)> {
     )];
     // A grid without georeferencing still keeps its cell size: a local
     // transform (origin at the top-left corner, no CRS), as GDAL reads it.
-    let local = GeoRef {
-        crs: None,
-        transform: [
-            0.0,
-            hf.cell_size(),
-            0.0,
-            hf.height() as f64 * hf.cell_size(),
-            0.0,
-            -hf.cell_size(),
-        ],
-        pixel_is_point: false,
-    };
+    let local = GeoRef::local(hf.height(), hf.cell_size());
     let georef = hf
         .georef()
         .or((hf.cell_size() != 1.0 && hf.cell_size().is_finite()).then_some(&local));

@@ -9,6 +9,19 @@ use super::sidecar::{self, Sidecar};
 use crate::error::{Error, Result};
 use crate::heightfield::{Heightfield, check_size};
 
+/// Reads a grayscale PNG (a painted sketch or mask): width, height, codes,
+/// and the largest code of its bit depth (255 or 65535).
+pub fn read_gray(path: &Path) -> Result<(usize, usize, Vec<u16>, u16)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let (w, h, codes, depth) = decode_gray(&bytes, path)?;
+    let max = if depth == png::BitDepth::Sixteen {
+        u16::MAX
+    } else {
+        255
+    };
+    Ok((w, h, codes, max))
+}
+
 /// Decodes a grayscale PNG into its codes (8-bit codes are widened to 0..255).
 pub fn decode_gray(bytes: &[u8], path: &Path) -> Result<(usize, usize, Vec<u16>, png::BitDepth)> {
     let mut decoder = png::Decoder::new_with_limits(

@@ -12,6 +12,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::blend::nearest_on_segment as nearest;
 use crate::error::{Error, Result};
 use crate::heightfield::{GeoRef, Heightfield, check_size};
 
@@ -64,21 +65,6 @@ pub enum Edges {
     Base,
     /// Free (zero slope across the border).
     Free,
-}
-
-/// Nearest point of segment a→b to p: (distance, t in 0..1).
-fn nearest(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
-    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-    let len2 = dx * dx + dy * dy;
-    let t = if len2 > 0.0 {
-        (((p.0 - a.0) * dx + (p.1 - a.1) * dy) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (
-        ((p.0 - a.0 - t * dx).powi(2) + (p.1 - a.1 - t * dy).powi(2)).sqrt(),
-        t,
-    )
 }
 
 /// Fixes the cells within `half` of the polyline, at the elevation
@@ -217,12 +203,7 @@ pub fn sketch(
             }
         }
     }
-    let georef = GeoRef {
-        crs: None,
-        transform: [0.0, cell_size, 0.0, h as f64 * cell_size, 0.0, -cell_size],
-        pixel_is_point: false,
-    };
-    Ok(hf.with_georef(Some(georef)))
+    Ok(hf.with_georef(Some(GeoRef::local(h, cell_size))))
 }
 
 fn bilinear(hf: &Heightfield, x: f64, y: f64) -> f32 {
