@@ -12,7 +12,11 @@
 //! result is deterministic. Voids are outlets and stay void.
 
 use std::cmp::Reverse;
-use std::collections::BinaryHeap;
+// A 4-ary heap: four 16-byte children share a cache line, and the tree is
+// half as deep as a binary one; the flood front of a large grid outgrows the
+// caches (breaching 3601² took 4.9 s with `std::collections::BinaryHeap`,
+// 4.1 s with this, before the prefetch below).
+use dary_heap::QuaternaryHeap as BinaryHeap;
 
 use crate::heightfield::Heightfield;
 
@@ -165,35 +169,91 @@ fn change(before: &Heightfield, after: &Heightfield) -> Change {
     }
 }
 
-/// Priority-flood depression filling (the improved variant: cells raised to
-/// their spill level go through a plain FIFO instead of the heap); returns the
-/// filled DEM and the volume added.
+/// A hint to load the cache line holding `v[i]` (no effect elsewhere than
+/// x86-64).
+#[inline(always)]
+fn prefetch<T>(v: &[T], i: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(p) = v.get(i) {
+        // SAFETY: a prefetch has no side effect; the pointer is valid.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                (p as *const T).cast::<i8>(),
+            )
+        };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (v, i);
+}
+
+/// Priority-flood depression filling, in the variant of Zhou, Sun and Fu
+/// (2016) that RichDEM uses: returns the filled DEM and the volume added.
+///
+/// Cells are claimed from the lowest point of the flood front, as in
+/// Barnes et al. (2014), but most never enter the priority queue:
+/// - a cell no higher than the cell that claims it is part of a depression,
+///   raised to that level and flooded through a plain stack;
+/// - a cell higher than the cell that claims it drains through it, keeps its
+///   elevation, and is traced upslope through a second stack, which claims
+///   only higher neighbours. A traced cell enters the queue only when it
+///   borders an unclaimed cell no higher than itself that no lower claimed
+///   cell is still waiting to claim (every claimed cell claims its higher
+///   neighbours sooner or later), so the queue holds the front's spill
+///   points instead of every cell.
+///
+/// The result is the unique filled surface, equal to the plain
+/// priority-flood's (tested below).
 pub fn fill_depressions(hf: &Heightfield) -> (Heightfield, Change) {
     let (w, h) = (hf.width(), hf.height());
     let mut out = hf.clone();
     let mut visited = vec![false; w * h];
     let mut pq = BinaryHeap::new();
     let mut order = seed(hf, &mut visited, &mut pq);
-    let mut pit = std::collections::VecDeque::new();
+    let mut pit: Vec<u32> = Vec::new();
+    let mut trace = std::collections::VecDeque::<u32>::new();
     let d = out.data_mut();
-    loop {
-        let c = match pit.pop_front() {
-            Some(c) => c,
-            None => match pq.pop() {
-                Some(Reverse((_, c))) => c as usize,
-                None => break,
-            },
-        };
-        for n in neighbours(w, h, c) {
-            if visited[n] {
-                continue;
-            }
-            visited[n] = true;
-            if d[n] <= d[c] {
-                d[n] = d[c];
-                pit.push_back(n);
+    while let Some(Reverse((_, c))) = pq.pop() {
+        // `c` and every pit cell claim all their unclaimed neighbours.
+        pit.push(c);
+        loop {
+            if let Some(c) = pit.pop() {
+                let c = c as usize;
+                let level = d[c];
+                for n in neighbours(w, h, c) {
+                    if visited[n] {
+                        continue;
+                    }
+                    visited[n] = true;
+                    if d[n] <= level {
+                        if d[n] < level {
+                            d[n] = level;
+                        }
+                        pit.push(n as u32);
+                    } else {
+                        trace.push_back(n as u32);
+                    }
+                }
+            } else if let Some(t) = trace.pop_front() {
+                let t = t as usize;
+                let z = d[t];
+                let mut queued = false;
+                for n in neighbours(w, h, t) {
+                    if visited[n] {
+                        continue;
+                    }
+                    let zn = d[n];
+                    if zn > z {
+                        visited[n] = true;
+                        trace.push_back(n as u32);
+                    } else if !queued && !neighbours(w, h, n).any(|m| visited[m] && d[m] < zn) {
+                        // `n` may spill into `t`: no claimed cell below it
+                        // is still waiting to claim it, so `t` must.
+                        pq.push(entry(z, &mut order, t));
+                        queued = true;
+                    }
+                }
             } else {
-                pq.push(entry(d[n], &mut order, n));
+                break;
             }
         }
     }
@@ -210,46 +270,96 @@ pub fn fill_depressions(hf: &Heightfield) -> (Heightfield, Change) {
 /// flood then carves from each pit back along the path it was reached by,
 /// until it meets ground lower than the pit.
 pub fn breach_depressions(hf: &Heightfield) -> (Heightfield, Change) {
+    // Each cell's elevation and link side by side: the flood reaches cells in
+    // elevation order, all over the grid, so every visit is a cache miss; one
+    // line holds all a visit reads and writes (RichDEM keeps four arrays).
+    // The link is the cell the flood came from, `UNVISITED`, or `ROOT` (edge
+    // cells, cells next to voids, voids: where carving stops); its top bit
+    // marks pits.
+    const UNVISITED: u32 = 0x7FFF_FFFF;
+    const ROOT: u32 = 0x7FFF_FFFE;
+    const PIT: u32 = 0x8000_0000;
+    const _: () = assert!(crate::heightfield::MAX_CELLS < ROOT as u64);
     let (w, h) = (hf.width(), hf.height());
-    let mut out = hf.clone();
-    let mut visited = vec![false; w * h];
-    let mut back = vec![u32::MAX; w * h];
+    let mut cell: Vec<(f32, u32)> = hf
+        .data()
+        .iter()
+        .map(|&z| (z, if z.is_nan() { ROOT } else { UNVISITED }))
+        .collect();
     let mut pq = BinaryHeap::new();
-    let mut order = seed(hf, &mut visited, &mut pq);
-    let d = out.data_mut();
-    let mut pit = vec![false; w * h];
+    let mut order = 0u32;
+    // Seeds, in raster order.
     for i in 0..w * h {
-        if visited[i] {
-            continue; // void, edge, or next to a void
+        if cell[i].1 == ROOT {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        let edge = x == 0
+            || y == 0
+            || x + 1 == w
+            || y + 1 == h
+            || neighbours(w, h, i).any(|n| cell[n].0.is_nan());
+        if edge {
+            cell[i].1 = ROOT;
+            pq.push(entry(cell[i].0, &mut order, i));
+        }
+    }
+    // Pits, in raster order, raising single-cell pits as they are found.
+    for i in 0..w * h {
+        if cell[i].1 != UNVISITED {
+            continue;
         }
         let lowest = neighbours(w, h, i)
-            .map(|n| d[n])
+            .map(|n| cell[n].0)
             .fold(f32::INFINITY, f32::min);
-        if d[i] < lowest {
-            d[i] = lowest;
+        let z = &mut cell[i];
+        if z.0 < lowest {
+            z.0 = lowest;
         }
-        if d[i] <= lowest {
-            pit[i] = true;
+        if z.0 <= lowest {
+            z.1 |= PIT;
         }
     }
     while let Some(Reverse((_, c))) = pq.pop() {
         let c = c as usize;
-        if pit[c] {
-            let target = d[c];
-            let mut cc = c as u32;
-            while cc != u32::MAX && d[cc as usize] >= target {
-                d[cc as usize] = target;
-                cc = back[cc as usize];
+        // The queue's next cell is most often the next one popped: start
+        // loading its three rows while this one is handled.
+        if let Some(Reverse((_, next))) = pq.peek() {
+            let next = *next as usize;
+            prefetch(&cell, next.saturating_sub(w));
+            prefetch(&cell, next);
+            prefetch(&cell, (next + w).min(cell.len() - 1));
+        }
+        let (target, link) = cell[c];
+        if link & PIT != 0 {
+            // Carve back towards the outlet until lower ground.
+            let mut cc = c;
+            loop {
+                let (z, l) = &mut cell[cc];
+                if *z < target {
+                    break;
+                }
+                *z = target;
+                let back = *l & !PIT;
+                if back >= ROOT {
+                    break;
+                }
+                cc = back as usize;
             }
         }
         for n in neighbours(w, h, c) {
-            if visited[n] {
+            let (z, l) = &mut cell[n];
+            if *l & !PIT != UNVISITED {
                 continue;
             }
-            visited[n] = true;
-            back[n] = c as u32;
-            pq.push(entry(d[n], &mut order, n));
+            *l = (*l & PIT) | c as u32;
+            let z = *z;
+            pq.push(entry(z, &mut order, n));
         }
+    }
+    let mut out = hf.clone();
+    for (o, (z, _)) in out.data_mut().iter_mut().zip(&cell) {
+        *o = *z;
     }
     let ch = change(hf, &out);
     (out, ch)
@@ -290,6 +400,66 @@ mod tests {
         assert!((ch.other_volume_m3 - 10.0 * 900.0).abs() < 1e-6, "{ch:?}");
         let km2 = 45.0 * 900.0 / 1e6;
         assert!((ch.volume_m3_per_km2 - 5.0 * 30.0 * 900.0 / km2).abs() < 1e-3);
+    }
+
+    /// Plain priority-flood filling (Barnes et al. 2014), every claimed cell
+    /// through the queue: the reference for the fast variant.
+    fn fill_reference(hf: &Heightfield) -> Heightfield {
+        let (w, h) = (hf.width(), hf.height());
+        let mut out = hf.clone();
+        let mut visited = vec![false; w * h];
+        let mut pq = BinaryHeap::new();
+        let mut order = seed(hf, &mut visited, &mut pq);
+        let d = out.data_mut();
+        while let Some(Reverse((_, c))) = pq.pop() {
+            let c = c as usize;
+            for n in neighbours(w, h, c) {
+                if !visited[n] {
+                    visited[n] = true;
+                    if d[n] < d[c] {
+                        d[n] = d[c];
+                    }
+                    pq.push(entry(d[n], &mut order, n));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn fast_filling_equals_the_plain_priority_flood() {
+        // Pits, plateaus (quantised heights), voids and a real tile's corner.
+        let (w, h) = (97, 61);
+        let mut data: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let z =
+                    (x * 0.37).sin() * 30.0 + (y * 0.23).cos() * 25.0 + (x * y * 0.01).sin() * 12.0;
+                (z / 4.0).round() * 4.0
+            })
+            .collect();
+        for i in (0..w * h).step_by(53) {
+            data[i] = f32::NAN;
+        }
+        let hf = Heightfield::new(w, h, data, 30.0).unwrap();
+        let (fast, _) = fill_depressions(&hf);
+        let slow = fill_reference(&hf);
+        let bits = |g: &Heightfield| g.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let diff: Vec<(usize, f32, f32, f32)> = (0..w * h)
+            .filter(|&i| fast.data()[i].to_bits() != slow.data()[i].to_bits())
+            .map(|i| (i, hf.data()[i], fast.data()[i], slow.data()[i]))
+            .take(5)
+            .collect();
+        assert!(diff.is_empty(), "{diff:?}");
+        let tile = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/dem/srtm3/N28E083.tif");
+        if let Ok(real) = crate::io::read(&tile) {
+            let real = real.crop(0, 0, 400, 300).unwrap();
+            assert_eq!(
+                bits(&fill_depressions(&real).0),
+                bits(&fill_reference(&real))
+            );
+        }
     }
 
     #[test]

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 
-/// A key that orders f32 totally (−0 before +0, NaN last) and ties by index.
+/// A key that orders f32 totally (−0 before +0, as `f32::total_cmp`).
 fn sort_key(v: f32) -> u32 {
     let b = v.to_bits();
     if b & 0x8000_0000 != 0 {
@@ -24,31 +24,132 @@ fn sort_key(v: f32) -> u32 {
     }
 }
 
+/// Stable radix sort by a 32-bit key: one pass scatters the elements into
+/// 2048 buckets by the key's top 11 bits, then each bucket, most of them small
+/// enough to stay in cache, is sorted by the low 21 bits in two counting
+/// passes, buckets in parallel. The grid is read and scattered once where an
+/// LSD sort scatters it three or four times (`radsort`'s four byte passes took
+/// 1.2–1.5× as long on 4096² here).
+fn radix_sort<T: Copy + Default + Send + Sync>(v: Vec<T>, key: impl Fn(T) -> u32 + Sync) -> Vec<T> {
+    const TOP: u32 = 21;
+    let mut counts = vec![0usize; 1 << (32 - TOP)];
+    for &x in &v {
+        counts[(key(x) >> TOP) as usize] += 1;
+    }
+    let mut offset = Vec::with_capacity(counts.len());
+    let mut sum = 0;
+    for &c in &counts {
+        offset.push(sum);
+        sum += c;
+    }
+    let mut out = vec![T::default(); v.len()];
+    for &x in &v {
+        let b = (key(x) >> TOP) as usize;
+        out[offset[b]] = x;
+        offset[b] += 1;
+    }
+    drop(v);
+    let mut buckets = Vec::with_capacity(counts.len());
+    let mut rest = &mut out[..];
+    for &c in &counts {
+        let (bucket, tail) = rest.split_at_mut(c);
+        buckets.push(bucket);
+        rest = tail;
+    }
+    buckets
+        .into_par_iter()
+        .for_each_init(Vec::new, |scratch, bucket| {
+            sort_low_bits(bucket, scratch, &key)
+        });
+    out
+}
+
+/// Stable sort of a bucket by the key's low 21 bits: two counting passes
+/// (bits 0–10 into `scratch`, bits 11–20 back).
+fn sort_low_bits<T: Copy + Default>(s: &mut [T], scratch: &mut Vec<T>, key: &impl Fn(T) -> u32) {
+    if s.len() < 2 {
+        return;
+    }
+    if s.len() <= 64 {
+        s.sort_by_key(|&x| key(x) & 0x1F_FFFF);
+        return;
+    }
+    scratch.clear();
+    scratch.resize(s.len(), T::default());
+    let mut c0 = [0usize; 2048];
+    let mut c1 = [0usize; 1024];
+    for &x in s.iter() {
+        let k = key(x) as usize;
+        c0[k & 2047] += 1;
+        c1[(k >> 11) & 1023] += 1;
+    }
+    let prefix = |c: &mut [usize]| {
+        let mut sum = 0;
+        for v in c.iter_mut() {
+            let n = *v;
+            *v = sum;
+            sum += n;
+        }
+    };
+    prefix(&mut c0);
+    prefix(&mut c1);
+    for &x in s.iter() {
+        let b = key(x) as usize & 2047;
+        scratch[c0[b]] = x;
+        c0[b] += 1;
+    }
+    for &x in scratch.iter() {
+        let b = (key(x) as usize >> 11) & 1023;
+        s[c1[b]] = x;
+        c1[b] += 1;
+    }
+}
+
+/// The valid cells as (key, index), sorted by elevation with ties in index
+/// order (the radix sort is stable and the cells come in index order).
 fn valid_sorted(hf: &Heightfield) -> Vec<(u32, u32)> {
-    let mut keyed: Vec<(u32, u32)> = hf
-        .data()
-        .par_iter()
-        .enumerate()
-        .filter(|(_, v)| !v.is_nan())
-        .map(|(i, &v)| (sort_key(v), i as u32))
-        .collect();
-    keyed.par_sort_unstable();
-    keyed
+    let mut keyed = Vec::with_capacity(hf.len());
+    keyed.extend(
+        hf.data()
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| !v.is_nan())
+            .map(|(i, &v)| (sort_key(v), i as u32)),
+    );
+    radix_sort(keyed, |(k, _)| k)
+}
+
+/// The reference's valid values in ascending order (`f32::total_cmp`).
+fn sorted_values(hf: &Heightfield) -> Vec<f32> {
+    let mut keys = Vec::with_capacity(hf.len());
+    keys.extend(
+        hf.data()
+            .iter()
+            .filter(|v| !v.is_nan())
+            .map(|&v| sort_key(v)),
+    );
+    radix_sort(keys, |k| k)
+        .into_iter()
+        .map(value_of_key)
+        .collect()
+}
+
+/// The inverse of [`sort_key`].
+fn value_of_key(k: u32) -> f32 {
+    f32::from_bits(if k & 0x8000_0000 != 0 {
+        k & 0x7FFF_FFFF
+    } else {
+        !k
+    })
 }
 
 /// Exact histogram matching of `hf` to `reference` (any size).
 pub fn match_histogram(hf: &Heightfield, reference: &Heightfield) -> Result<Heightfield> {
-    let src = valid_sorted(hf);
-    let mut refs: Vec<f32> = reference
-        .data()
-        .par_iter()
-        .copied()
-        .filter(|v| !v.is_nan())
-        .collect();
+    // The two sorts are independent: one per core.
+    let (src, refs) = rayon::join(|| valid_sorted(hf), || sorted_values(reference));
     if src.is_empty() || refs.is_empty() {
         return Err(Error::parameter("retarget needs valid cells in both grids"));
     }
-    refs.par_sort_unstable_by_key(|&v| sort_key(v));
     let (n, m) = (src.len(), refs.len());
     let mut out = hf.clone();
     let data = out.data_mut();
@@ -129,6 +230,34 @@ mod tests {
         let s = out.stats();
         assert!(s.min >= 1000.0 && s.max <= 1090.0);
         assert!((s.mean - 1045.0).abs() < 1.0, "{}", s.mean);
+    }
+
+    #[test]
+    fn radix_sort_is_a_stable_total_order() {
+        let vals: Vec<f32> = (0..5000u32)
+            .map(|i| match i % 7 {
+                0 => -0.0,
+                1 => 0.0,
+                2 => -(i.wrapping_mul(2_654_435_761) as f32) * 1e-3,
+                _ => ((i.wrapping_mul(2_246_822_519) >> 8) % 3000) as f32 * 0.37,
+            })
+            .collect();
+        let keyed: Vec<(u32, u32)> = vals
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| (sort_key(v), i as u32))
+            .collect();
+        let mut want = keyed.clone();
+        want.sort_by_key(|&(k, _)| k);
+        assert_eq!(radix_sort(keyed, |(k, _)| k), want);
+        for &v in &vals {
+            assert_eq!(value_of_key(sort_key(v)).to_bits(), v.to_bits());
+        }
+        let mut sorted = vals.clone();
+        sorted.sort_by(f32::total_cmp);
+        let hf = Heightfield::new(vals.len(), 1, vals, 1.0).unwrap();
+        let got: Vec<u32> = sorted_values(&hf).iter().map(|v| v.to_bits()).collect();
+        assert_eq!(got, sorted.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
     }
 
     #[test]
