@@ -216,6 +216,208 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
     })
 }
 
+/// What the super-resolution evaluation does.
+#[derive(Debug, Clone)]
+pub struct SrOptions {
+    /// The reduction: real terrain at the model's cell size is averaged down
+    /// by this factor, then super-resolved back.
+    pub factor: usize,
+    /// The window cut from the centre of each tile, in cells of the model's
+    /// size (at most).
+    pub window: usize,
+}
+
+impl Default for SrOptions {
+    fn default() -> Self {
+        SrOptions {
+            factor: 6,
+            window: 384,
+        }
+    }
+}
+
+/// One method's terrain against the real one.
+#[derive(Debug, Clone, Serialize)]
+pub struct SrScores {
+    /// RMSE after averaging both down by the factor (the large-scale shape),
+    /// in metres.
+    pub lowpass_rmse_m: f64,
+    /// Earth mover's distance to the real slope histogram, in degrees.
+    pub slope_emd_deg: f64,
+    pub spectrum_slope: f64,
+}
+
+/// One tile's comparison.
+#[derive(Debug, Clone, Serialize)]
+pub struct SrTile {
+    pub tile: String,
+    pub cells: usize,
+    pub real_spectrum_slope: f64,
+    pub super_resolved: SrScores,
+    pub bicubic: SrScores,
+    /// The 99th percentile of the gradient magnitude on seam cells over that
+    /// on the other cells of the super-resolved terrain (≤ 1: seams are
+    /// within the interior's range).
+    pub seam_gradient_p99_ratio: f64,
+    /// The largest gradient on seam cells over the largest elsewhere.
+    pub seam_gradient_max_ratio: f64,
+}
+
+/// The evaluation's result: per tile, the means, and the goals.
+#[derive(Debug, Clone, Serialize)]
+pub struct SrReport {
+    pub model: String,
+    pub cell_size_m: f64,
+    pub factor: usize,
+    pub tiles: Vec<SrTile>,
+    /// Mean over tiles of super-resolved ÷ bicubic low-pass RMSE (goal ≤ 1.2).
+    pub lowpass_rmse_ratio: f64,
+    /// Mean over tiles of super-resolved ÷ bicubic slope EMD (goal ≤ 0.5).
+    pub slope_emd_ratio: f64,
+    /// Tiles whose super-resolved spectrum slope is closer to the real one
+    /// than bicubic's.
+    pub spectrum_closer_tiles: usize,
+    /// The largest seam gradient ratio (p99) over tiles (goal ≤ 1).
+    pub seam_gradient_p99_ratio_max: f64,
+}
+
+fn gradients(hf: &Heightfield) -> Vec<f64> {
+    let (w, h) = (hf.width(), hf.height());
+    let c = hf.cell_size();
+    (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            let gx = (hf.get(xr, y) - hf.get(xl, y)) as f64 / ((xr - xl).max(1) as f64 * c);
+            let gy = (hf.get(x, yd) - hf.get(x, yu)) as f64 / ((yd - yu).max(1) as f64 * c);
+            gx.hypot(gy)
+        })
+        .collect()
+}
+
+fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// The paper's super-resolution test: real terrain from each reference tile
+/// at the model's cell size is averaged down `factor`×, super-resolved back
+/// with the model (enlarge, patches, encode → generate → retarget, stitch)
+/// and, for comparison, enlarged bicubically; both are compared with the
+/// real terrain.
+pub fn evaluate_super_resolution(
+    model: &Model,
+    reference: &[PathBuf],
+    opts: &SrOptions,
+) -> Result<SrReport> {
+    use crate::terrain::{resample_to_size, to_square_cells};
+    let card = &model.card;
+    let f = opts.factor.max(2);
+    let ctx = crate::nodes::RunContext {
+        graph_dir: std::path::Path::new("."),
+        tiles: None,
+    };
+    let mut tiles = Vec::new();
+    for path in reference {
+        let mut hf = crate::io::read(path)?;
+        crate::terrain::fill_voids(&mut hf)?;
+        let sq = to_square_cells(&hf, Some(card.cell_size_m))?;
+        let n = (opts.window.min(sq.width()).min(sq.height()) / f) * f;
+        if n < f * 4 {
+            return Err(Error::parameter(format!(
+                "{}: too small for a {f}× reduction at {} m",
+                path.display(),
+                card.cell_size_m
+            )));
+        }
+        let real = sq.crop((sq.width() - n) / 2, (sq.height() - n) / 2, n, n)?;
+        let low = resample_to_size(&real, n / f, n / f)?;
+        let patches = crate::nodes::super_resolve::super_resolve_patches(
+            &ctx,
+            model,
+            &low,
+            None,
+            None,
+            Noise::Const,
+            &[],
+        )?;
+        let (sr, seams) = crate::terrain::tiling::stitch_with_seams(
+            &patches,
+            crate::nodes::super_resolve::BLEND,
+        )?;
+        let sr = crate::nodes::super_resolve::back_project(sr, &low)?;
+        let bicubic = resample_to_size(&low, n, n)?;
+        let real_hist = histogram(&slopes_deg(&real));
+        let score = |x: &Heightfield| -> Result<SrScores> {
+            let down = resample_to_size(x, n / f, n / f)?;
+            let mse = down
+                .data()
+                .iter()
+                .zip(low.data())
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                / down.len() as f64;
+            Ok(SrScores {
+                lowpass_rmse_m: mse.sqrt(),
+                slope_emd_deg: emd(&histogram(&slopes_deg(x)), &real_hist),
+                spectrum_slope: crate::terrain::metrics::spectrum_slope(x)?,
+            })
+        };
+        let g = gradients(&sr);
+        let (mut on, mut off) = (Vec::new(), Vec::new());
+        for (v, &s) in g.iter().zip(&seams) {
+            if s { on.push(*v) } else { off.push(*v) }
+        }
+        let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+        let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+        let (max_on, max_off) = (max(&on), max(&off));
+        tiles.push(SrTile {
+            tile: path.file_name().map_or_else(
+                || path.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            ),
+            cells: n,
+            real_spectrum_slope: crate::terrain::metrics::spectrum_slope(&real)?,
+            super_resolved: score(&sr)?,
+            bicubic: score(&bicubic)?,
+            seam_gradient_max_ratio: ratio(max_on, max_off),
+            seam_gradient_p99_ratio: ratio(percentile(on, 0.99), percentile(off, 0.99)),
+        });
+    }
+    if tiles.is_empty() {
+        return Err(Error::parameter("no reference tiles"));
+    }
+    let n = tiles.len() as f64;
+    let mean = |f: &dyn Fn(&SrTile) -> f64| tiles.iter().map(f).sum::<f64>() / n;
+    Ok(SrReport {
+        model: card.name.clone(),
+        cell_size_m: card.cell_size_m,
+        factor: f,
+        lowpass_rmse_ratio: mean(&|t| {
+            t.super_resolved.lowpass_rmse_m / t.bicubic.lowpass_rmse_m.max(1e-9)
+        }),
+        slope_emd_ratio: mean(&|t| {
+            t.super_resolved.slope_emd_deg / t.bicubic.slope_emd_deg.max(1e-9)
+        }),
+        spectrum_closer_tiles: tiles
+            .iter()
+            .filter(|t| {
+                (t.super_resolved.spectrum_slope - t.real_spectrum_slope).abs()
+                    < (t.bicubic.spectrum_slope - t.real_spectrum_slope).abs()
+            })
+            .count(),
+        seam_gradient_p99_ratio_max: tiles
+            .iter()
+            .map(|t| t.seam_gradient_p99_ratio)
+            .fold(0.0, f64::max),
+        tiles,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -109,6 +109,26 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// The super-resolution test: real terrain at the model's cell size from
+    /// each reference tile averaged down FACTOR×, super-resolved back, and
+    /// compared with the real terrain beside plain bicubic enlargement
+    /// (low-pass RMSE, slope distribution, spectrum slope, seam gradients).
+    EvalSr {
+        /// A model directory.
+        #[arg(long)]
+        model: PathBuf,
+        /// Reference DEM tiles (typically the held-out ones).
+        #[arg(long, num_args = 1.., required = true)]
+        reference: Vec<PathBuf>,
+        #[arg(long, default_value_t = 6)]
+        factor: usize,
+        /// The window cut from each tile's centre, in model cells (at most).
+        #[arg(long, default_value_t = 384)]
+        window: usize,
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Build a terrain graph: compute what changed (everything else comes from
     /// the cache) and write the exports whose content changed.
     Build(BuildArgs),
@@ -371,6 +391,70 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             let m = terrain::metrics::metrics(&hf)?;
             println!("{}", serde_json::to_string_pretty(&m)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::EvalSr {
+            model,
+            reference,
+            factor,
+            window,
+            json,
+        } => {
+            let m = styledem::nets::Model::load(&model)?;
+            let r = styledem::eval::evaluate_super_resolution(
+                &m,
+                &reference,
+                &styledem::eval::SrOptions { factor, window },
+            )?;
+            println!(
+                "{}: {}× reduction to {} m, super-resolved back to {} m, against bicubic",
+                r.model,
+                r.factor,
+                r.cell_size_m * r.factor as f64,
+                r.cell_size_m
+            );
+            println!(
+                "{:<12} {:>6} {:>17} {:>17} {:>24} {:>9}",
+                "tile",
+                "cells",
+                "low-pass RMSE m",
+                "slope EMD°",
+                "spectrum real/SR/bic",
+                "seam p99"
+            );
+            for t in &r.tiles {
+                println!(
+                    "{:<12} {:>6} {:>8.1} {:>8.1} {:>8.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>9.2}",
+                    t.tile,
+                    t.cells,
+                    t.super_resolved.lowpass_rmse_m,
+                    t.bicubic.lowpass_rmse_m,
+                    t.super_resolved.slope_emd_deg,
+                    t.bicubic.slope_emd_deg,
+                    t.real_spectrum_slope,
+                    t.super_resolved.spectrum_slope,
+                    t.bicubic.spectrum_slope,
+                    t.seam_gradient_p99_ratio
+                );
+            }
+            println!(
+                "low-pass RMSE SR/bicubic {:.2} (goal ≤ 1.2); slope EMD SR/bicubic {:.2} (goal ≤ 0.5); \
+                 spectrum closer than bicubic on {}/{} tiles; seam gradient p99 ratio ≤ {:.2} (goal ≤ 1)",
+                r.lowpass_rmse_ratio,
+                r.slope_emd_ratio,
+                r.spectrum_closer_tiles,
+                r.tiles.len(),
+                r.seam_gradient_p99_ratio_max
+            );
+            if let Some(path) = json {
+                let text = serde_json::to_vec_pretty(&r)?;
+                styledem::io::write_atomic(&path, |w| {
+                    std::io::Write::write_all(w, &text).map_err(|e| styledem::Error::Io {
+                        path: path.clone(),
+                        source: e,
+                    })
+                })?;
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Eval {

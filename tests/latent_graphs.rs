@@ -106,6 +106,24 @@ impl Fixture {
     }
 }
 
+/// A super-resolved terrain averaged down to its input's grid matches the
+/// input (back-projection), to 5 % of the input's relief everywhere.
+fn assert_agrees_with_input(out: &Heightfield, input: &Heightfield) {
+    let down = styledem::terrain::resample_to_size(out, input.width(), input.height()).unwrap();
+    let s = input.stats();
+    let worst = down
+        .data()
+        .iter()
+        .zip(input.data())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        worst <= 0.05 * (s.max - s.min),
+        "worst {worst} m, relief {}",
+        s.max - s.min
+    );
+}
+
 fn computed(report: &serde_json::Value) -> Vec<String> {
     let mut v: Vec<String> = report["nodes"]
         .as_array()
@@ -310,9 +328,9 @@ fn super_resolve_keeps_the_extent_and_recomputes_only_edited_patches() {
     assert_eq!((sr.width(), sr.height(), sr.cell_size()), (120, 90, 540.0));
     let t = sr.georef().unwrap().transform;
     assert_eq!((t[0], t[3]), (500_000.0, 3_100_000.0));
-    // Retargeting keeps each patch's elevations: the output stays in range.
-    let (lo, hi) = (390.0, 1210.0);
-    assert!(sr.data().iter().all(|&v| (lo..=hi).contains(&v)));
+    // Back-projection: the output averaged down to the input's grid is the
+    // input, within a few per cent of its relief.
+    assert_agrees_with_input(&sr, &coarse(false));
     let sr2 = io::read(&root.join("sr2.tif")).unwrap();
     assert_ne!(sr.data(), sr2.data(), "the style changes the detail");
 
@@ -328,4 +346,141 @@ fn super_resolve_keeps_the_extent_and_recomputes_only_edited_patches() {
     let computed = t2["computed"].as_u64().unwrap();
     assert!((1..=9).contains(&computed), "{t2}");
     assert_eq!(computed + t2["cached"].as_u64().unwrap(), 165);
+}
+
+#[test]
+fn cascade_runs_coarse_then_fine_and_recomputes_only_touched_patches() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().to_path_buf();
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    copy_model(&fixtures.join("random-tiny"), &root.join("models/coarse"));
+    copy_model(&fixtures.join("random-tiny-90m"), &root.join("models/fine"));
+    // 12×10 cells of 3240 m: six times the coarse model's 540 m, 36 times
+    // the fine model's 90 m.
+    let low = |edit: bool| {
+        let data: Vec<f32> = (0..12 * 10)
+            .map(|i| {
+                let (x, y) = ((i % 12) as f32, (i / 12) as f32);
+                let v = 600.0 + 300.0 * (x * 0.9).sin() + 40.0 * y;
+                if edit && i == 0 { v + 400.0 } else { v }
+            })
+            .collect();
+        Heightfield::new(12, 10, data, 3240.0)
+            .unwrap()
+            .with_georef(Some(GeoRef {
+                crs: Some(Crs::from_epsg(32645)),
+                transform: [400_000.0, 3240.0, 0.0, 3_000_000.0, 0.0, -3240.0],
+                pixel_is_point: false,
+            }))
+    };
+    io::write(&low(false), &root.join("in.tif"), &WriteOptions::default()).unwrap();
+    let graph = r#"Graph(
+        format: 1,
+        models: { "coarse": "models/coarse", "fine": "models/fine" },
+        nodes: {
+            "low":    Load(path: "in.tif"),
+            "world":  Cascade(input: "low", coarse: "coarse", fine: "fine"),
+            "seed":   Sample(model: "coarse", seed: 5, range: (200.0, 1400.0)),
+            "detail": Sample(model: "fine", seed: 9),
+            "dream":  Cascade(input: "seed", coarse: "coarse", fine: "fine", style: "detail", level: 3),
+            "out":    Export(input: "world", path: "world.tif"),
+            "out2":   Export(input: "dream", path: "dream.tif"),
+        },
+    )"#;
+    std::fs::write(root.join("g.ron"), graph).unwrap();
+    let f = Fixture {
+        _dir: tmp,
+        root: root.clone(),
+    };
+    let first = f.build_ok();
+    let tiles = |r: &serde_json::Value, id: &str| {
+        r["nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|n| n["id"] == id)
+            .unwrap()["tiles"]
+            .clone()
+    };
+    // Coarse: 72×60 cells in 16² patches, 5×4 → 9×7 = 63 patches; fine:
+    // 432×360 cells, 27×23 → 53×45 = 2385 patches.
+    const ALL: u64 = 63 + 2385;
+    assert_eq!(tiles(&first, "world")["computed"], ALL);
+    let world = io::read(&root.join("world.tif")).unwrap();
+    assert_eq!(
+        (world.width(), world.height(), world.cell_size()),
+        (432, 360, 90.0)
+    );
+    let t = world.georef().unwrap().transform;
+    assert_eq!((t[0], t[3]), (400_000.0, 3_000_000.0));
+    assert_agrees_with_input(&world, &low(false));
+    // A latent of the coarse model: one 16² patch of 540 m, 96² at 90 m.
+    let dream = io::read(&root.join("dream.tif")).unwrap();
+    assert_eq!((dream.width(), dream.height()), (96, 96));
+    let d = dream.stats();
+    assert!(d.valid == 96 * 96 && d.max > d.min, "{d:?}");
+
+    // One corner cell edited: the coarse patches holding it and the fine
+    // patches over those recompute; the rest come from the per-patch cache.
+    io::write(&low(true), &root.join("in.tif"), &WriteOptions::default()).unwrap();
+    let second = f.build_ok();
+    let t2 = tiles(&second, "world");
+    let computed = t2["computed"].as_u64().unwrap();
+    // (The world is small: the edited cell and the bicubic back-projection's
+    // reach of two input cells span a good part of its 12×10 cells.)
+    assert!(computed > 0 && computed < ALL / 2, "{t2}");
+    assert_eq!(computed + t2["cached"].as_u64().unwrap(), ALL);
+    let edited = io::read(&root.join("world.tif")).unwrap();
+    // The far corner is untouched, bit for bit.
+    for y in 270..360 {
+        for x in 324..432 {
+            assert_eq!(edited.get(x, y).to_bits(), world.get(x, y).to_bits());
+        }
+    }
+}
+
+#[test]
+fn cascade_checks_its_models() {
+    let f = Fixture::new(
+        r#"Graph(
+    format: 1,
+    nodes: {
+        "dem": Load(path: "in.tif"),
+        "lat": Sample(model: "models/other", seed: 1),
+        "c":   Cascade(input: "lat", coarse: "models/tiny", fine: "models/tiny"),
+    },
+)"#,
+    );
+    let e = f.build_err();
+    assert!(e.contains("coarse model and the input's model"), "{e}");
+    assert!(e.contains("g.ron:6:"), "located: {e}");
+    // The same model twice divides (ratio 1); a fine model coarser than the
+    // coarse one does not.
+    let f = Fixture::new(
+        r#"Graph(
+    format: 1,
+    nodes: {
+        "dem": Load(path: "in.tif"),
+        "c":   Cascade(input: "dem", coarse: "models/tiny", fine: "models/fine"),
+        "out": Export(input: "c", path: "c.tif"),
+    },
+)"#,
+    );
+    copy_model(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-90m"),
+        &f.root.join("models/fine"),
+    );
+    // Swap the roles: the 90 m model as coarse.
+    std::fs::write(
+        f.root.join("g.ron"),
+        std::fs::read_to_string(f.root.join("g.ron"))
+            .unwrap()
+            .replace(
+                r#"coarse: "models/tiny", fine: "models/fine""#,
+                r#"coarse: "models/fine", fine: "models/tiny""#,
+            ),
+    )
+    .unwrap();
+    let e = f.build_err();
+    assert!(e.contains("whole multiple"), "{e}");
 }

@@ -1,8 +1,8 @@
 //! The networks against the trainer: outputs for the inputs in each model's
 //! `golden.safetensors` (written by `training/styledem_train/export.py`), for
 //! both backends, plus the properties of the latent operations. Needs no
-//! Python: the fixture model (`tests/fixtures/random-tiny`, a randomly
-//! initialised tiny generator and encoder) and the shipped models carry their
+//! Python: the fixture models (`tests/fixtures/random-tiny` and `random-tiny-90m`,
+//! randomly initialised tiny generators and encoders, at 540 and 90 m) and the shipped models carry their
 //! golden outputs.
 
 use std::collections::HashMap;
@@ -16,9 +16,12 @@ fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny")
 }
 
-/// Every model directory the parity test covers: the fixture and the shipped models.
+/// Every model directory the parity test covers: the fixtures and the shipped models.
 fn models() -> Vec<PathBuf> {
-    let mut v = vec![fixture()];
+    let mut v = vec![
+        fixture(),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-90m"),
+    ];
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     if let Ok(rd) = std::fs::read_dir(shipped) {
         let mut dirs: Vec<PathBuf> = rd

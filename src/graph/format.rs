@@ -238,10 +238,10 @@ pub fn parse(path: &Path, source: &str) -> Result<Graph, GraphError> {
     // entry's directory (relative to the graph file, like any model path).
     let mut nodes = file.nodes;
     for node in nodes.values_mut() {
-        if let Some(m) = node.model_mut()
-            && let Some(dir) = file.models.get(m.as_str())
-        {
-            *m = dir.clone();
+        for m in node.models_mut() {
+            if let Some(dir) = file.models.get(m.as_str()) {
+                *m = dir.clone();
+            }
         }
     }
     Ok(Graph {

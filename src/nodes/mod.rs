@@ -4,6 +4,7 @@
 //! implementation version. Only [`load`] and [`export`] touch files.
 
 pub mod blend;
+pub mod cascade;
 pub mod crop;
 pub mod export;
 pub mod fill_voids;
@@ -122,6 +123,22 @@ pub enum Node {
         #[serde(default)]
         noise_seed: Option<u64>,
     },
+    /// The paper's cascade: the `coarse` model makes the large-scale
+    /// structure of `input` (generates a latent of it, or super-resolves a
+    /// heightfield at its cell size), then the `fine` model super-resolves
+    /// that (optionally style-mixed with `style`, a latent of `fine`, from
+    /// `level` on). The coarse cell size must be a whole multiple of the fine.
+    Cascade {
+        input: String,
+        coarse: String,
+        fine: String,
+        #[serde(default)]
+        style: Option<String>,
+        #[serde(default)]
+        level: Option<usize>,
+        #[serde(default)]
+        noise_seed: Option<u64>,
+    },
     /// W+ layers 0..level from `structure` and level.. from `style`.
     StyleMix {
         structure: String,
@@ -190,6 +207,7 @@ pub const KINDS: &[&str] = &[
     "Generate",
     "StyleMix",
     "SuperResolve",
+    "Cascade",
     "MaskBlend",
     "Breach",
     "FillDepressions",
@@ -279,6 +297,7 @@ impl Node {
             Node::Generate { .. } => "Generate",
             Node::StyleMix { .. } => "StyleMix",
             Node::SuperResolve { .. } => "SuperResolve",
+            Node::Cascade { .. } => "Cascade",
             Node::MaskBlend { .. } => "MaskBlend",
             Node::Breach { .. } => "Breach",
             Node::FillDepressions { .. } => "FillDepressions",
@@ -304,6 +323,7 @@ impl Node {
             | Node::Generate { .. }
             | Node::StyleMix { .. } => latent::VERSION,
             Node::SuperResolve { .. } => super_resolve::VERSION,
+            Node::Cascade { .. } => cascade::VERSION,
             Node::Tile { .. } | Node::Stitch { .. } => tiles::VERSION,
             Node::Breach { .. } | Node::FillDepressions { .. } => hydrology::VERSION,
             Node::Export { .. } => export::VERSION,
@@ -344,6 +364,15 @@ impl Node {
                 input: i, style, ..
             } => {
                 let mut v = vec![input("input", i, HF)];
+                if let Some(s) = style {
+                    v.push(input("style", s, LATENT));
+                }
+                v
+            }
+            Node::Cascade {
+                input: i, style, ..
+            } => {
+                let mut v = vec![input("input", i, ANY)];
                 if let Some(s) = style {
                     v.push(input("style", s, LATENT));
                 }
@@ -413,6 +442,25 @@ impl Node {
                 .map(|_| hf),
                 None => Ok(hf),
             },
+            Node::Cascade { coarse, fine, .. } => {
+                if inputs[0].kind == ValueType::Latent {
+                    same(
+                        "input",
+                        &latent_of(coarse),
+                        &inputs[0],
+                        "the coarse model and the input's model",
+                    )?;
+                }
+                if let Some(style) = inputs.get(1) {
+                    same(
+                        "style",
+                        &latent_of(fine),
+                        style,
+                        "the fine model and the style's model",
+                    )?;
+                }
+                Ok(hf)
+            }
             Node::Lerp { .. } => same("b", &inputs[0], &inputs[1], "a and b"),
             Node::Retarget { .. } => {
                 same("reference", &inputs[0], &inputs[1], "input and reference")
@@ -425,14 +473,15 @@ impl Node {
         }
     }
 
-    /// The node's `model` field, for nodes that use a model.
-    pub fn model_mut(&mut self) -> Option<&mut String> {
+    /// The node's model fields, for nodes that use models.
+    pub fn models_mut(&mut self) -> Vec<&mut String> {
         match self {
             Node::Sample { model, .. }
             | Node::Encode { model, .. }
             | Node::Generate { model, .. }
-            | Node::SuperResolve { model, .. } => Some(model),
-            _ => None,
+            | Node::SuperResolve { model, .. } => vec![model],
+            Node::Cascade { coarse, fine, .. } => vec![coarse, fine],
+            _ => vec![],
         }
     }
 
@@ -451,6 +500,11 @@ impl Node {
             }
             Node::Encode { model, .. } | Node::SuperResolve { model, .. } => {
                 models::files(&graph_dir.join(model), true)
+            }
+            Node::Cascade { coarse, fine, .. } => {
+                let mut f = models::files(&graph_dir.join(coarse), true);
+                f.extend(models::files(&graph_dir.join(fine), true));
+                f
             }
             _ => vec![],
         }
@@ -565,6 +619,21 @@ impl Node {
             } => super_resolve::run(
                 ctx,
                 &ctx.graph_dir.join(model),
+                inputs[0],
+                inputs.get(1).copied(),
+                *level,
+                *noise_seed,
+            ),
+            Node::Cascade {
+                coarse,
+                fine,
+                level,
+                noise_seed,
+                ..
+            } => cascade::run(
+                ctx,
+                &ctx.graph_dir.join(coarse),
+                &ctx.graph_dir.join(fine),
                 inputs[0],
                 inputs.get(1).copied(),
                 *level,

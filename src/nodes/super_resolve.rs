@@ -3,7 +3,11 @@
 //! into the (2k−1)² half-overlapping patches of the model's size, and each
 //! patch is encoded, optionally style-mixed with `style` from `level` on,
 //! generated, and retargeted to its input patch by histogram matching (which
-//! restores its elevations); the patches are stitched with the minimum-error
+//! restores its elevations). Where the input was enlarged (by a ratio r ≥ 2),
+//! each patch's large-scale shape is then put back: the difference between
+//! the input patch and the generated one, low-passed at the scale the input
+//! resolves (two box blurs of radius r/2), is added to the generated patch,
+//! which keeps its detail. The patches are stitched with the minimum-error
 //! boundary cut. The output has the input's extent and georeferencing at the
 //! model's cell size. Each patch is cached on its own.
 
@@ -13,15 +17,18 @@ use rayon::prelude::*;
 
 use super::{RunContext, heightfield, latent_value, models};
 use crate::error::{Error, Result};
-use crate::graph::Value;
-use crate::nets::{Latent, Noise};
+use crate::graph::{Digest, Value};
+use crate::heightfield::Heightfield;
+use crate::nets::{Latent, Model, Noise};
+use crate::terrain::blend::feather;
+use crate::terrain::resample_to_size;
 use crate::terrain::retarget::match_histogram;
-use crate::terrain::tiling::{stitch, tile};
+use crate::terrain::tiling::{Tiles, stitch, tile};
 
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// Cells blended across each stitching cut.
-const BLEND: usize = 2;
+pub(crate) const BLEND: usize = 2;
 
 pub fn run(
     ctx: &RunContext<'_>,
@@ -32,13 +39,75 @@ pub fn run(
     noise_seed: Option<u64>,
 ) -> Result<Value> {
     let m = models::get(model)?;
-    let hf = heightfield(input)?;
+    let style = style.map(latent_value).transpose()?;
+    let noise = noise_seed.map_or(Noise::Const, Noise::Seeded);
+    super_resolve(ctx, &m, heightfield(input)?, style, level, noise, &[]).map(Value::Heightfield)
+}
+
+/// The pipeline on one model. `stage` digests go into every patch's cache
+/// key beside the patch itself (a node that runs the pipeline twice tells
+/// its stages apart with them).
+pub(crate) fn super_resolve(
+    ctx: &RunContext<'_>,
+    m: &Model,
+    hf: &Heightfield,
+    style: Option<&Latent>,
+    level: Option<usize>,
+    noise: Noise,
+    stage: &[Digest],
+) -> Result<Heightfield> {
+    let out = stitch(
+        &super_resolve_patches(ctx, m, hf, style, level, noise, stage)?,
+        BLEND,
+    )?;
+    back_project(out, hf)
+}
+
+/// Iterations of [`back_project`].
+const BACK_PROJECTIONS: usize = 2;
+
+/// Makes the super-resolved terrain agree with its input where the input
+/// resolves it (iterative back-projection): when `out` is at least 2× finer
+/// than `input`, `out` averaged down to the input's grid is compared with the
+/// input, and the difference, enlarged bicubically, is added back; twice.
+/// Only scales the input holds change; a same-size input is left alone.
+pub(crate) fn back_project(mut out: Heightfield, input: &Heightfield) -> Result<Heightfield> {
+    if input.cell_size() / out.cell_size() < 2.0 {
+        return Ok(out);
+    }
+    for _ in 0..BACK_PROJECTIONS {
+        let down = resample_to_size(&out, input.width(), input.height())?;
+        let diff: Vec<f32> = input
+            .data()
+            .iter()
+            .zip(down.data())
+            .map(|(a, b)| a - b)
+            .collect();
+        let diff = Heightfield::new(input.width(), input.height(), diff, input.cell_size())?;
+        let up = resample_to_size(&diff, out.width(), out.height())?;
+        for (v, d) in out.data_mut().iter_mut().zip(up.data()) {
+            *v += d;
+        }
+    }
+    Ok(out)
+}
+
+/// The pipeline up to the stitch: the generated, retargeted patches in the
+/// input's tiling. `BLEND` is the stitch's blend width.
+pub(crate) fn super_resolve_patches(
+    ctx: &RunContext<'_>,
+    m: &Model,
+    hf: &Heightfield,
+    style: Option<&Latent>,
+    level: Option<usize>,
+    noise: Noise,
+    stage: &[Digest],
+) -> Result<Tiles> {
     if hf.void_count() > 0 {
         return Err(Error::parameter(
             "the input has voids; fill them first (FillVoids)",
         ));
     }
-    let style = style.map(latent_value).transpose()?;
     if let Some(s) = style {
         m.check_latent(s)?;
     }
@@ -49,13 +118,12 @@ pub fn run(
             m.card.num_ws
         )));
     }
-    let noise = noise_seed.map_or(Noise::Const, Noise::Seeded);
+    let ratio = hf.cell_size() / m.card.cell_size_m;
+    let shape_radius = (ratio >= 2.0).then(|| ((ratio / 3.0).round() as usize).max(1));
     let enlarged = crate::terrain::to_square_cells(hf, Some(m.card.cell_size_m))?;
     let tiles = tile(&enlarged, m.card.resolution)?;
-    let shared: Vec<crate::graph::Digest> = style
-        .map(|s| Value::Latent(s.clone()).digest())
-        .into_iter()
-        .collect();
+    let mut shared: Vec<Digest> = stage.to_vec();
+    shared.extend(style.map(|s| Value::Latent(s.clone()).digest()));
     let patches = tiles
         .patches
         .par_iter()
@@ -67,10 +135,59 @@ pub fn run(
                 }
                 let generated = m.generate(&[&lat], noise)?.remove(0);
                 let mut out = match_histogram(&generated, patch)?;
+                if let Some(r) = shape_radius {
+                    keep_shape(&mut out, patch, r);
+                }
                 out.set_georef(patch.georef().copied());
                 Ok(out)
             })
         })
         .collect::<Result<Vec<_>>>()?;
-    stitch(&tiles.with_patches(patches)?, BLEND).map(Value::Heightfield)
+    tiles.with_patches(patches)
+}
+
+/// Adds to `out` the low-passed difference between `input` and `out`: the
+/// large-scale shape becomes `input`'s, the detail stays `out`'s.
+fn keep_shape(out: &mut Heightfield, input: &Heightfield, radius: usize) {
+    let (w, h) = (out.width(), out.height());
+    let diff: Vec<f32> = input
+        .data()
+        .iter()
+        .zip(out.data())
+        .map(|(a, b)| a - b)
+        .collect();
+    let low = feather(&feather(&diff, w, h, radius), w, h, radius);
+    for (v, d) in out.data_mut().iter_mut().zip(low) {
+        *v += d;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keep_shape_takes_the_large_scale_from_the_input_and_detail_from_the_output() {
+        let n = 64;
+        let grid = |f: &dyn Fn(f32, f32) -> f32| {
+            let data = (0..n * n)
+                .map(|i| f((i % n) as f32, (i / n) as f32))
+                .collect();
+            Heightfield::new(n, n, data, 90.0).unwrap()
+        };
+        // Input: a broad slope. Output: another broad shape plus fine ripples.
+        let input = grid(&|x, _| 10.0 * x);
+        let ripples = |x: f32, y: f32| 5.0 * ((x * 2.5).sin() * (y * 2.5).cos());
+        let mut out = grid(&|x, y| 300.0 - 4.0 * y + ripples(x, y));
+        keep_shape(&mut out, &input, 6);
+        // Away from the borders the result is the input's slope plus the ripples.
+        let mut worst = 0.0f32;
+        for y in 16..48 {
+            for x in 16..48 {
+                let want = input.get(x, y) + ripples(x as f32, y as f32);
+                worst = worst.max((out.get(x, y) - want).abs());
+            }
+        }
+        assert!(worst < 2.0, "{worst}");
+    }
 }

@@ -162,6 +162,29 @@ pub fn min_vertical_cut(cost: &[f64], w: usize, h: usize) -> Vec<usize> {
 /// Stitches with the minimum-error boundary cut, blending `blend` cells on
 /// either side of each cut.
 pub fn stitch(tiles: &Tiles, blend: usize) -> Result<Heightfield> {
+    stitch_cuts(tiles, blend, None)
+}
+
+/// [`stitch`], also returning which cells lie on a seam: where two patches
+/// meet, the cells blended across a cut (with `blend` 0, the cells on either
+/// side of it). For measuring seams.
+pub fn stitch_with_seams(tiles: &Tiles, blend: usize) -> Result<(Heightfield, Vec<bool>)> {
+    let l = &tiles.layout;
+    let (pw, ph) = l.padded();
+    let mut seams = vec![false; pw * ph];
+    let hf = stitch_cuts(tiles, blend, Some(&mut seams))?;
+    let mut cropped = Vec::with_capacity(l.width * l.height);
+    for y in 0..l.height {
+        cropped.extend_from_slice(&seams[y * pw..y * pw + l.width]);
+    }
+    Ok((hf, cropped))
+}
+
+fn stitch_cuts(
+    tiles: &Tiles,
+    blend: usize,
+    mut seams: Option<&mut Vec<bool>>,
+) -> Result<Heightfield> {
     let l = &tiles.layout;
     let (pw, ph) = l.padded();
     let s = l.patch;
@@ -218,6 +241,22 @@ pub fn stitch(tiles: &Tiles, blend: usize) -> Result<Heightfield> {
             } else {
                 mask
             };
+            if let Some(seams) = seams.as_deref_mut()
+                && (i > 0 || j > 0)
+            {
+                for y in 0..s {
+                    for x in 0..s {
+                        let a = alpha[y * s + x];
+                        // A blended cell, or (no blend) a cell whose right or
+                        // lower neighbour comes from the other side of a cut.
+                        let on_cut = (x + 1 < s && alpha[y * s + x + 1] != a)
+                            || (y + 1 < s && alpha[(y + 1) * s + x] != a);
+                        if (a > 0.0 && a < 1.0) || (blend == 0 && on_cut) {
+                            seams[(y0 + y) * pw + x0 + x] = true;
+                        }
+                    }
+                }
+            }
             for y in 0..s {
                 for x in 0..s {
                     let at = (y0 + y) * pw + x0 + x;

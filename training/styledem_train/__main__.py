@@ -46,6 +46,8 @@ def main():
     r.add_argument("--preset", default="tiny")
     r.add_argument("--out", required=True)
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--cell-size", type=float, default=540.0, help="metres per cell written in the card")
+    r.add_argument("--name", default=None, help="the card's name (default random-PRESET)")
     bi = sub.add_parser("bench-infer", help="inference time of a random model (JSON), for the Rust benches")
     bi.add_argument("--preset", default="coarse")
     bi.add_argument("--seed", type=int, default=0)
@@ -84,7 +86,7 @@ def main():
     elif a.cmd == "export-random":
         from .export import export_random
 
-        export_random(a.preset, a.out, a.seed)
+        export_random(a.preset, a.out, a.seed, a.cell_size, a.name)
     else:
         bench(a)
 

@@ -66,11 +66,11 @@ def export(run, out, name, encoder_run=None):
     print(f"exported {name} at {ck['kimg']:.1f} kimg to {out}")
 
 
-def export_random(preset, out, seed=0, cell_size_m=540.0):
+def export_random(preset, out, seed=0, cell_size_m=540.0, name=None):
     """A randomly initialised model (generator and encoder) with non-trivial
     biases, noise strengths and w_avg, for parity tests of the Rust networks."""
     G, E, cfg = random_modules(preset, seed)
-    write_model(G, E, cfg, out, f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed})
+    write_model(G, E, cfg, out, name or f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed})
     print(f"exported a random {preset} model to {out}")
 
 

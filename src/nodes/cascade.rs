@@ -1,0 +1,70 @@
+//! `Cascade(input, coarse, fine, style, level, noise_seed)`: the paper's
+//! cascade (its 30 m → 5 m; ours 540 m → 90 m). The coarse model makes the
+//! large-scale structure: from a latent of the coarse model it generates a
+//! patch; from a heightfield (a sketch, a low-resolution DEM) it
+//! super-resolves it at the coarse cell size, so that a rough input gets
+//! realistic large forms. The fine model then super-resolves that to its own
+//! cell size, optionally with detail style-mixed from `style` (a latent of
+//! the fine model) from `level` on. Any pair of models works whose cell sizes
+//! divide (coarse = n × fine). Both stages cache every patch on its own, so
+//! an edit recomputes only the coarse patches it touches and the fine
+//! patches those touch.
+
+use std::path::Path;
+
+use super::super_resolve::super_resolve;
+use super::{RunContext, latent_value, models};
+use crate::error::{Error, Result};
+use crate::graph::{Digest, Value};
+use crate::nets::Noise;
+
+pub const VERSION: u32 = 1;
+
+pub fn run(
+    ctx: &RunContext<'_>,
+    coarse: &Path,
+    fine: &Path,
+    input: &Value,
+    style: Option<&Value>,
+    level: Option<usize>,
+    noise_seed: Option<u64>,
+) -> Result<Value> {
+    let (c, f) = (models::get(coarse)?, models::get(fine)?);
+    let ratio = c.card.cell_size_m / f.card.cell_size_m;
+    if !(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-6) {
+        return Err(Error::parameter(format!(
+            "the coarse model's cell size ({} m, {}) must be a whole multiple of the fine \
+             model's ({} m, {})",
+            c.card.cell_size_m,
+            coarse.display(),
+            f.card.cell_size_m,
+            fine.display()
+        )));
+    }
+    let style = style.map(latent_value).transpose()?;
+    let noise = noise_seed.map_or(Noise::Const, Noise::Seeded);
+    let structure = match input {
+        Value::Latent(l) => {
+            c.check_latent(l)?;
+            c.generate(&[l], noise)?.remove(0)
+        }
+        Value::Heightfield(hf) => {
+            super_resolve(ctx, &c, hf, None, None, noise, &[stage(b"coarse")])?
+        }
+        other => {
+            return Err(Error::parameter(format!(
+                "a heightfield or a latent was expected, not a {}",
+                other.kind()
+            )));
+        }
+    };
+    super_resolve(ctx, &f, &structure, style, level, noise, &[stage(b"fine")])
+        .map(Value::Heightfield)
+}
+
+fn stage(name: &[u8]) -> Digest {
+    let mut h = blake3::Hasher::new();
+    h.update(b"styledem-cascade-stage");
+    h.update(name);
+    *h.finalize().as_bytes()
+}
