@@ -224,4 +224,68 @@ fn main() {
             100.0 * gemm_ms / conv
         );
     }
+
+    super_resolve_pipeline(threads);
+}
+
+/// The whole SuperResolve pipeline (tile, per patch encode → generate →
+/// retarget at batch 1, minimum-error stitch) on k×k patches, (2k−1)² in all,
+/// of a smooth terrain at the model's cell size, against the same per-patch
+/// pipeline with the PyTorch networks and numpy (`bench-sr`: histogram
+/// matching by argsort, a Hann-window blend instead of the cut).
+fn super_resolve_pipeline(threads: usize) {
+    use styledem::Heightfield;
+    use styledem::nodes::RunContext;
+    use styledem::nodes::super_resolve::super_resolve;
+    println!();
+    println!(
+        "{:<8} {:>4} {:>8} {:>12} {:>12} {:>8}",
+        "model", "k", "patches", "styledem ms", "torch ms", "ratio"
+    );
+    for preset in ["coarse", "fine"] {
+        let Some(dir) = model_dir(preset) else {
+            continue;
+        };
+        let m = Model::load(&dir).expect("load");
+        let torch = Command::new("python3")
+            .args(["-m", "styledem_train", "bench-sr", "--preset", preset])
+            .args(["--k", "3,6", "--threads", &threads.to_string()])
+            .current_dir(training_dir())
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .and_then(|o| serde_json::from_slice::<serde_json::Value>(&o.stdout).ok());
+        let r = m.card.resolution;
+        for k in [3usize, 6] {
+            let n = k * r;
+            let data = (0..n * n)
+                .map(|i| {
+                    let (x, y) = ((i % n) as f32, (i / n) as f32);
+                    800.0
+                        + 500.0 * (x / 37.0).sin() * (y / 53.0).cos()
+                        + 200.0 * ((x + y) / 17.0).sin()
+                })
+                .collect();
+            let hf = Heightfield::new(n, n, data, m.card.cell_size_m).expect("grid");
+            let ctx = RunContext {
+                graph_dir: Path::new("."),
+                tiles: None,
+            };
+            let ours = time(3, || {
+                super_resolve(&ctx, &m, &hf, None, None, Noise::Const, &[]).expect("run");
+            });
+            let t = torch
+                .as_ref()
+                .and_then(|j| j["k"][k.to_string()]["ms"].as_f64());
+            println!(
+                "{:<8} {:>4} {:>8} {:>12.0} {:>12} {:>8}",
+                preset,
+                k,
+                (2 * k - 1) * (2 * k - 1),
+                ours,
+                t.map_or("skipped".into(), |t| format!("{t:.0}")),
+                t.map_or("".into(), |t| format!("{:.2}", ours / t))
+            );
+        }
+    }
 }

@@ -47,7 +47,7 @@ pub fn run(
 /// The pipeline on one model. `stage` digests go into every patch's cache
 /// key beside the patch itself (a node that runs the pipeline twice tells
 /// its stages apart with them).
-pub(crate) fn super_resolve(
+pub fn super_resolve(
     ctx: &RunContext<'_>,
     m: &Model,
     hf: &Heightfield,

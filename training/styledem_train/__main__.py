@@ -54,6 +54,12 @@ def main():
     bi.add_argument("--batches", default="1,16")
     bi.add_argument("--iters", type=int, default=10)
     bi.add_argument("--threads", type=int, default=2)
+    bs = sub.add_parser("bench-sr", help="the super-resolution pipeline with the PyTorch networks (JSON)")
+    bs.add_argument("--preset", default="coarse")
+    bs.add_argument("--seed", type=int, default=0)
+    bs.add_argument("--k", default="3,6", help="patch grids k×k, (2k-1)² patches each")
+    bs.add_argument("--iters", type=int, default=3)
+    bs.add_argument("--threads", type=int, default=2)
     c = sub.add_parser("compact", help="write a run's weights as a small checkpoint to commit")
     c.add_argument("--run", required=True)
     c.add_argument("--out", required=True)
@@ -83,6 +89,10 @@ def main():
         from .export import bench_inference
 
         bench_inference(a.preset, a.seed, [int(b) for b in a.batches.split(",")], a.iters, a.threads)
+    elif a.cmd == "bench-sr":
+        from .export import bench_super_resolve
+
+        bench_super_resolve(a.preset, a.seed, [int(k) for k in a.k.split(",")], a.iters, a.threads)
     elif a.cmd == "export-random":
         from .export import export_random
 

@@ -124,6 +124,54 @@ def bench_inference(preset, seed, batches, iters, threads):
     print(json.dumps(out))
 
 
+def bench_super_resolve(preset, seed, ks, iters, threads):
+    """Median milliseconds of the super-resolution pipeline on k×k patches
+    ((2k-1)² half-overlapping ones) of a smooth terrain at the model's cell
+    size, with the PyTorch networks: per patch (batch 1, as styledem runs
+    them), normalise, encode, generate, exact histogram matching in numpy;
+    the patches are blended with a Hann window (cheaper than styledem's
+    minimum-error cut). JSON on stdout."""
+    import time
+
+    import numpy as np
+
+    torch.set_num_threads(threads)
+    G, E, cfg = random_modules(preset, seed)
+    r = cfg["resolution"]
+    h = r // 2
+    out = {"preset": preset, "threads": threads, "torch": torch.__version__, "k": {}}
+    win = np.outer(np.hanning(r + 2)[1:-1], np.hanning(r + 2)[1:-1])
+    for k in ks:
+        n = k * r
+        y, x = np.mgrid[0:n, 0:n].astype(np.float64)
+        terrain = 800 + 500 * np.sin(x / 37) * np.cos(y / 53) + 200 * np.sin((x + y) / 17)
+
+        def run():
+            canvas = np.zeros((n, n))
+            weight = np.zeros((n, n))
+            for j in range(2 * k - 1):
+                for i in range(2 * k - 1):
+                    p = terrain[j * h : j * h + r, i * h : i * h + r]
+                    lo, hi = p.min(), p.max()
+                    xin = torch.from_numpy(((p - lo) / max(hi - lo, 1e-6) * 2 - 1).astype(np.float32))
+                    with torch.no_grad():
+                        g = G.synthesis(E(xin[None, None]), noise_mode="const")[0, 0].numpy()
+                    m = np.empty(r * r)
+                    m[np.argsort(g, axis=None, kind="stable")] = np.sort(p, axis=None)
+                    canvas[j * h : j * h + r, i * h : i * h + r] += m.reshape(r, r) * win
+                    weight[j * h : j * h + r, i * h : i * h + r] += win
+            return canvas / np.maximum(weight, 1e-9)
+
+        run()
+        ts = []
+        for _ in range(iters):
+            t = time.perf_counter()
+            run()
+            ts.append((time.perf_counter() - t) * 1000)
+        out["k"][str(k)] = {"patches": (2 * k - 1) ** 2, "ms": sorted(ts)[len(ts) // 2]}
+    print(json.dumps(out))
+
+
 def _half(t):
     return t.half().float()
 
