@@ -222,3 +222,98 @@ fn mask_blend_takes_an_image_mask_and_strokes() {
     assert!(edge > 10.0 && edge < 90.0, "feathered edge {edge}");
     assert!(f.get(2, 20).abs() < 1e-3);
 }
+
+#[test]
+fn engine_tiles_share_edges_and_one_range_and_rebuilds_rewrite_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    io::write(
+        &terrain(300, 200, 0.3),
+        &root.join("in.tif"),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    std::fs::write(
+        root.join("g.ron"),
+        r#"Graph(
+    format: 1,
+    nodes: {
+        "dem": Load(path: "in.tif"),
+        "ue":  Export(input: "dem", path: "ue", tiles: (engine: Unreal, size: 127)),
+        "un":  Export(input: "dem", path: "un", tiles: (engine: Unity, size: 129, range: (0.0, 2000.0))),
+    },
+)"#,
+    )
+    .unwrap();
+    let report = build(root);
+    let world: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("ue/world.json")).unwrap()).unwrap();
+    // 299 / 126 → 3 across, 199 / 126 → 2 down.
+    assert_eq!(
+        (world["tiles_x"].as_u64(), world["tiles_y"].as_u64()),
+        (Some(3), Some(2))
+    );
+    let read = |p: &Path| {
+        let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(p).unwrap()));
+        let mut r = dec.read_info().unwrap();
+        let mut buf = vec![0; r.output_buffer_size().unwrap()];
+        r.next_frame(&mut buf).unwrap();
+        buf.chunks(2)
+            .map(|c| u16::from_be_bytes([c[0], c[1]]))
+            .collect::<Vec<u16>>()
+    };
+    let (a, b) = (
+        read(&root.join("ue/heightmap_x0_y0.png")),
+        read(&root.join("ue/heightmap_x1_y0.png")),
+    );
+    for y in 0..127 {
+        assert_eq!(a[y * 127 + 126], b[y * 127], "shared edge, row {y}");
+    }
+    // One range across tiles: the codes map back to the input's heights.
+    let dem = terrain(300, 200, 0.3);
+    let (lo, hi) = (
+        world["min_m"].as_f64().unwrap(),
+        world["max_m"].as_f64().unwrap(),
+    );
+    let st = dem.stats();
+    assert_eq!((lo as f32, hi as f32), (st.min, st.max));
+    let z = |c: u16| lo + c as f64 / 65535.0 * (hi - lo);
+    let (x, y) = (126 + 40, 77);
+    let got = z(b[y * 127 + 40]);
+    assert!(
+        (got - dem.get(x, y) as f64).abs() <= (hi - lo) / 65535.0,
+        "{got}"
+    );
+    // Unity: little-endian RAW of 129² samples, the given range.
+    let raw = std::fs::read(root.join("un/heightmap_x0_y0.raw")).unwrap();
+    assert_eq!(raw.len(), 129 * 129 * 2);
+    let unity: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("un/world.json")).unwrap()).unwrap();
+    assert_eq!(unity["unity"]["terrain_height_m"], 2000.0);
+    assert_eq!(report["outputs"].as_array().unwrap().len(), 6 + 1 + 6 + 1);
+    // A rebuild writes nothing.
+    let again = build(root);
+    assert!(
+        again["outputs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|o| o["status"] == "unchanged"),
+        "{again}"
+    );
+    // A size the engine does not take is a located error.
+    let g = std::fs::read_to_string(root.join("g.ron"))
+        .unwrap()
+        .replace("size: 127", "size: 128");
+    std::fs::write(root.join("g.ron"), g).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
+        .arg("build")
+        .arg(root.join("g.ron"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && e.contains("1009") && e.contains("g.ron:5:"),
+        "{e}"
+    );
+}

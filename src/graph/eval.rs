@@ -24,7 +24,9 @@ use super::hash::hash_params;
 use super::validate::{check_export_paths, validate};
 use super::value::{Digest, VALUE_FORMAT_VERSION, Value, hex};
 use crate::heightfield::Heightfield;
-use crate::nodes::export::{Artifact, Outcome, options as export_options, write_if_changed};
+use crate::nodes::export::{
+    Artifact, Outcome, options as export_options, write_engine_tiles, write_if_changed,
+};
 use crate::nodes::{Node, RunContext};
 
 /// Bumped when the cache key's composition changes.
@@ -239,6 +241,7 @@ pub fn build_cancellable(
             metrics,
             sample_type,
             compression,
+            tiles,
             ..
         } = node
         else {
@@ -246,7 +249,32 @@ pub fn build_cancellable(
         };
         let value = &done[id].value;
         let wopts = export_options(*sample_type, *compression);
-        let files = std::iter::once((path, Artifact::Heightfield, "path"))
+        let status = |o: Outcome| match o {
+            Outcome::Written => OutputStatus::Written,
+            Outcome::Unchanged => OutputStatus::Unchanged,
+            Outcome::WouldChange => OutputStatus::WouldChange,
+        };
+        if let Some(spec) = tiles {
+            let dir = opts.out_dir.join(path);
+            let written = write_engine_tiles(value, &dir, spec, opts.locked).map_err(|e| {
+                g.error(
+                    GraphErrorKind::Node,
+                    g.field_span(id, "tiles"),
+                    format!("node {id:?} (Export): {e}"),
+                )
+            })?;
+            for (target, outcome, digest) in written {
+                outputs.push(OutputReport {
+                    node: id.clone(),
+                    path: target.display().to_string(),
+                    digest: hex(&digest),
+                    status: status(outcome),
+                });
+            }
+        }
+        let main = (tiles.is_none()).then_some((path, Artifact::Heightfield, "path"));
+        let files = main
+            .into_iter()
             .chain(preview.iter().map(|p| (p, Artifact::Preview, "preview")))
             .chain(metrics.iter().map(|p| (p, Artifact::Metrics, "metrics")));
         for (p, artifact, field) in files {
@@ -263,11 +291,7 @@ pub fn build_cancellable(
                 node: id.clone(),
                 path: target.display().to_string(),
                 digest: hex(&digest),
-                status: match outcome {
-                    Outcome::Written => OutputStatus::Written,
-                    Outcome::Unchanged => OutputStatus::Unchanged,
-                    Outcome::WouldChange => OutputStatus::WouldChange,
-                },
+                status: status(outcome),
             });
         }
     }

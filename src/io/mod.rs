@@ -12,6 +12,7 @@
 //! renamed over the target, so a failed write never leaves a half-written file.
 
 pub mod asc;
+pub mod engine_tiles;
 pub mod geotiff;
 pub mod hgt;
 pub mod png16;

@@ -138,3 +138,51 @@ pub fn write_if_changed(
     }
     result
 }
+
+/// Writes `bytes` to `target` only if they differ from what is there (via a
+/// temporary and a rename); with `dry_run`, only says whether they would.
+pub fn write_bytes_if_changed(
+    bytes: &[u8],
+    target: &Path,
+    dry_run: bool,
+) -> Result<(Outcome, [u8; 32])> {
+    let digest = *blake3::hash(bytes).as_bytes();
+    if std::fs::read(target).ok().as_deref() == Some(bytes) {
+        return Ok((Outcome::Unchanged, digest));
+    }
+    if dry_run {
+        return Ok((Outcome::WouldChange, digest));
+    }
+    let dir = target.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    crate::io::write_atomic(target, |w| {
+        std::io::Write::write_all(w, bytes).map_err(|e| Error::io(target, e))
+    })?;
+    Ok((Outcome::Written, digest))
+}
+
+/// Writes the engine tiles of `value` and their `world.json` into `dir`,
+/// each file only if it changed. Returns each file's path, outcome and digest.
+pub fn write_engine_tiles(
+    value: &Value,
+    dir: &Path,
+    spec: &crate::io::engine_tiles::TileSpec,
+    dry_run: bool,
+) -> Result<Vec<(PathBuf, Outcome, [u8; 32])>> {
+    let hf = super::heightfield(value)?;
+    let (files, world) = crate::io::engine_tiles::tiles(hf, spec)?;
+    let mut json = serde_json::to_vec_pretty(&world)
+        .map_err(|e| Error::encode(&dir.join("world.json"), e.to_string()))?;
+    json.push(b'\n');
+    let mut out = Vec::with_capacity(files.len() + 1);
+    for (name, bytes) in files
+        .iter()
+        .map(|f| (f.name.as_str(), f.bytes.as_slice()))
+        .chain(std::iter::once(("world.json", json.as_slice())))
+    {
+        let target = dir.join(name);
+        let (outcome, digest) = write_bytes_if_changed(bytes, &target, dry_run)?;
+        out.push((target, outcome, digest));
+    }
+    Ok(out)
+}

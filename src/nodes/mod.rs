@@ -190,6 +190,10 @@ pub enum Node {
         sample_type: Option<SampleTypeParam>,
         #[serde(default)]
         compression: Option<CompressionParam>,
+        /// Instead of one file, tiles for a game engine: `path` is then a
+        /// directory of 16-bit tiles of one shared range, with `world.json`.
+        #[serde(default)]
+        tiles: Option<crate::io::engine_tiles::TileSpec>,
     },
 }
 
@@ -529,6 +533,9 @@ impl Node {
             Node::Tile { size, .. } if *size < 2 || !size.is_multiple_of(2) => {
                 Err(("size", format!("size {size} must be even and at least 2")))
             }
+            Node::Export {
+                tiles: Some(spec), ..
+            } => spec.check(),
             Node::Crop { width, height, .. } if *width == 0 || *height == 0 => {
                 Err(("width", "the window must be at least 1×1".into()))
             }
