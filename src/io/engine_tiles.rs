@@ -219,7 +219,7 @@ pub fn tiles(hf: &Heightfield, spec: &TileSpec) -> Result<(Vec<TileFile>, World)
                 location_z_cm: lo * 100.0 + 32768.0 * scale_z / 128.0,
             }
         }),
-        unity: (spec.engine == Engine::Unity).then(|| UnityImport {
+        unity: (spec.engine == Engine::Unity).then_some(UnityImport {
             terrain_width_m: step as f64 * cell,
             terrain_length_m: step as f64 * cell,
             terrain_height_m: range,
