@@ -336,7 +336,7 @@ pub fn evaluate_super_resolution(
         }
         let real = sq.crop((sq.width() - n) / 2, (sq.height() - n) / 2, n, n)?;
         let low = resample_to_size(&real, n / f, n / f)?;
-        let patches = crate::nodes::super_resolve::super_resolve_patches(
+        let (sr, seams) = crate::nodes::super_resolve::super_resolve_stitched(
             &ctx,
             model,
             &low,
@@ -344,11 +344,9 @@ pub fn evaluate_super_resolution(
             None,
             Noise::Const,
             &[],
+            true,
         )?;
-        let (sr, seams) = crate::terrain::tiling::stitch_with_seams(
-            &patches,
-            crate::nodes::super_resolve::BLEND,
-        )?;
+        let seams = seams.unwrap_or_default();
         let sr = crate::nodes::super_resolve::back_project(sr, &low)?;
         let bicubic = resample_to_size(&low, n, n)?;
         let real_hist = histogram(&slopes_deg(&real));

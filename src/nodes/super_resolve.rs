@@ -23,7 +23,7 @@ use crate::nets::{Latent, Model, Noise};
 use crate::terrain::blend::feather;
 use crate::terrain::resample_to_size;
 use crate::terrain::retarget::match_histogram;
-use crate::terrain::tiling::{Tiles, stitch, tile};
+use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
 
 pub const VERSION: u32 = 2;
 
@@ -56,10 +56,7 @@ pub fn super_resolve(
     noise: Noise,
     stage: &[Digest],
 ) -> Result<Heightfield> {
-    let out = stitch(
-        &super_resolve_patches(ctx, m, hf, style, level, noise, stage)?,
-        BLEND,
-    )?;
+    let (out, _) = super_resolve_stitched(ctx, m, hf, style, level, noise, stage, false)?;
     back_project(out, hf)
 }
 
@@ -92,9 +89,12 @@ pub(crate) fn back_project(mut out: Heightfield, input: &Heightfield) -> Result<
     Ok(out)
 }
 
-/// The pipeline up to the stitch: the generated, retargeted patches in the
-/// input's tiling. `BLEND` is the stitch's blend width.
-pub(crate) fn super_resolve_patches(
+/// The pipeline up to back-projection: the stitched patches (and, with
+/// `seams`, which cells lie on a seam). Patches are made and stitched row by
+/// row, the patches of a row in parallel, so that only the input, the canvas
+/// and one row of patches are held: memory stays bounded for large worlds.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn super_resolve_stitched(
     ctx: &RunContext<'_>,
     m: &Model,
     hf: &Heightfield,
@@ -102,7 +102,8 @@ pub(crate) fn super_resolve_patches(
     level: Option<usize>,
     noise: Noise,
     stage: &[Digest],
-) -> Result<Tiles> {
+    seams: bool,
+) -> Result<(Heightfield, Option<Vec<bool>>)> {
     if hf.void_count() > 0 {
         return Err(Error::parameter(
             "the input has voids; fill them first (FillVoids)",
@@ -121,29 +122,41 @@ pub(crate) fn super_resolve_patches(
     let ratio = hf.cell_size() / m.card.cell_size_m;
     let shape_radius = (ratio >= 2.0).then(|| ((ratio / 3.0).round() as usize).max(1));
     let enlarged = crate::terrain::to_square_cells(hf, Some(m.card.cell_size_m))?;
-    let tiles = tile(&enlarged, m.card.resolution)?;
+    let layout = Layout::of(enlarged.width(), enlarged.height(), m.card.resolution)?;
     let mut shared: Vec<Digest> = stage.to_vec();
     shared.extend(style.map(|s| Value::Latent(s.clone()).digest()));
-    let patches = tiles
-        .patches
-        .par_iter()
-        .map(|patch| {
-            ctx.per_tile(&[patch], &shared, || {
-                let mut lat = m.encode(&[patch])?.remove(0);
-                if let Some(s) = style {
-                    lat = Latent::style_mix(&lat, s, level)?;
-                }
-                let generated = m.generate(&[&lat], noise)?.remove(0);
-                let mut out = match_histogram(&generated, patch)?;
-                if let Some(r) = shape_radius {
-                    keep_shape(&mut out, patch, r);
-                }
-                out.set_georef(patch.georef().copied());
-                Ok(out)
+    let mut stitcher = Stitcher::new(
+        layout.clone(),
+        BLEND,
+        enlarged.cell_size(),
+        enlarged.georef().copied(),
+        seams,
+    );
+    for j in 0..layout.ny {
+        let row = (0..layout.nx)
+            .into_par_iter()
+            .map(|i| {
+                let patch = cut_patch(&enlarged, &layout, i, j)?;
+                ctx.per_tile(&[&patch], &shared, || {
+                    let mut lat = m.encode(&[&patch])?.remove(0);
+                    if let Some(s) = style {
+                        lat = Latent::style_mix(&lat, s, level)?;
+                    }
+                    let generated = m.generate(&[&lat], noise)?.remove(0);
+                    let mut out = match_histogram(&generated, &patch)?;
+                    if let Some(r) = shape_radius {
+                        keep_shape(&mut out, &patch, r);
+                    }
+                    out.set_georef(patch.georef().copied());
+                    Ok(out)
+                })
             })
-        })
-        .collect::<Result<Vec<_>>>()?;
-    tiles.with_patches(patches)
+            .collect::<Result<Vec<_>>>()?;
+        for p in &row {
+            stitcher.place(p)?;
+        }
+    }
+    stitcher.finish()
 }
 
 /// Adds to `out` the low-passed difference between `input` and `out`: the

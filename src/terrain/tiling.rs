@@ -88,38 +88,51 @@ fn reflect(i: isize, n: usize) -> usize {
     (if m < n { m } else { period - 1 - m }) as usize
 }
 
+impl Layout {
+    /// The layout of `patch`×`patch` tiles over a `width`×`height` grid.
+    pub fn of(width: usize, height: usize, patch: usize) -> Result<Layout> {
+        if patch < 2 || !patch.is_multiple_of(2) {
+            return Err(Error::parameter(format!(
+                "patch size {patch} must be even and at least 2"
+            )));
+        }
+        let (kx, ky) = (width.div_ceil(patch), height.div_ceil(patch));
+        Ok(Layout {
+            patch,
+            nx: 2 * kx - 1,
+            ny: 2 * ky - 1,
+            width,
+            height,
+        })
+    }
+}
+
+/// Patch (i, j) of `layout` cut from `hf` (reflected beyond its edges), with
+/// its own georeferencing.
+pub fn cut_patch(hf: &Heightfield, layout: &Layout, i: usize, j: usize) -> Result<Heightfield> {
+    let patch = layout.patch;
+    let (x0, y0) = layout.origin(i, j);
+    let mut data = Vec::with_capacity(patch * patch);
+    for y in y0..y0 + patch {
+        let sy = reflect(y as isize, hf.height());
+        for x in x0..x0 + patch {
+            data.push(hf.get(reflect(x as isize, hf.width()), sy));
+        }
+    }
+    let geo = hf.georef().map(|g| g.offset(x0 as f64, y0 as f64));
+    Ok(Heightfield::new(patch, patch, data, hf.cell_size())?.with_georef(geo))
+}
+
 /// Cuts `hf` into half-overlapping `patch`×`patch` tiles.
 pub fn tile(hf: &Heightfield, patch: usize) -> Result<Tiles> {
-    if patch < 2 || !patch.is_multiple_of(2) {
-        return Err(Error::parameter(format!(
-            "patch size {patch} must be even and at least 2"
-        )));
-    }
+    let layout = Layout::of(hf.width(), hf.height(), patch)?;
     if hf.void_count() > 0 {
         return Err(Error::parameter("fill voids before tiling"));
     }
-    let kx = hf.width().div_ceil(patch);
-    let ky = hf.height().div_ceil(patch);
-    let layout = Layout {
-        patch,
-        nx: 2 * kx - 1,
-        ny: 2 * ky - 1,
-        width: hf.width(),
-        height: hf.height(),
-    };
     let mut patches = Vec::with_capacity(layout.nx * layout.ny);
     for j in 0..layout.ny {
         for i in 0..layout.nx {
-            let (x0, y0) = layout.origin(i, j);
-            let mut data = Vec::with_capacity(patch * patch);
-            for y in y0..y0 + patch {
-                let sy = reflect(y as isize, hf.height());
-                for x in x0..x0 + patch {
-                    data.push(hf.get(reflect(x as isize, hf.width()), sy));
-                }
-            }
-            let geo = hf.georef().map(|g| g.offset(x0 as f64, y0 as f64));
-            patches.push(Heightfield::new(patch, patch, data, hf.cell_size())?.with_georef(geo));
+            patches.push(cut_patch(hf, &layout, i, j)?);
         }
     }
     Ok(Tiles {
@@ -162,118 +175,206 @@ pub fn min_vertical_cut(cost: &[f64], w: usize, h: usize) -> Vec<usize> {
 /// Stitches with the minimum-error boundary cut, blending `blend` cells on
 /// either side of each cut.
 pub fn stitch(tiles: &Tiles, blend: usize) -> Result<Heightfield> {
-    stitch_cuts(tiles, blend, None)
+    check(tiles)?;
+    let mut st = Stitcher::new(
+        tiles.layout.clone(),
+        blend,
+        tiles.cell_size,
+        tiles.georef,
+        false,
+    );
+    for p in &tiles.patches {
+        st.place(p)?;
+    }
+    Ok(st.finish()?.0)
 }
 
 /// [`stitch`], also returning which cells lie on a seam: where two patches
 /// meet, the cells blended across a cut (with `blend` 0, the cells on either
 /// side of it). For measuring seams.
 pub fn stitch_with_seams(tiles: &Tiles, blend: usize) -> Result<(Heightfield, Vec<bool>)> {
-    let l = &tiles.layout;
-    let (pw, ph) = l.padded();
-    let mut seams = vec![false; pw * ph];
-    let hf = stitch_cuts(tiles, blend, Some(&mut seams))?;
-    let mut cropped = Vec::with_capacity(l.width * l.height);
-    for y in 0..l.height {
-        cropped.extend_from_slice(&seams[y * pw..y * pw + l.width]);
+    check(tiles)?;
+    let mut st = Stitcher::new(
+        tiles.layout.clone(),
+        blend,
+        tiles.cell_size,
+        tiles.georef,
+        true,
+    );
+    for p in &tiles.patches {
+        st.place(p)?;
     }
-    Ok((hf, cropped))
+    let (hf, seams) = st.finish()?;
+    Ok((hf, seams.unwrap_or_default()))
 }
 
-fn stitch_cuts(
-    tiles: &Tiles,
+/// The minimum-error stitch, one patch at a time in raster order, so that a
+/// large tiling need not be held at once: only the canvas is kept.
+pub struct Stitcher {
+    layout: Layout,
     blend: usize,
-    mut seams: Option<&mut Vec<bool>>,
-) -> Result<Heightfield> {
-    let l = &tiles.layout;
-    let (pw, ph) = l.padded();
-    let s = l.patch;
-    let half = l.step();
-    check(tiles)?;
-    let mut canvas = vec![0.0f32; pw * ph];
-    let mut placed = vec![false; pw * ph];
-    // Keep each cut far enough inside its overlap for the blend to fit.
-    let margin = (blend + 1).min(half.saturating_sub(1) / 2);
-    let edge = |t: usize| {
-        if t < margin || t + margin >= half {
-            1e30
-        } else {
-            0.0
-        }
-    };
-    for j in 0..l.ny {
-        for i in 0..l.nx {
-            let p = tiles.patches[j * l.nx + i].data();
-            let (x0, y0) = l.origin(i, j);
-            // 1 where the new patch wins, 0 where the canvas is kept.
-            let mut mask = vec![1.0f32; s * s];
-            // The cut through one overlap: across the left one (`top` false:
-            // a column per row) or, transposed, the top one (a row per column).
-            let cut = |top: bool| {
-                let cost: Vec<f64> = (0..s * half)
-                    .map(|k| {
-                        let (across, along) = (k % half, k / half);
-                        let (x, y) = if top {
-                            (along, across)
-                        } else {
-                            (across, along)
-                        };
-                        let d = p[y * s + x] as f64 - canvas[(y0 + y) * pw + x0 + x] as f64;
-                        d * d + edge(across)
-                    })
-                    .collect();
-                min_vertical_cut(&cost, half, s)
-            };
-            if i > 0 {
-                for (y, &c) in cut(false).iter().enumerate() {
-                    mask[y * s..y * s + c].iter_mut().for_each(|m| *m = 0.0);
-                }
-            }
-            if j > 0 {
-                for (x, &c) in cut(true).iter().enumerate() {
-                    for y in 0..c {
-                        mask[y * s + x] = 0.0;
-                    }
-                }
-            }
-            let alpha = if (i > 0 || j > 0) && blend > 0 {
-                box_blur(&mask, s, blend)
-            } else {
-                mask
-            };
-            if let Some(seams) = seams.as_deref_mut()
-                && (i > 0 || j > 0)
-            {
-                for y in 0..s {
-                    for x in 0..s {
-                        let a = alpha[y * s + x];
-                        // A blended cell, or (no blend) a cell whose right or
-                        // lower neighbour comes from the other side of a cut.
-                        let on_cut = (x + 1 < s && alpha[y * s + x + 1] != a)
-                            || (y + 1 < s && alpha[(y + 1) * s + x] != a);
-                        if (a > 0.0 && a < 1.0) || (blend == 0 && on_cut) {
-                            seams[(y0 + y) * pw + x0 + x] = true;
-                        }
-                    }
-                }
-            }
-            for y in 0..s {
-                for x in 0..s {
-                    let at = (y0 + y) * pw + x0 + x;
-                    let v = p[y * s + x];
-                    // old + a·(new − old): exactly old or new where they agree;
-                    // cells nothing has covered yet take the new patch.
-                    canvas[at] = if placed[at] {
-                        canvas[at] + alpha[y * s + x] * (v - canvas[at])
-                    } else {
-                        v
-                    };
-                    placed[at] = true;
-                }
-            }
+    cell_size: f64,
+    georef: Option<GeoRef>,
+    canvas: Vec<f32>,
+    placed: Vec<bool>,
+    seams: Option<Vec<bool>>,
+    next: usize,
+}
+
+impl Stitcher {
+    /// A stitch of `layout`'s patches into a grid of `cell_size` and
+    /// `georef` (the tiled input's), blended over `blend` cells across each
+    /// cut; `seams` also records the seam cells.
+    pub fn new(
+        layout: Layout,
+        blend: usize,
+        cell_size: f64,
+        georef: Option<GeoRef>,
+        seams: bool,
+    ) -> Stitcher {
+        let (pw, ph) = layout.padded();
+        Stitcher {
+            layout,
+            blend,
+            cell_size,
+            georef,
+            canvas: vec![0.0; pw * ph],
+            placed: vec![false; pw * ph],
+            seams: seams.then(|| vec![false; pw * ph]),
+            next: 0,
         }
     }
-    finish(tiles, canvas)
+
+    /// Places the next patch (raster order, j major).
+    pub fn place(&mut self, patch: &Heightfield) -> Result<()> {
+        let l = &self.layout;
+        let s = l.patch;
+        if self.next >= l.nx * l.ny {
+            return Err(Error::parameter("more patches than the tiling holds"));
+        }
+        if patch.width() != s || patch.height() != s {
+            return Err(Error::parameter(format!(
+                "a {}×{} patch in a tiling of {s}×{s} patches",
+                patch.width(),
+                patch.height()
+            )));
+        }
+        let (i, j) = (self.next % l.nx, self.next / l.nx);
+        self.next += 1;
+        let (pw, _) = l.padded();
+        let half = l.step();
+        let blend = self.blend;
+        // Keep each cut far enough inside its overlap for the blend to fit.
+        let margin = (blend + 1).min(half.saturating_sub(1) / 2);
+        let edge = |t: usize| {
+            if t < margin || t + margin >= half {
+                1e30
+            } else {
+                0.0
+            }
+        };
+        let p = patch.data();
+        let canvas = &mut self.canvas;
+        let (x0, y0) = l.origin(i, j);
+        // 1 where the new patch wins, 0 where the canvas is kept.
+        let mut mask = vec![1.0f32; s * s];
+        // The cut through one overlap: across the left one (`top` false: a
+        // column per row) or, transposed, the top one (a row per column).
+        let cut = |top: bool, canvas: &[f32]| {
+            let cost: Vec<f64> = (0..s * half)
+                .map(|k| {
+                    let (across, along) = (k % half, k / half);
+                    let (x, y) = if top {
+                        (along, across)
+                    } else {
+                        (across, along)
+                    };
+                    let d = p[y * s + x] as f64 - canvas[(y0 + y) * pw + x0 + x] as f64;
+                    d * d + edge(across)
+                })
+                .collect();
+            min_vertical_cut(&cost, half, s)
+        };
+        if i > 0 {
+            for (y, &c) in cut(false, canvas).iter().enumerate() {
+                mask[y * s..y * s + c].iter_mut().for_each(|m| *m = 0.0);
+            }
+        }
+        if j > 0 {
+            for (x, &c) in cut(true, canvas).iter().enumerate() {
+                for y in 0..c {
+                    mask[y * s + x] = 0.0;
+                }
+            }
+        }
+        let alpha = if (i > 0 || j > 0) && blend > 0 {
+            box_blur(&mask, s, blend)
+        } else {
+            mask
+        };
+        if let Some(seams) = self.seams.as_mut()
+            && (i > 0 || j > 0)
+        {
+            for y in 0..s {
+                for x in 0..s {
+                    let a = alpha[y * s + x];
+                    // A blended cell, or (no blend) a cell whose right or
+                    // lower neighbour comes from the other side of a cut.
+                    let on_cut = (x + 1 < s && alpha[y * s + x + 1] != a)
+                        || (y + 1 < s && alpha[(y + 1) * s + x] != a);
+                    if (a > 0.0 && a < 1.0) || (blend == 0 && on_cut) {
+                        seams[(y0 + y) * pw + x0 + x] = true;
+                    }
+                }
+            }
+        }
+        for y in 0..s {
+            for x in 0..s {
+                let at = (y0 + y) * pw + x0 + x;
+                let v = p[y * s + x];
+                // old + a·(new − old): exactly old or new where they agree;
+                // cells nothing has covered yet take the new patch.
+                canvas[at] = if self.placed[at] {
+                    canvas[at] + alpha[y * s + x] * (v - canvas[at])
+                } else {
+                    v
+                };
+                self.placed[at] = true;
+            }
+        }
+        Ok(())
+    }
+
+    /// The stitched grid, cropped to the tiled input's extent (and the seam
+    /// cells, when recorded).
+    pub fn finish(self) -> Result<(Heightfield, Option<Vec<bool>>)> {
+        let l = &self.layout;
+        if self.next != l.nx * l.ny {
+            return Err(Error::parameter(format!(
+                "{} of the tiling's {} patches were placed",
+                self.next,
+                l.nx * l.ny
+            )));
+        }
+        let (pw, _) = l.padded();
+        let crop = |v: &[f32]| {
+            let mut out = Vec::with_capacity(l.width * l.height);
+            for y in 0..l.height {
+                out.extend_from_slice(&v[y * pw..y * pw + l.width]);
+            }
+            out
+        };
+        let seams = self.seams.as_ref().map(|m| {
+            let mut out = Vec::with_capacity(l.width * l.height);
+            for y in 0..l.height {
+                out.extend_from_slice(&m[y * pw..y * pw + l.width]);
+            }
+            out
+        });
+        let hf = Heightfield::new(l.width, l.height, crop(&self.canvas), self.cell_size)?
+            .with_georef(self.georef);
+        Ok((hf, seams))
+    }
 }
 
 /// Plain feathered stitching: each patch weighted by a tent that falls to
