@@ -353,6 +353,7 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
             OutputStatus::Written => "wrote",
             OutputStatus::Unchanged => "unchanged",
             OutputStatus::WouldChange => "would change",
+            OutputStatus::Removed => "removed",
         };
         eprintln!("{what} {}", o.path);
     }

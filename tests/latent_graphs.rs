@@ -263,6 +263,53 @@ fn eval_compares_generated_and_encoded_terrains_with_real_patches() {
 }
 
 #[test]
+fn eval_sr_compares_super_resolution_and_bicubic_with_the_real_terrain() {
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("sr.json");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
+    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
+        .args(["eval-sr", "--model"])
+        .arg(&model)
+        .arg("--reference")
+        .arg(dem.join("srtm3/N28E083.tif"))
+        .arg(dem.join("srtm3/N36W114.tif"))
+        .args(["--window", "96", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("N28E083.tif") && table.contains("goal"),
+        "{table}"
+    );
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let tiles = r["tiles"].as_array().unwrap();
+    assert_eq!(tiles.len(), 2);
+    for t in tiles {
+        // 96² cells of 540 m, averaged down 6× to 16²: bicubic keeps the
+        // large scales, and so does back-projection, whatever the model adds.
+        assert_eq!(t["cells"], 96);
+        let sr = t["super_resolved"]["lowpass_rmse_m"].as_f64().unwrap();
+        let bic = t["bicubic"]["lowpass_rmse_m"].as_f64().unwrap();
+        assert!(sr.is_finite() && bic > 0.0 && sr < 3.0 * bic, "{t}");
+        assert!(t["seam_gradient_p99_ratio"].as_f64().unwrap() > 0.0, "{t}");
+        assert!(
+            t["bicubic"]["spectrum_slope"].as_f64().unwrap()
+                < t["real_spectrum_slope"].as_f64().unwrap()
+        );
+    }
+    assert!(r["spectrum_closer_tiles"].as_u64().unwrap() <= 2);
+}
+
+#[test]
 fn super_resolve_keeps_the_extent_and_recomputes_only_edited_patches() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();

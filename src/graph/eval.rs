@@ -80,6 +80,8 @@ pub enum OutputStatus {
     Written,
     Unchanged,
     WouldChange,
+    /// A stale file of the export, deleted.
+    Removed,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -253,6 +255,7 @@ pub fn build_cancellable(
             Outcome::Written => OutputStatus::Written,
             Outcome::Unchanged => OutputStatus::Unchanged,
             Outcome::WouldChange => OutputStatus::WouldChange,
+            Outcome::Removed => OutputStatus::Removed,
         };
         if let Some(spec) = tiles {
             let dir = opts.out_dir.join(path);

@@ -62,6 +62,9 @@ pub enum Outcome {
     Unchanged,
     /// `--locked`: the file would change (nothing was written).
     WouldChange,
+    /// A file this export wrote before and no longer does (a stale engine
+    /// tile), deleted.
+    Removed,
 }
 
 static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
@@ -184,5 +187,47 @@ pub fn write_engine_tiles(
         let (outcome, digest) = write_bytes_if_changed(bytes, &target, dry_run)?;
         out.push((target, outcome, digest));
     }
+    // Tiles of an earlier, larger world would be imported with the new ones:
+    // remove the files of this export's naming pattern that it no longer writes.
+    let keep: std::collections::HashSet<&str> = files.iter().map(|f| f.name.as_str()).collect();
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        let mut stale: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| is_tile_name(n) && !keep.contains(n))
+            })
+            .collect();
+        stale.sort();
+        for p in stale {
+            let digest = *blake3::hash(&std::fs::read(&p).unwrap_or_default()).as_bytes();
+            let outcome = if dry_run {
+                Outcome::WouldChange
+            } else {
+                std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
+                Outcome::Removed
+            };
+            out.push((p, outcome, digest));
+        }
+    }
     Ok(out)
+}
+
+/// `heightmap_x{X}_y{Y}.png` or `.raw`: the names engine tiles are written under.
+fn is_tile_name(name: &str) -> bool {
+    let Some(rest) = name.strip_prefix("heightmap_x") else {
+        return false;
+    };
+    let Some(stem) = rest
+        .strip_suffix(".png")
+        .or_else(|| rest.strip_suffix(".raw"))
+    else {
+        return false;
+    };
+    let mut parts = stem.split("_y");
+    let num =
+        |s: Option<&str>| s.is_some_and(|s| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()));
+    num(parts.next()) && num(parts.next()) && parts.next().is_none()
 }
