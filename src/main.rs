@@ -448,13 +448,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 r.seam_gradient_p99_ratio_max
             );
             if let Some(path) = json {
-                let text = serde_json::to_vec_pretty(&r)?;
-                styledem::io::write_atomic(&path, |w| {
-                    std::io::Write::write_all(w, &text).map_err(|e| styledem::Error::Io {
-                        path: path.clone(),
-                        source: e,
-                    })
-                })?;
+                write_json(&path, &r)?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -508,13 +502,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 println!("encoder reconstruction RMSE: {:.2} % of relief", 100.0 * v);
             }
             if let Some(path) = json {
-                let text = serde_json::to_vec_pretty(&r)?;
-                styledem::io::write_atomic(&path, |w| {
-                    std::io::Write::write_all(w, &text).map_err(|e| styledem::Error::Io {
-                        path: path.clone(),
-                        source: e,
-                    })
-                })?;
+                write_json(&path, &r)?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -765,4 +753,16 @@ fn print_cells(hf: &Heightfield, dx: f64, dy: f64) {
 
 fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
+}
+
+/// Writes a report as pretty JSON, atomically.
+fn write_json(path: &std::path::Path, report: &impl serde::Serialize) -> anyhow::Result<()> {
+    let text = serde_json::to_vec_pretty(report)?;
+    styledem::io::write_atomic(path, |w| {
+        std::io::Write::write_all(w, &text).map_err(|e| styledem::Error::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })
+    })?;
+    Ok(())
 }

@@ -124,6 +124,17 @@ fn assert_agrees_with_input(out: &Heightfield, input: &Heightfield) {
     );
 }
 
+/// A node's tile counts in a build report.
+fn tiles(report: &serde_json::Value, id: &str) -> serde_json::Value {
+    report["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["id"] == id)
+        .unwrap()["tiles"]
+        .clone()
+}
+
 fn computed(report: &serde_json::Value) -> Vec<String> {
     let mut v: Vec<String> = report["nodes"]
         .as_array()
@@ -360,15 +371,6 @@ fn super_resolve_keeps_the_extent_and_recomputes_only_edited_patches() {
         root: root.clone(),
     };
     let first = f.build_ok();
-    let tiles = |r: &serde_json::Value, id: &str| {
-        r["nodes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|n| n["id"] == id)
-            .unwrap()["tiles"]
-            .clone()
-    };
     // 120×90 cells of 540 m in 16² patches: 15 × 11 half-overlapping patches.
     assert_eq!(tiles(&first, "sr")["computed"], 165);
     let sr = io::read(&root.join("sr.tif")).unwrap();
@@ -440,15 +442,6 @@ fn cascade_runs_coarse_then_fine_and_recomputes_only_touched_patches() {
         root: root.clone(),
     };
     let first = f.build_ok();
-    let tiles = |r: &serde_json::Value, id: &str| {
-        r["nodes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|n| n["id"] == id)
-            .unwrap()["tiles"]
-            .clone()
-    };
     // Coarse: 72×60 cells in 16² patches, 5×4 → 9×7 = 63 patches; fine:
     // 432×360 cells, 27×23 → 53×45 = 2385 patches.
     const ALL: u64 = 63 + 2385;

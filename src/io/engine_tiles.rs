@@ -233,15 +233,7 @@ pub fn tiles(hf: &Heightfield, spec: &TileSpec) -> Result<(Vec<TileFile>, World)
 
 fn png16(codes: &[u16], t: usize, name: &str) -> Result<Vec<u8>> {
     let mut out = Vec::new();
-    let bytes: Vec<u8> = codes.iter().flat_map(|c| c.to_be_bytes()).collect();
-    let err = |e: png::EncodingError| Error::encode(std::path::Path::new(name), e.to_string());
-    let mut enc = png::Encoder::new(&mut out, t as u32, t as u32);
-    enc.set_color(png::ColorType::Grayscale);
-    enc.set_depth(png::BitDepth::Sixteen);
-    enc.set_compression(png::Compression::Fast);
-    let mut writer = enc.write_header().map_err(err)?;
-    writer.write_image_data(&bytes).map_err(err)?;
-    writer.finish().map_err(err)?;
+    super::png16::encode(&mut out, codes, t, t, std::path::Path::new(name))?;
     Ok(out)
 }
 

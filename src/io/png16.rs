@@ -100,28 +100,30 @@ pub(crate) fn from_codes(
     )
 }
 
+/// Encodes `codes` (row-major, `width`×`height`) as a 16-bit grayscale PNG
+/// into `w`; errors name `path`.
+pub(crate) fn encode(
+    w: impl std::io::Write,
+    codes: &[u16],
+    width: usize,
+    height: usize,
+    path: &Path,
+) -> Result<()> {
+    let bytes: Vec<u8> = codes.iter().flat_map(|c| c.to_be_bytes()).collect();
+    let err = |e: png::EncodingError| Error::encode(path, e.to_string());
+    let mut enc = png::Encoder::new(w, width as u32, height as u32);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Sixteen);
+    enc.set_compression(png::Compression::Fast);
+    let mut writer = enc.write_header().map_err(err)?;
+    writer.write_image_data(&bytes).map_err(err)?;
+    writer.finish().map_err(err)
+}
+
 /// Writes a 16-bit PNG and its sidecar.
 pub fn write(hf: &Heightfield, path: &Path) -> Result<()> {
     super::require_no_voids(hf, path, "16-bit PNG")?;
     let (codes, sc) = sidecar::quantise(hf);
-    let mut bytes = Vec::with_capacity(codes.len() * 2);
-    for c in &codes {
-        bytes.extend_from_slice(&c.to_be_bytes());
-    }
-    super::write_atomic(path, |w| {
-        let mut enc = png::Encoder::new(w, hf.width() as u32, hf.height() as u32);
-        enc.set_color(png::ColorType::Grayscale);
-        enc.set_depth(png::BitDepth::Sixteen);
-        enc.set_compression(png::Compression::Fast);
-        let mut writer = enc
-            .write_header()
-            .map_err(|e| Error::encode(path, e.to_string()))?;
-        writer
-            .write_image_data(&bytes)
-            .map_err(|e| Error::encode(path, e.to_string()))?;
-        writer
-            .finish()
-            .map_err(|e| Error::encode(path, e.to_string()))
-    })?;
+    super::write_atomic(path, |w| encode(w, &codes, hf.width(), hf.height(), path))?;
     sidecar::write(path, &sc)
 }

@@ -189,25 +189,6 @@ pub fn stitch(tiles: &Tiles, blend: usize) -> Result<Heightfield> {
     Ok(st.finish()?.0)
 }
 
-/// [`stitch`], also returning which cells lie on a seam: where two patches
-/// meet, the cells blended across a cut (with `blend` 0, the cells on either
-/// side of it). For measuring seams.
-pub fn stitch_with_seams(tiles: &Tiles, blend: usize) -> Result<(Heightfield, Vec<bool>)> {
-    check(tiles)?;
-    let mut st = Stitcher::new(
-        tiles.layout.clone(),
-        blend,
-        tiles.cell_size,
-        tiles.georef,
-        true,
-    );
-    for p in &tiles.patches {
-        st.place(p)?;
-    }
-    let (hf, seams) = st.finish()?;
-    Ok((hf, seams.unwrap_or_default()))
-}
-
 /// The minimum-error stitch, one patch at a time in raster order, so that a
 /// large tiling need not be held at once: only the canvas is kept.
 pub struct Stitcher {
@@ -356,22 +337,8 @@ impl Stitcher {
                 l.nx * l.ny
             )));
         }
-        let (pw, _) = l.padded();
-        let crop = |v: &[f32]| {
-            let mut out = Vec::with_capacity(l.width * l.height);
-            for y in 0..l.height {
-                out.extend_from_slice(&v[y * pw..y * pw + l.width]);
-            }
-            out
-        };
-        let seams = self.seams.as_ref().map(|m| {
-            let mut out = Vec::with_capacity(l.width * l.height);
-            for y in 0..l.height {
-                out.extend_from_slice(&m[y * pw..y * pw + l.width]);
-            }
-            out
-        });
-        let hf = Heightfield::new(l.width, l.height, crop(&self.canvas), self.cell_size)?
+        let seams = self.seams.as_deref().map(|m| crop(l, m));
+        let hf = Heightfield::new(l.width, l.height, crop(l, &self.canvas), self.cell_size)?
             .with_georef(self.georef);
         Ok((hf, seams))
     }
@@ -419,12 +386,18 @@ fn check(tiles: &Tiles) -> Result<()> {
 
 fn finish(tiles: &Tiles, canvas: Vec<f32>) -> Result<Heightfield> {
     let l = &tiles.layout;
-    let (pw, _) = l.padded();
-    let mut data = Vec::with_capacity(l.width * l.height);
-    for y in 0..l.height {
-        data.extend_from_slice(&canvas[y * pw..y * pw + l.width]);
-    }
+    let data = crop(l, &canvas);
     Ok(Heightfield::new(l.width, l.height, data, tiles.cell_size)?.with_georef(tiles.georef))
+}
+
+/// The input's extent of a grid of the padded size.
+fn crop<T: Copy>(l: &Layout, padded: &[T]) -> Vec<T> {
+    let (pw, _) = l.padded();
+    let mut out = Vec::with_capacity(l.width * l.height);
+    for y in 0..l.height {
+        out.extend_from_slice(&padded[y * pw..y * pw + l.width]);
+    }
+    out
 }
 
 /// Box blur of radius `r` (clamped at the borders), separable.
