@@ -122,6 +122,21 @@ impl Encoder {
                 r = self.resolution
             );
         }
+        let (n, threads) = (x.dim(0)?, rayon::current_num_threads());
+        if self.backend == Backend::Fast && threads > 1 && n >= 2 * threads {
+            // A large batch runs as one part per thread: the layers' own
+            // parallel splits cost more than they gain at this size.
+            let part = n.div_ceil(threads);
+            let parts = (0..n.div_ceil(part))
+                .into_par_iter()
+                .map(|i| self.forward_part(&x.narrow(0, i * part, part.min(n - i * part))?))
+                .collect::<candle_core::Result<Vec<_>>>()?;
+            return Tensor::cat(&parts, 0);
+        }
+        self.forward_part(x)
+    }
+
+    fn forward_part(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let be = self.backend;
         let mut x = self.input.forward(x, LRELU, be)?;
         let mut feats = Vec::with_capacity(4);

@@ -77,8 +77,8 @@ pub struct Fused<'a> {
 }
 
 thread_local! {
-    // Reused unfold and GEMM buffers, one pair per thread: fresh allocations
-    // of this size cost page faults on every call.
+    // The reused unfold and product buffers, one pair per thread: fresh
+    // allocations of this size cost page faults on every call.
     static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
 }
 
@@ -88,6 +88,14 @@ const TILE_FLOATS: usize = 128 << 10;
 
 /// Multiply-adds below which a convolution is not split across threads.
 const SEQUENTIAL_FLOPS: usize = 1 << 19;
+
+/// Output planes of at most this many pixels are multiplied several samples
+/// at a time: a GEMM a few pixels wide wastes most of its vector lanes.
+const SMALL_PLANE: usize = 64;
+
+/// Below this many `cin·k` the `k` GEMMs of a row tile are too thin: such
+/// convolutions (the encoder's first) unfold whole kernels instead.
+const FEW_CHANNELS: usize = 32;
 
 /// A raw pointer to the output that tiles write disjoint parts of.
 #[derive(Clone, Copy)]
@@ -104,13 +112,53 @@ impl OutPtr {
     }
 }
 
+/// A convolution's weights `[cout, cin, k, k]` in the two forms the kernel
+/// multiplies: as they are (`[cout, cin·k·k]`, for whole-kernel unfolds) and
+/// regrouped by kernel row (`taps[ky]` is the `[cout, cin·k]` matrix of row
+/// `ky`, its columns ordered `(c, kx)`).
+#[derive(Debug, Clone)]
+pub struct PackedConv {
+    pub shape: ConvShape,
+    full: Vec<f32>,
+    taps: Vec<f32>,
+}
+
+impl PackedConv {
+    pub fn new(weight: &[f32], shape: ConvShape) -> Self {
+        let ConvShape { cin, cout, k, .. } = shape;
+        assert_eq!(
+            weight.len(),
+            cout * cin * k * k,
+            "weights do not match the shape"
+        );
+        let mut taps = vec![0.0f32; weight.len()];
+        for ky in 0..k {
+            for o in 0..cout {
+                for c in 0..cin {
+                    for kx in 0..k {
+                        taps[((ky * cout + o) * cin + c) * k + kx] =
+                            weight[((o * cin + c) * k + ky) * k + kx];
+                    }
+                }
+            }
+        }
+        PackedConv {
+            shape,
+            full: weight.to_vec(),
+            taps,
+        }
+    }
+
+    fn tap(&self, ky: usize) -> &[f32] {
+        let m = self.shape.cout * self.shape.cin * self.shape.k;
+        &self.taps[ky * m..(ky + 1) * m]
+    }
+}
+
 /// `x` `[n, cin, h, w]` convolved with `weight` `[cout, cin, k, k]`, with the
-/// fused terms and activation; returns `[n, cout, oh, ow]`.
-///
-/// The output is cut into tiles of whole output rows of one sample, sized so
-/// that a tile's unfolded input fits in L2; each thread unfolds, multiplies
-/// and finishes its tiles on its own. With fewer tiles than threads, the
-/// GEMM of each tile is itself parallel.
+/// fused terms and activation; returns `[n, cout, oh, ow]`. Packs the
+/// weights on every call: layers keep a [`PackedConv`] and call
+/// [`conv2d_packed`].
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d(
     x: &[f32],
@@ -122,92 +170,269 @@ pub fn conv2d(
     fused: Fused<'_>,
     act: Act,
 ) -> Vec<f32> {
-    let ConvShape { cin, cout, k, .. } = shape;
+    conv2d_packed(x, n, h, w, &PackedConv::new(weight, shape), fused, act)
+}
+
+/// How a convolution's output is cut into tiles.
+#[derive(Debug, Clone, Copy)]
+enum Tiling {
+    /// Rows of one sample at a time (`rows` per tile), unfolded once per
+    /// kernel column: `k` GEMMs, one per kernel row, into the output.
+    Rows { rows: usize },
+    /// Whole planes of `samples` samples at a time, unfolded per kernel tap:
+    /// one GEMM into a buffer, then copied out (one sample: straight into the
+    /// output).
+    Samples { samples: usize },
+}
+
+/// The convolution of [`conv2d`] with packed weights.
+///
+/// Large planes are cut into tiles of whole output rows of one sample. A
+/// tile's input rows are unfolded once per kernel column only, channel and
+/// `kx` making the rows of the unfolded matrix and (row, column) its columns,
+/// split into the stride's row phases; kernel row `ky` is then a shift of
+/// whole rows in that matrix, so the tile is `k` GEMMs over `cin·k` that
+/// accumulate into the output, instead of one over `cin·k·k` on an unfold
+/// `k` times larger. Small planes are unfolded whole (im2col), several
+/// samples side by side, so that one GEMM is wide enough to fill the vector
+/// lanes; so are the planes of convolutions with few input channels, whose
+/// row-tap GEMMs would be too thin. Tiles are sized so that their unfold fits in L2; each thread
+/// unfolds, multiplies and finishes its tiles on its own. With fewer tiles
+/// than threads, the GEMMs of each tile are themselves parallel. The
+/// summation order of every output is fixed by the shapes alone (kernel rows
+/// in order, each GEMM's own), so results do not depend on the thread count.
+pub fn conv2d_packed(
+    x: &[f32],
+    n: usize,
+    h: usize,
+    w: usize,
+    packed: &PackedConv,
+    fused: Fused<'_>,
+    act: Act,
+) -> Vec<f32> {
+    let shape = packed.shape;
+    let ConvShape {
+        cin,
+        cout,
+        k,
+        stride,
+        ..
+    } = shape;
     debug_assert_eq!(x.len(), n * cin * h * w);
-    debug_assert_eq!(weight.len(), cout * cin * k * k);
     let (oh, ow) = shape.out_size(h, w);
     let p = oh * ow;
-    let kk = cin * k * k;
+    let ck = cin * k;
     let mut out = vec![0.0f32; n * cout * p];
     if n == 0 || p == 0 {
         return out;
     }
-    let rows = (TILE_FLOATS / (kk * ow).max(1)).clamp(1, oh);
-    let row_tiles = oh.div_ceil(rows);
-    let tiles = n * row_tiles;
+    // A 1×1, stride-1 convolution without modulation multiplies the input itself.
+    let direct = k == 1 && stride == 1 && fused.in_scale.is_none();
+    // Whole-plane unfolds may fill half of L2.
+    let samples = (2 * TILE_FLOATS / (ck * k * p)).min(n);
+    let tiling = if direct {
+        Tiling::Rows { rows: oh }
+    } else if samples > 1 && p <= SMALL_PLANE || samples > 0 && ck < FEW_CHANNELS && k > 1 {
+        Tiling::Samples { samples }
+    } else {
+        Tiling::Rows {
+            rows: ((TILE_FLOATS / (ck * ow).max(1)).saturating_sub(k - 1) / stride).clamp(1, oh),
+        }
+    };
+    let (tiles, tile_cols) = match tiling {
+        Tiling::Rows { rows } => (n * oh.div_ceil(rows), rows * ow),
+        Tiling::Samples { samples } => (n.div_ceil(samples), samples * p),
+    };
     let threads = rayon::current_num_threads();
-    let inner = if tiles < threads && n * cout * kk * p >= SEQUENTIAL_FLOPS {
-        parallelism(cout * kk * rows * ow)
+    let flops = n * cout * ck * k * p;
+    let inner = if tiles < threads && flops >= SEQUENTIAL_FLOPS {
+        parallelism(cout * ck * k * tile_cols)
     } else {
         gemm::Parallelism::None
     };
     let outp = OutPtr(out.as_mut_ptr());
-    let run = |t: usize| {
-        let (sample, rt) = (t / row_tiles, t % row_tiles);
-        let oy0 = rt * rows;
-        let oy1 = (oy0 + rows).min(oh);
+    // Finishes rows oy0..oy1 of every channel of `sample`, in place.
+    let finish_rows = |sample: usize, oy0: usize, oy1: usize| {
         let tp = (oy1 - oy0) * ow;
-        SCRATCH.with(|s| {
-            let (col, dst) = &mut *s.borrow_mut();
-            resize(col, kk * tp);
-            resize(dst, cout * tp);
-            unfold(
-                x,
-                sample,
-                oy0,
-                oy1,
-                h,
-                w,
-                shape,
-                fused.in_scale,
-                &mut col[..kk * tp],
-            );
-            // dst[cout, tp] = weight[cout, kk] · col[kk, tp]
-            // SAFETY: the pointers and strides describe the three buffers,
-            // sized above; dst does not alias the inputs.
-            unsafe {
-                gemm::gemm(
-                    cout,
-                    tp,
-                    kk,
-                    dst.as_mut_ptr(),
-                    1,
-                    tp as isize,
-                    false,
-                    weight.as_ptr(),
-                    1,
-                    kk as isize,
-                    col.as_ptr(),
-                    1,
-                    tp as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    inner,
+        for c in 0..cout {
+            let at = (sample * cout + c) * p + oy0 * ow;
+            // SAFETY: output rows oy0..oy1 of (sample, c) belong to this
+            // tile alone, and lie inside `out`.
+            let o = unsafe { std::slice::from_raw_parts_mut(outp.at(at), tp) };
+            let scale = fused.out_scale.map_or(1.0, |d| d[sample * cout + c]);
+            let bias = fused.bias.map_or(0.0, |b| b[c]);
+            let res = fused.residual.map(|(r, post)| (&r[at..at + tp], post));
+            let noise = fused.noise.map(|(nz, strength)| {
+                let base = if nz.len() == p { 0 } else { sample * p };
+                (&nz[base + oy0 * ow..base + oy0 * ow + tp], strength)
+            });
+            finish(o, scale, bias, noise, res, act);
+        }
+    };
+    let run = |t: usize| match tiling {
+        Tiling::Rows { rows } => {
+            let row_tiles = oh.div_ceil(rows);
+            let (sample, rt) = (t / row_tiles, t % row_tiles);
+            let oy0 = rt * rows;
+            let oy1 = (oy0 + rows).min(oh);
+            let tr = oy1 - oy0;
+            let at = sample * cout * p + oy0 * ow;
+            let multiply = |col: &[f32], phases: &[Phase]| {
+                for ky in 0..k {
+                    let ph = &phases[ky % stride];
+                    let (rhs, rhs_rs) = if direct {
+                        (&x[sample * cin * p + oy0 * ow..], p)
+                    } else {
+                        (&col[ph.offset + (ky / stride) * ow..], ph.rows * ow)
+                    };
+                    // out[cout, tr·ow] (+)= taps[ky][cout, ck] · rhs[ck, tr·ow]
+                    // SAFETY: the strides describe `taps[ky]`, the tile's
+                    // unfold (or input) and output rows oy0..oy1 of every
+                    // channel of this sample, which belong to this tile
+                    // alone; the output does not alias the inputs.
+                    unsafe {
+                        gemm::gemm(
+                            cout,
+                            tr * ow,
+                            ck,
+                            outp.at(at),
+                            1,
+                            p as isize,
+                            ky > 0,
+                            packed.tap(ky).as_ptr(),
+                            1,
+                            ck as isize,
+                            rhs.as_ptr(),
+                            1,
+                            rhs_rs as isize,
+                            1.0,
+                            1.0,
+                            false,
+                            false,
+                            false,
+                            inner,
+                        );
+                    }
+                }
+            };
+            if direct {
+                multiply(
+                    &[],
+                    &[Phase {
+                        offset: 0,
+                        rows: oh,
+                    }],
                 );
-            }
-            for c in 0..cout {
-                let src = &dst[c * tp..(c + 1) * tp];
-                let at = (sample * cout + c) * p + oy0 * ow;
-                // SAFETY: output rows oy0..oy1 of (sample, c) belong to this
-                // tile alone, and lie inside `out`.
-                let o = unsafe { std::slice::from_raw_parts_mut(outp.at(at), tp) };
-                let scale = fused.out_scale.map_or(1.0, |d| d[sample * cout + c]);
-                let bias = fused.bias.map_or(0.0, |b| b[c]);
-                let res = fused.residual.map(|(r, post)| (&r[at..at + tp], post));
-                let noise = fused.noise.map(|(nz, strength)| {
-                    let base = if nz.len() == p { 0 } else { sample * p };
-                    (&nz[base + oy0 * ow..base + oy0 * ow + tp], strength)
+            } else {
+                SCRATCH.with(|s| {
+                    let (col, _) = &mut *s.borrow_mut();
+                    let phases = phases(shape, tr, ow);
+                    let len = phases.last().map_or(0, |ph| ph.offset + ck * ph.rows * ow);
+                    resize(col, len);
+                    unfold_rows(
+                        x,
+                        sample,
+                        oy0,
+                        h,
+                        w,
+                        shape,
+                        fused.in_scale,
+                        &phases,
+                        &mut col[..len],
+                    );
+                    multiply(col, &phases);
                 });
-                finish(o, src, scale, bias, noise, res, act);
             }
-        });
+            finish_rows(sample, oy0, oy1);
+        }
+        Tiling::Samples { samples } => {
+            let s0 = t * samples;
+            let s1 = (s0 + samples).min(n);
+            let cols = (s1 - s0) * p;
+            let kk = ck * k;
+            SCRATCH.with(|s| {
+                let (col, dst) = &mut *s.borrow_mut();
+                let one = s1 - s0 == 1;
+                resize(col, kk * cols);
+                if !one {
+                    resize(dst, cout * cols);
+                }
+                let mut split = vec![0.0f32; w.div_ceil(stride) * stride];
+                for sample in s0..s1 {
+                    let first = (sample - s0) * p;
+                    for c in 0..cin {
+                        let scale = fused.in_scale.map_or(1.0, |sc| sc[sample * cin + c]);
+                        let plane = &x[(sample * cin + c) * h * w..][..h * w];
+                        for ky in 0..k {
+                            for oy in 0..oh {
+                                let iy = (oy * stride + ky) as isize - shape.pad as isize;
+                                let row = (iy >= 0 && iy < h as isize).then(|| {
+                                    let iy = iy as usize;
+                                    split_row(
+                                        &plane[iy * w..(iy + 1) * w],
+                                        stride,
+                                        scale,
+                                        &mut split,
+                                    )
+                                });
+                                let at =
+                                    |kx: usize| ((c * k + ky) * k + kx) * cols + first + oy * ow;
+                                row_taps(row, w, shape, ow, &mut col[..kk * cols], at);
+                            }
+                        }
+                    }
+                }
+                // dst[cout, cols] = weight[cout, kk] · col[kk, cols]; one
+                // sample's product goes straight to the output.
+                let (dst_ptr, dst_rs) = if one {
+                    (outp.at(s0 * cout * p), p)
+                } else {
+                    (dst.as_mut_ptr(), cols)
+                };
+                // SAFETY: the pointers and strides describe the three
+                // buffers, sized above (or this sample's planes of the
+                // output, which belong to this tile alone); dst does not
+                // alias the inputs.
+                unsafe {
+                    gemm::gemm(
+                        cout,
+                        cols,
+                        kk,
+                        dst_ptr,
+                        1,
+                        dst_rs as isize,
+                        false,
+                        packed.full.as_ptr(),
+                        1,
+                        kk as isize,
+                        col.as_ptr(),
+                        1,
+                        cols as isize,
+                        0.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        inner,
+                    );
+                }
+                for sample in s0..s1 {
+                    for c in (0..cout).filter(|_| !one) {
+                        let at = (sample * cout + c) * p;
+                        // SAFETY: the planes of these samples belong to this
+                        // tile alone, and lie inside `out`.
+                        let o = unsafe { std::slice::from_raw_parts_mut(outp.at(at), p) };
+                        let from = c * cols + (sample - s0) * p;
+                        o.copy_from_slice(&dst[from..from + p]);
+                    }
+                    finish_rows(sample, 0, oh);
+                }
+            });
+        }
     };
     // Small convolutions run on the calling thread: handing them to the
     // pool costs more than they take.
-    if tiles == 1 || n * cout * kk * p < SEQUENTIAL_FLOPS {
+    if tiles == 1 || flops < SEQUENTIAL_FLOPS {
         (0..tiles).for_each(run);
     } else {
         (0..tiles).into_par_iter().for_each(run);
@@ -215,11 +440,38 @@ pub fn conv2d(
     out
 }
 
-/// `o = act(((v · scale + noise · strength + bias) + residual) · post)`.
+/// One row phase of a tile's unfold: the input rows `(oy0 + j)·stride + phase
+/// − pad` for `j` in `0..rows`, stored from `offset` as `[cin·k, rows·ow]`.
+#[derive(Debug, Clone, Copy)]
+struct Phase {
+    offset: usize,
+    rows: usize,
+}
+
+/// The row phases of a tile of `tr` output rows: kernel row `ky` reads phase
+/// `ky % stride` from its row `ky / stride` on, for `tr` rows.
+fn phases(shape: ConvShape, tr: usize, ow: usize) -> Vec<Phase> {
+    let ConvShape { cin, k, stride, .. } = shape;
+    let mut offset = 0;
+    (0..stride)
+        .map(|ph| {
+            // Phases no kernel row reads (stride > k) hold no rows.
+            let rows = if ph < k {
+                tr + (k - 1 - ph) / stride
+            } else {
+                0
+            };
+            let phase = Phase { offset, rows };
+            offset += cin * k * rows * ow;
+            phase
+        })
+        .collect()
+}
+
+/// `o = act(((o · scale + noise · strength + bias) + residual) · post)`.
 #[inline]
 fn finish(
     o: &mut [f32],
-    src: &[f32],
     scale: f32,
     bias: f32,
     noise: Option<(&[f32], f32)>,
@@ -228,23 +480,23 @@ fn finish(
 ) {
     match (noise, res) {
         (None, None) => {
-            for (o, &v) in o.iter_mut().zip(src) {
-                *o = act.apply(v * scale + bias);
+            for o in o.iter_mut() {
+                *o = act.apply(*o * scale + bias);
             }
         }
         (Some((nz, st)), None) => {
-            for ((o, &v), &z) in o.iter_mut().zip(src).zip(nz) {
-                *o = act.apply(v * scale + z * st + bias);
+            for (o, &z) in o.iter_mut().zip(nz) {
+                *o = act.apply(*o * scale + z * st + bias);
             }
         }
         (None, Some((r, post))) => {
-            for ((o, &v), &rv) in o.iter_mut().zip(src).zip(r) {
-                *o = act.apply((v * scale + bias + rv) * post);
+            for (o, &rv) in o.iter_mut().zip(r) {
+                *o = act.apply((*o * scale + bias + rv) * post);
             }
         }
         (Some((nz, st)), Some((r, post))) => {
-            for (((o, &v), &z), &rv) in o.iter_mut().zip(src).zip(nz).zip(r) {
-                *o = act.apply((v * scale + z * st + bias + rv) * post);
+            for ((o, &z), &rv) in o.iter_mut().zip(nz).zip(r) {
+                *o = act.apply((*o * scale + z * st + bias + rv) * post);
             }
         }
     }
@@ -265,23 +517,93 @@ fn parallelism(flops: usize) -> gemm::Parallelism {
     }
 }
 
-/// Unfolds output rows `oy0..oy1` of sample `sample` of `x` into
-/// `col[cin·k·k, (oy1 − oy0)·ow]` (im2col), scaling channel `c` by
-/// `in_scale[sample, c]`.
-///
-/// Every copy is contiguous: for stride s, each input row is first split into
-/// its s phases (`phase[p][j] = row[j·s + p]`), and input column
-/// `ox·s + kx − pad` is then `phase[p][ox + q]` with `kx − pad = q·s + p`.
+/// An input row split into its `stride` column phases and scaled:
+/// `split[q·len + j] = row[j·stride + q] · scale` (the row itself when there
+/// is nothing to do).
+fn split_row<'a>(src: &'a [f32], stride: usize, scale: f32, split: &'a mut [f32]) -> &'a [f32] {
+    let w = src.len();
+    let plen = w.div_ceil(stride);
+    if stride == 1 && scale == 1.0 {
+        src
+    } else if stride == 1 {
+        for (o, &v) in split.iter_mut().zip(src) {
+            *o = v * scale;
+        }
+        split
+    } else if stride == 2 {
+        let (even, odd) = split.split_at_mut(plen);
+        for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(src.chunks_exact(2)) {
+            *e = pair[0] * scale;
+            *o = pair[1] * scale;
+        }
+        if w % 2 == 1 {
+            even[plen - 1] = src[w - 1] * scale;
+        }
+        split
+    } else {
+        for (j, chunk) in src.chunks(stride).enumerate() {
+            for (q, &v) in chunk.iter().enumerate() {
+                split[q * plen + j] = v * scale;
+            }
+        }
+        split
+    }
+}
+
+/// Writes, for every kernel column `kx`, the `ow` inputs that output columns
+/// `0..ow` read from one input row (`row`, split by [`split_row`]; `None`: a
+/// row of padding) to `col[at(kx)..][..ow]`: input column `ox·s + kx − pad`
+/// is `split[q][ox + r]` with `kx − pad = r·s + q`, so every copy is
+/// contiguous.
+fn row_taps(
+    row: Option<&[f32]>,
+    w: usize,
+    shape: ConvShape,
+    ow: usize,
+    col: &mut [f32],
+    at: impl Fn(usize) -> usize,
+) {
+    let ConvShape { k, stride, pad, .. } = shape;
+    let plen = w.div_ceil(stride);
+    for kx in 0..k {
+        let d = &mut col[at(kx)..][..ow];
+        let Some(row) = row else {
+            d.fill(0.0);
+            continue;
+        };
+        let off = kx as isize - pad as isize;
+        let (r, q) = (
+            off.div_euclid(stride as isize),
+            off.rem_euclid(stride as isize) as usize,
+        );
+        // Valid columns of this phase: j = ox + r in 0..len.
+        let len = if q < w { (w - q).div_ceil(stride) } else { 0 };
+        let lo = (-r).clamp(0, ow as isize) as usize;
+        let hi = (len as isize - r).clamp(lo as isize, ow as isize) as usize;
+        d[..lo].fill(0.0);
+        d[hi..].fill(0.0);
+        if hi > lo {
+            let s0 = q * plen + (lo as isize + r) as usize;
+            d[lo..hi].copy_from_slice(&row[s0..s0 + (hi - lo)]);
+        }
+    }
+}
+
+/// Unfolds the input rows of a tile (from output row `oy0`) of sample
+/// `sample` of `x` into its row phases: phase `ph`'s row `(c, kx)`, column
+/// `(j, ox)` is input `(c, (oy0 + j)·stride + ph − pad, ox·stride + kx − pad)`
+/// (zero outside), channel `c` scaled by `in_scale[sample, c]`. Every input
+/// row is split once.
 #[allow(clippy::too_many_arguments)]
-fn unfold(
+fn unfold_rows(
     x: &[f32],
     sample: usize,
     oy0: usize,
-    oy1: usize,
     h: usize,
     w: usize,
     shape: ConvShape,
     in_scale: Option<&[f32]>,
+    phases: &[Phase],
     col: &mut [f32],
 ) {
     let ConvShape {
@@ -292,57 +614,20 @@ fn unfold(
         ..
     } = shape;
     let (_, ow) = shape.out_size(h, w);
-    let tp = (oy1 - oy0) * ow;
-    let plen = w.div_ceil(stride);
-    let mut phases = vec![0.0f32; stride * plen];
-    for c in 0..cin {
-        let scale = in_scale.map_or(1.0, |sc| sc[sample * cin + c]);
-        let plane = &x[(sample * cin + c) * h * w..(sample * cin + c + 1) * h * w];
-        for ky in 0..k {
-            let base = (c * k + ky) * k;
-            for (i, oy) in (oy0..oy1).enumerate() {
-                let iy = (oy * stride + ky) as isize - pad as isize;
-                if iy < 0 || iy >= h as isize {
-                    for kx in 0..k {
-                        col[(base + kx) * tp + i * ow..(base + kx) * tp + (i + 1) * ow].fill(0.0);
-                    }
-                    continue;
-                }
-                let src = &plane[iy as usize * w..(iy as usize + 1) * w];
-                // The row's phases, scaled.
-                let row: &[f32] = if stride == 1 && scale == 1.0 {
-                    src
-                } else if stride == 1 {
-                    for (o, &v) in phases.iter_mut().zip(src) {
-                        *o = v * scale;
-                    }
-                    &phases
-                } else {
-                    for (j, chunk) in src.chunks(stride).enumerate() {
-                        for (p, &v) in chunk.iter().enumerate() {
-                            phases[p * plen + j] = v * scale;
-                        }
-                    }
-                    &phases
-                };
-                for kx in 0..k {
-                    let off = kx as isize - pad as isize;
-                    let (q, p) = (
-                        off.div_euclid(stride as isize),
-                        off.rem_euclid(stride as isize) as usize,
-                    );
-                    // Valid columns of this phase: j = ox + q in 0..len.
-                    let len = if p < w { (w - p).div_ceil(stride) } else { 0 };
-                    let lo = (-q).clamp(0, ow as isize) as usize;
-                    let hi = (len as isize - q).clamp(lo as isize, ow as isize) as usize;
-                    let d = &mut col[(base + kx) * tp + i * ow..(base + kx) * tp + (i + 1) * ow];
-                    d[..lo].fill(0.0);
-                    d[hi..].fill(0.0);
-                    if hi > lo {
-                        let s0 = p * plen + (lo as isize + q) as usize;
-                        d[lo..hi].copy_from_slice(&row[s0..s0 + (hi - lo)]);
-                    }
-                }
+    let mut split = vec![0.0f32; w.div_ceil(stride) * stride];
+    for (ph, phase) in phases.iter().enumerate() {
+        let width = phase.rows * ow;
+        for c in 0..cin {
+            let scale = in_scale.map_or(1.0, |sc| sc[sample * cin + c]);
+            let plane = &x[(sample * cin + c) * h * w..][..h * w];
+            let base = phase.offset + c * k * width;
+            for j in 0..phase.rows {
+                let iy = ((oy0 + j) * stride + ph) as isize - pad as isize;
+                let row = (iy >= 0 && iy < h as isize).then(|| {
+                    let iy = iy as usize;
+                    split_row(&plane[iy * w..(iy + 1) * w], stride, scale, &mut split)
+                });
+                row_taps(row, w, shape, ow, col, |kx| base + kx * width + j * ow);
             }
         }
     }
@@ -497,29 +782,55 @@ mod tests {
     }
 
     #[test]
-    fn conv_matches_direct_for_strides_and_kernels() {
+    fn conv_matches_direct_for_strides_kernels_and_tilings() {
+        // One sample of many channels: row tiles (k GEMMs over the row-phase
+        // unfold); several samples of small planes, or few channels:
+        // whole-plane unfolds.
         for &(k, stride, pad, h, w) in &[
             (3, 1, 1, 7, 5),
             (3, 2, 1, 8, 8),
+            (3, 2, 1, 9, 7),
+            (3, 3, 1, 10, 8),
             (1, 2, 0, 8, 6),
             (1, 1, 0, 4, 4),
             (3, 1, 1, 1, 1),
         ] {
-            let s = ConvShape {
-                cin: 3,
-                cout: 5,
-                k,
-                stride,
-                pad,
-            };
-            let n = 2;
-            let x = pseudo(n * 3 * h * w, 1);
-            let wt = pseudo(5 * 3 * k * k, 2);
-            let got = conv2d(&x, n, h, w, &wt, s, Fused::default(), Act::None);
-            let want = direct(&x, n, h, w, &wt, s);
-            assert_eq!(got.len(), want.len());
-            for (a, b) in got.iter().zip(&want) {
-                assert!((a - b).abs() < 1e-5, "k{k} s{stride}: {a} vs {b}");
+            for cin in [3, 40] {
+                let s = ConvShape {
+                    cin,
+                    cout: 5,
+                    k,
+                    stride,
+                    pad,
+                };
+                for n in [1, 3] {
+                    for modulated in [false, true] {
+                        let x = pseudo(n * cin * h * w, 1);
+                        let wt = pseudo(5 * cin * k * k, 2);
+                        let scale = pseudo(n * cin, 4);
+                        let fused = Fused {
+                            in_scale: modulated.then_some(&scale[..]),
+                            ..Fused::default()
+                        };
+                        let got = conv2d(&x, n, h, w, &wt, s, fused, Act::None);
+                        let scaled: Vec<f32> = if modulated {
+                            x.iter()
+                                .enumerate()
+                                .map(|(i, v)| v * scale[i / (h * w)])
+                                .collect()
+                        } else {
+                            x.clone()
+                        };
+                        let want = direct(&scaled, n, h, w, &wt, s);
+                        assert_eq!(got.len(), want.len());
+                        for (a, b) in got.iter().zip(&want) {
+                            assert!(
+                                (a - b).abs() < 1e-5 * (1.0 + b.abs()),
+                                "cin{cin} k{k} s{stride} {h}×{w} n{n} modulated {modulated}: {a} vs {b}"
+                            );
+                        }
+                    }
+                }
             }
         }
     }

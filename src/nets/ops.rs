@@ -44,12 +44,12 @@ pub fn lrelu(x: &Tensor, gain: f64) -> candle_core::Result<Tensor> {
 }
 
 /// A convolution's weights in both forms: the tensor for the reference, the
-/// flat slice for the fast kernel.
+/// weights packed for the fast kernel.
 #[derive(Debug)]
 pub struct ConvWeights {
     pub weight: Tensor,
     pub bias: Option<Tensor>,
-    flat: Vec<f32>,
+    packed: kernels::PackedConv,
     flat_bias: Option<Vec<f32>>,
     pub shape: ConvShape,
 }
@@ -58,19 +58,20 @@ impl ConvWeights {
     pub fn new(weight: Tensor, bias: Option<Tensor>, stride: usize) -> candle_core::Result<Self> {
         let (cout, cin, k, _) = weight.dims4()?;
         let flat = weight.flatten_all()?.to_vec1::<f32>()?;
+        let shape = ConvShape {
+            cin,
+            cout,
+            k,
+            stride,
+            pad: k / 2,
+        };
         let flat_bias = bias.as_ref().map(|b| b.to_vec1::<f32>()).transpose()?;
         Ok(ConvWeights {
             weight,
             bias,
-            flat,
+            packed: kernels::PackedConv::new(&flat, shape),
             flat_bias,
-            shape: ConvShape {
-                cin,
-                cout,
-                k,
-                stride,
-                pad: k / 2,
-            },
+            shape,
         })
     }
 
@@ -160,7 +161,7 @@ impl ConvOp {
             residual: residual.map(|r| (r, self.post)),
             ..Fused::default()
         };
-        let y = kernels::conv2d(x, n, h, w, &self.w.flat, shape, fused, self.act);
+        let y = kernels::conv2d_packed(x, n, h, w, &self.w.packed, fused, self.act);
         Ok((CpuStorage::F32(y), Shape::from((n, shape.cout, oh, ow))))
     }
 }
@@ -425,7 +426,7 @@ impl CustomOp2 for ModConvOp {
         } else {
             Act::None
         };
-        let y = kernels::conv2d(x, n, h, w, &layer.conv.flat, shape, fused, act);
+        let y = kernels::conv2d_packed(x, n, h, w, &layer.conv.packed, fused, act);
         Ok((CpuStorage::F32(y), Shape::from((n, cout, oh, ow))))
     }
 }

@@ -18,7 +18,8 @@ use crate::error::{Error, Result};
 use crate::graph::{Digest, Value};
 use crate::nets::Noise;
 
-pub const VERSION: u32 = 1;
+/// 2: the convolution kernels sum in a new order (row-tap GEMMs).
+pub const VERSION: u32 = 2;
 
 pub fn run(
     ctx: &RunContext<'_>,

@@ -11,7 +11,8 @@ use crate::nets::{Latent, Noise};
 
 use super::{heightfield, latent_value, models};
 
-pub const VERSION: u32 = 1;
+/// 2: the convolution kernels sum in a new order (row-tap GEMMs).
+pub const VERSION: u32 = 2;
 
 /// Elevation range of a sampled latent when the graph gives none, in metres.
 pub const DEFAULT_RANGE: (f32, f32) = (0.0, 1000.0);

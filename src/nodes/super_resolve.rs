@@ -25,7 +25,8 @@ use crate::terrain::resample_to_size;
 use crate::terrain::retarget::match_histogram;
 use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
 
-pub const VERSION: u32 = 2;
+/// 3: the convolution kernels sum in a new order (row-tap GEMMs).
+pub const VERSION: u32 = 3;
 
 /// Cells blended across each stitching cut.
 pub(crate) const BLEND: usize = 2;
