@@ -5,6 +5,8 @@
 
 mod common;
 
+use common::computed;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -43,48 +45,12 @@ impl Fixture {
     }
 
     fn build(&self, extra: &[&str]) -> (Output, serde_json::Value) {
-        self.build_env(extra, None)
-    }
-
-    fn build_env(&self, extra: &[&str], threads: Option<&str>) -> (Output, serde_json::Value) {
-        let report = self.root.join("report.json");
-        let _ = std::fs::remove_file(&report);
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_styledem"));
-        cmd.arg("build")
-            .arg(self.root.join("g.ron"))
-            .arg("--report")
-            .arg(&report)
-            .args(extra);
-        if let Some(t) = threads {
-            cmd.env("RAYON_NUM_THREADS", t);
-        }
-        let out = cmd.output().unwrap();
-        let json = std::fs::read(&report)
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-            .unwrap_or(serde_json::Value::Null);
-        (out, json)
+        common::build_report(&self.root.join("g.ron"), extra, &[])
     }
 
     fn build_ok(&self, extra: &[&str]) -> serde_json::Value {
-        let (out, json) = self.build(extra);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        json
+        common::build_report_ok(&self.root.join("g.ron"), extra)
     }
-}
-
-fn computed(report: &serde_json::Value) -> Vec<String> {
-    report["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|n| n["status"] == "computed")
-        .map(|n| n["id"].as_str().unwrap().to_string())
-        .collect()
 }
 
 fn outputs(report: &serde_json::Value) -> BTreeMap<String, String> {

@@ -6,6 +6,8 @@
 
 mod common;
 
+use common::computed;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -73,30 +75,11 @@ impl Fixture {
     }
 
     fn build(&self) -> (Output, serde_json::Value) {
-        let report = self.root.join("report.json");
-        let _ = std::fs::remove_file(&report);
-        let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
-            .arg("build")
-            .arg(self.root.join("g.ron"))
-            .arg("--report")
-            .arg(&report)
-            .output()
-            .unwrap();
-        let json = std::fs::read(&report)
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-            .unwrap_or(serde_json::Value::Null);
-        (out, json)
+        common::build_report(&self.root.join("g.ron"), &[], &[])
     }
 
     fn build_ok(&self) -> serde_json::Value {
-        let (out, json) = self.build();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        json
+        common::build_report_ok(&self.root.join("g.ron"), &[])
     }
 
     fn build_err(&self) -> String {
@@ -126,25 +109,7 @@ fn assert_agrees_with_input(out: &Heightfield, input: &Heightfield) {
 
 /// A node's tile counts in a build report.
 fn tiles(report: &serde_json::Value, id: &str) -> serde_json::Value {
-    report["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|n| n["id"] == id)
-        .unwrap()["tiles"]
-        .clone()
-}
-
-fn computed(report: &serde_json::Value) -> Vec<String> {
-    let mut v: Vec<String> = report["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|n| n["status"] == "computed")
-        .map(|n| n["id"].as_str().unwrap().to_string())
-        .collect();
-    v.sort();
-    v
+    common::report_node(report, id)["tiles"].clone()
 }
 
 #[test]

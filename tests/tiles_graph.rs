@@ -3,6 +3,8 @@
 //! only the tiles that hold it (the build report counts tiles computed and
 //! cached per node).
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 
@@ -42,29 +44,11 @@ fn terrain(w: usize, h: usize, phase: f32) -> Heightfield {
 }
 
 fn build(root: &Path) -> serde_json::Value {
-    let report = root.join("report.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
-        .arg("build")
-        .arg(root.join("g.ron"))
-        .arg("--report")
-        .arg(&report)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap()
+    common::build_report_ok(&root.join("g.ron"), &[])
 }
 
 fn node<'a>(report: &'a serde_json::Value, id: &str) -> &'a serde_json::Value {
-    report["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|n| n["id"] == id)
-        .unwrap()
+    common::report_node(report, id)
 }
 
 #[test]

@@ -1,8 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
-use std::process::Command;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
 
 /// Whether this run is CI, where nothing may be skipped.
 pub fn in_ci() -> bool {
@@ -51,4 +51,65 @@ pub fn run_ok(cmd: &mut Command) -> String {
 /// A real SRTM tile of the corpus, by name.
 pub fn srtm_tile(name: &str) -> Option<PathBuf> {
     shared_dem().map(|d| d.join("srtm3").join(name))
+}
+
+/// `styledem build GRAPH --report R EXTRA…` with extra environment
+/// variables: the process's output and its build report (`Null` when it
+/// wrote none).
+pub fn build_report(
+    graph: &Path,
+    extra: &[&str],
+    env: &[(&str, &str)],
+) -> (Output, serde_json::Value) {
+    let report = graph.with_file_name("report.json");
+    let _ = std::fs::remove_file(&report);
+    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
+        .arg("build")
+        .arg(graph)
+        .arg("--report")
+        .arg(&report)
+        .args(extra)
+        .envs(env.iter().copied())
+        .output()
+        .expect("styledem runs");
+    let json = std::fs::read(&report)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or(serde_json::Value::Null);
+    (out, json)
+}
+
+/// [`build_report`], failing the test (with styledem's stderr) when the
+/// build fails.
+pub fn build_report_ok(graph: &Path, extra: &[&str]) -> serde_json::Value {
+    let (out, json) = build_report(graph, extra, &[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    json
+}
+
+/// A node's entry in a build report.
+pub fn report_node<'a>(report: &'a serde_json::Value, id: &str) -> &'a serde_json::Value {
+    report["nodes"]
+        .as_array()
+        .expect("a build report")
+        .iter()
+        .find(|n| n["id"] == id)
+        .unwrap_or_else(|| panic!("no node {id:?} in the report"))
+}
+
+/// The ids of the nodes a build report says were computed, sorted.
+pub fn computed(report: &serde_json::Value) -> Vec<String> {
+    let mut v: Vec<String> = report["nodes"]
+        .as_array()
+        .expect("a build report")
+        .iter()
+        .filter(|n| n["status"] == "computed")
+        .map(|n| n["id"].as_str().unwrap().to_string())
+        .collect();
+    v.sort();
+    v
 }
