@@ -183,8 +183,9 @@ fn main() {
             gain: kernels::LRELU_GAIN,
         };
         let runs = 20;
+        let packed = kernels::PackedConv::new(&w, shape);
         let conv = time(runs, || {
-            std::hint::black_box(kernels::conv2d(&x, n, h, h, &w, shape, fused, act));
+            std::hint::black_box(kernels::conv2d_packed(&x, n, h, h, &packed, fused, act));
         });
         let (m, k, p) = (cout, cin * 9, n * h * h);
         let lhs = normal_vec(6, 0, m * k);

@@ -208,21 +208,15 @@ fn eval_compares_generated_and_encoded_terrains_with_real_patches() {
     let tmp = tempfile::tempdir().unwrap();
     let json = tmp.path().join("eval.json");
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
-    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
-        .args(["eval", "--model"])
-        .arg(&model)
-        .arg("--reference")
-        .arg(dem.join("srtm3/N28E083.tif"))
-        .args(["--samples", "8", "--max-real", "8", "--json"])
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let table = common::run_ok(
+        Command::new(env!("CARGO_BIN_EXE_styledem"))
+            .args(["eval", "--model"])
+            .arg(&model)
+            .arg("--reference")
+            .arg(dem.join("srtm3/N28E083.tif"))
+            .args(["--samples", "8", "--max-real", "8", "--json"])
+            .arg(&json),
     );
-    let table = String::from_utf8_lossy(&out.stdout);
     assert!(
         table.contains("generated") && table.contains("encoded"),
         "{table}"
@@ -246,22 +240,16 @@ fn eval_sr_compares_super_resolution_and_bicubic_with_the_real_terrain() {
     let tmp = tempfile::tempdir().unwrap();
     let json = tmp.path().join("sr.json");
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
-    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
-        .args(["eval-sr", "--model"])
-        .arg(&model)
-        .arg("--reference")
-        .arg(dem.join("srtm3/N28E083.tif"))
-        .arg(dem.join("srtm3/N36W114.tif"))
-        .args(["--window", "96", "--json"])
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let table = common::run_ok(
+        Command::new(env!("CARGO_BIN_EXE_styledem"))
+            .args(["eval-sr", "--model"])
+            .arg(&model)
+            .arg("--reference")
+            .arg(dem.join("srtm3/N28E083.tif"))
+            .arg(dem.join("srtm3/N36W114.tif"))
+            .args(["--window", "96", "--json"])
+            .arg(&json),
     );
-    let table = String::from_utf8_lossy(&out.stdout);
     assert!(
         table.contains("N28E083.tif") && table.contains("goal"),
         "{table}"

@@ -54,18 +54,12 @@ fn breaching_volume_matches_richdem_within_one_percent() {
         let raw = dir.path().join(format!("{tile}.f32"));
         let bytes: Vec<u8> = hf.data().iter().flat_map(|v| v.to_le_bytes()).collect();
         std::fs::write(&raw, bytes).unwrap();
-        let out = Command::new("python3")
-            .args(["-c", SCRIPT])
-            .arg(&raw)
-            .args([hf.width().to_string(), hf.height().to_string()])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let text = common::run_ok(
+            Command::new("python3")
+                .args(["-c", SCRIPT])
+                .arg(&raw)
+                .args([hf.width().to_string(), hf.height().to_string()]),
         );
-        let text = String::from_utf8_lossy(&out.stdout);
         let theirs: f64 = text
             .lines()
             .find_map(|l| l.split("VOLUME ").nth(1))
