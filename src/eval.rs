@@ -225,6 +225,8 @@ pub struct SrOptions {
     /// The window cut from the centre of each tile, in cells of the model's
     /// size (at most).
     pub window: usize,
+    /// The patches' noise seed, as the SuperResolve node's `noise_seed`.
+    pub noise_seed: Option<u64>,
 }
 
 impl Default for SrOptions {
@@ -232,6 +234,7 @@ impl Default for SrOptions {
         SrOptions {
             factor: 6,
             window: 384,
+            noise_seed: None,
         }
     }
 }
@@ -342,7 +345,7 @@ pub fn evaluate_super_resolution(
             &low,
             None,
             None,
-            Noise::Const,
+            crate::nodes::super_resolve::patch_noise_seed(opts.noise_seed),
             &[],
             true,
         )?;

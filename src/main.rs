@@ -125,6 +125,9 @@ enum Command {
         /// The window cut from each tile's centre, in model cells (at most).
         #[arg(long, default_value_t = 384)]
         window: usize,
+        /// The patches' noise seed (as SuperResolve's `noise_seed`; default 0).
+        #[arg(long)]
+        noise_seed: Option<u64>,
         /// Also write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -399,13 +402,18 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             reference,
             factor,
             window,
+            noise_seed,
             json,
         } => {
             let m = styledem::nets::Model::load(&model)?;
             let r = styledem::eval::evaluate_super_resolution(
                 &m,
                 &reference,
-                &styledem::eval::SrOptions { factor, window },
+                &styledem::eval::SrOptions {
+                    factor,
+                    window,
+                    noise_seed,
+                },
             )?;
             println!(
                 "{}: {}× reduction to {} m, super-resolved back to {} m, against bicubic",

@@ -11,7 +11,7 @@ use candle_core::{Device, Tensor};
 use super::card::ModelCard;
 use super::kernels::{self, Act};
 use super::ops::{Backend, ModConv, lrelu, upsample2x};
-use super::rng::normal_vec;
+use super::rng::{field_window, normal_vec};
 use super::weights::Weights;
 use crate::error::Result;
 
@@ -24,6 +24,13 @@ pub enum Noise {
     /// Fresh Gaussian noise from an explicit seed, the same for every sample
     /// of a batch in a given layer only if the seeds are equal.
     Seeded(u64),
+    /// A window of an unbounded noise field drawn from `seed`: at a layer of
+    /// resolution r, the window starts at cell (x·r/2, y·r/2). A patch at
+    /// (x, y) half-patches from the field's origin takes its noise from it,
+    /// so overlapping patches see the same noise where they overlap and
+    /// patches elsewhere see different noise. Every sample of a batch gets
+    /// the same window.
+    Field { seed: u64, x: u64, y: u64 },
     /// No noise.
     Off,
 }
@@ -198,6 +205,10 @@ impl Generator {
                     Noise::Const => Ok(conv.noise_const.clone()),
                     Noise::Seeded(seed) => {
                         let v = normal_vec(seed, layer, n * r * r);
+                        Tensor::from_vec(v, (n, r * r), &Device::Cpu).map(Some)
+                    }
+                    Noise::Field { seed, x, y } => {
+                        let v = field_window(seed, layer, x, y, r).repeat(n);
                         Tensor::from_vec(v, (n, r * r), &Device::Cpu).map(Some)
                     }
                 }

@@ -12,14 +12,14 @@
 
 use std::path::Path;
 
-use super::super_resolve::super_resolve;
+use super::super_resolve::{patch_noise_seed, super_resolve};
 use super::{RunContext, latent_value, models};
 use crate::error::{Error, Result};
 use crate::graph::{Digest, Value};
 use crate::nets::Noise;
 
-/// 2: the convolution kernels sum in a new order (row-tap GEMMs).
-pub const VERSION: u32 = 2;
+/// 3: every patch draws its own noise maps.
+pub const VERSION: u32 = 3;
 
 pub fn run(
     ctx: &RunContext<'_>,
@@ -43,11 +43,13 @@ pub fn run(
         )));
     }
     let style = style.map(latent_value).transpose()?;
-    let noise = noise_seed.map_or(Noise::Const, Noise::Seeded);
+    let noise = patch_noise_seed(noise_seed);
     let structure = match input {
         Value::Latent(l) => {
             c.check_latent(l)?;
-            c.generate(&[l], noise)?.remove(0)
+            // As the Generate node: the stored noise maps unless seeded.
+            let whole = noise_seed.map_or(Noise::Const, Noise::Seeded);
+            c.generate(&[l], whole)?.remove(0)
         }
         Value::Heightfield(hf) => {
             super_resolve(ctx, &c, hf, None, None, noise, &[stage(b"coarse")])?

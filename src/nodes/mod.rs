@@ -112,7 +112,9 @@ pub enum Node {
     /// The paper's super-resolution: `input` enlarged to the model's cell
     /// size, tiled into half-overlapping patches, each encoded (optionally
     /// style-mixed with `style` from `level` on), generated and retargeted to
-    /// its input patch, then stitched with the minimum-error cut.
+    /// its input patch, then stitched with the minimum-error cut. Each patch
+    /// takes its window of one noise field drawn from `noise_seed` (0 unless
+    /// given).
     SuperResolve {
         input: String,
         model: String,

@@ -9,7 +9,11 @@
 //! resolves (two box blurs of radius r/2), is added to the generated patch,
 //! which keeps its detail. The patches are stitched with the minimum-error
 //! boundary cut. The output has the input's extent and georeferencing at the
-//! model's cell size. Each patch is cached on its own.
+//! model's cell size. Each patch is cached on its own. The generator's noise
+//! is one field over the whole layout, drawn from `noise_seed` (0 unless
+//! given), of which each patch sees its own window: overlapping patches
+//! agree where they overlap, and smooth inputs do not repeat the same small
+//! features at the patch spacing.
 
 use std::path::Path;
 
@@ -25,8 +29,8 @@ use crate::terrain::resample_to_size;
 use crate::terrain::retarget::match_histogram;
 use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
 
-/// 3: the convolution kernels sum in a new order (row-tap GEMMs).
-pub const VERSION: u32 = 3;
+/// 4: every patch draws its own noise maps.
+pub const VERSION: u32 = 4;
 
 /// Cells blended across each stitching cut.
 pub(crate) const BLEND: usize = 2;
@@ -41,8 +45,17 @@ pub fn run(
 ) -> Result<Value> {
     let m = models::get(model)?;
     let style = style.map(latent_value).transpose()?;
-    let noise = noise_seed.map_or(Noise::Const, Noise::Seeded);
+    let noise = patch_noise_seed(noise_seed);
     super_resolve(ctx, &m, heightfield(input)?, style, level, noise, &[]).map(Value::Heightfield)
+}
+
+/// The noise of the patch pipeline: one noise field over the whole layout,
+/// drawn from `noise_seed` (0 by default), of which each patch takes its
+/// window; the model's stored maps, the same in every patch, would repeat
+/// the same small features at the patch spacing where the input is smooth
+/// (a sketch, a plain).
+pub(crate) fn patch_noise_seed(noise_seed: Option<u64>) -> Noise {
+    Noise::Seeded(noise_seed.unwrap_or(0))
 }
 
 /// The pipeline on one model. `stage` digests go into every patch's cache
@@ -138,6 +151,9 @@ pub(crate) fn super_resolve_stitched(
             .into_par_iter()
             .map(|i| {
                 let patch = cut_patch(&enlarged, &layout, i, j)?;
+                let (noise, place) = patch_noise(noise, i, j);
+                let mut shared = shared.clone();
+                shared.extend(place);
                 ctx.per_tile(&[&patch], &shared, || {
                     let mut lat = m.encode(&[&patch])?.remove(0);
                     if let Some(s) = style {
@@ -158,6 +174,25 @@ pub(crate) fn super_resolve_stitched(
         }
     }
     stitcher.finish()
+}
+
+/// Patch `(i, j)`'s noise: a window of one noise field over the whole
+/// layout (from the seed), so that overlapping patches agree where they
+/// overlap and no two places repeat the same detail. The patch's place then
+/// joins its cache key.
+fn patch_noise(noise: Noise, i: usize, j: usize) -> (Noise, Option<Digest>) {
+    match noise {
+        Noise::Seeded(seed) => {
+            let mut h = blake3::Hasher::new();
+            h.update(b"styledem-patch-noise");
+            for v in [seed, i as u64, j as u64] {
+                h.update(&v.to_le_bytes());
+            }
+            let (x, y) = (i as u64, j as u64);
+            (Noise::Field { seed, x, y }, Some(*h.finalize().as_bytes()))
+        }
+        other => (other, None),
+    }
 }
 
 /// Adds to `out` the low-passed difference between `input` and `out`: the
@@ -203,5 +238,52 @@ mod tests {
             }
         }
         assert!(worst < 2.0, "{worst}");
+    }
+
+    /// On a plain slope every patch's input is the same once normalised, so
+    /// with the same noise in every patch they would all carry the same
+    /// detail; the patches' windows of one noise field make them differ.
+    #[test]
+    fn patches_of_a_uniform_slope_do_not_repeat_the_same_detail() {
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
+        let m = Model::load(&dir).unwrap();
+        let (w, h) = (24, 8);
+        let data = (0..w * h).map(|i| 20.0 * (i % w) as f32).collect();
+        let ramp = Heightfield::new(w, h, data, 1620.0).unwrap();
+        let ctx = RunContext {
+            graph_dir: std::path::Path::new("."),
+            tiles: None,
+        };
+        let detail = |noise| {
+            let out = super_resolve(&ctx, &m, &ramp, None, None, noise, &[]).unwrap();
+            let plane = resample_to_size(&ramp, out.width(), out.height()).unwrap();
+            let d: Vec<f32> = out
+                .data()
+                .iter()
+                .zip(plane.data())
+                .map(|(a, b)| a - b)
+                .collect();
+            (out.width(), d)
+        };
+        // Two interior windows one patch (16 cells) apart along the slope.
+        let windows = |(ow, d): (usize, Vec<f32>)| {
+            let cut = |x0: usize| -> Vec<f32> {
+                (8..16)
+                    .flat_map(|y| (x0..x0 + 8).map(move |x| (x, y)))
+                    .map(|(x, y)| d[y * ow + x])
+                    .collect()
+            };
+            let (a, b) = (cut(20), cut(36));
+            let rms = |v: &[f32]| (v.iter().map(|x| x * x).sum::<f32>() / v.len() as f32).sqrt();
+            let diff: Vec<f32> = a.iter().zip(&b).map(|(p, q)| p - q).collect();
+            rms(&diff) / rms(&a).max(1e-6)
+        };
+        let same = windows(detail(Noise::Const));
+        let field = windows(detail(patch_noise_seed(None)));
+        assert!(
+            field > 0.7 && field > 2.0 * same,
+            "stored noise {same}, field {field}"
+        );
     }
 }
