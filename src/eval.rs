@@ -116,6 +116,41 @@ fn stats(set: &[Heightfield], real_hist: Option<&[f64]>) -> Result<(SetStats, Ve
     ))
 }
 
+/// The file of a model directory that records its evaluation figures (the
+/// model card's measurements). It is not one of [`crate::nets::MODEL_FILES`]:
+/// figures about a model do not change what it computes, so recording them
+/// leaves the model's digest, and every cached result, as they were.
+pub const EVALUATION_FILE: &str = "evaluation.json";
+
+/// Records `report` as section `section` of the model directory's
+/// [`EVALUATION_FILE`] (other sections are kept), atomically; returns the
+/// file's path.
+pub fn record(
+    model_dir: &std::path::Path,
+    section: &str,
+    report: &impl Serialize,
+) -> Result<PathBuf> {
+    let path = model_dir.join(EVALUATION_FILE);
+    let mut all = match std::fs::read(&path) {
+        Ok(bytes) => match serde_json::from_slice::<serde_json::Value>(&bytes) {
+            Ok(serde_json::Value::Object(m)) => m,
+            Ok(_) => return Err(Error::decode(&path, "not a JSON object")),
+            Err(e) => return Err(Error::decode(&path, e.to_string())),
+        },
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => serde_json::Map::new(),
+        Err(e) => return Err(Error::io(&path, e)),
+    };
+    let value = serde_json::to_value(report).map_err(|e| Error::encode(&path, e.to_string()))?;
+    all.insert(section.to_string(), value);
+    let text = serde_json::to_vec_pretty(&serde_json::Value::Object(all))
+        .map_err(|e| Error::encode(&path, e.to_string()))?;
+    crate::io::write_atomic(&path, |w| {
+        std::io::Write::write_all(w, &text).map_err(|e| Error::io(&path, e))?;
+        std::io::Write::write_all(w, b"\n").map_err(|e| Error::io(&path, e))
+    })?;
+    Ok(path)
+}
+
 /// Compares the model's terrains with real patches cut from `reference`.
 pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Result<EvalReport> {
     let card = &model.card;

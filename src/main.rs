@@ -108,6 +108,10 @@ enum Command {
         /// Also write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Also record the figures in the model directory's evaluation.json
+        /// (the model card's measurements).
+        #[arg(long)]
+        record: bool,
     },
     /// The super-resolution test: real terrain at the model's cell size from
     /// each reference tile averaged down FACTOR×, super-resolved back, and
@@ -131,6 +135,10 @@ enum Command {
         /// Also write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Also record the figures in the model directory's evaluation.json
+        /// (the model card's measurements).
+        #[arg(long)]
+        record: bool,
     },
     /// Build a terrain graph: compute what changed (everything else comes from
     /// the cache) and write the exports whose content changed.
@@ -404,6 +412,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             window,
             noise_seed,
             json,
+            record,
         } => {
             let m = styledem::nets::Model::load(&model)?;
             let r = styledem::eval::evaluate_super_resolution(
@@ -458,6 +467,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if let Some(path) = json {
                 write_json(&path, &r)?;
             }
+            if record {
+                let at = styledem::eval::record(&model, "super_resolution", &r)?;
+                println!("recorded in {}", at.display());
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Eval {
@@ -468,6 +481,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             truncation,
             max_real,
             json,
+            record,
         } => {
             let m = styledem::nets::Model::load(&model)?;
             let opts = styledem::eval::EvalOptions {
@@ -511,6 +525,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             if let Some(path) = json {
                 write_json(&path, &r)?;
+            }
+            if record {
+                let at = styledem::eval::record(&model, "realism", &r)?;
+                println!("recorded in {}", at.display());
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -207,16 +207,30 @@ fn eval_compares_generated_and_encoded_terrains_with_real_patches() {
     };
     let tmp = tempfile::tempdir().unwrap();
     let json = tmp.path().join("eval.json");
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
+    let model = tmp.path().join("model");
+    copy_model(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny"),
+        &model,
+    );
+    let digest = styledem::nets::Model::load(&model).unwrap().digest;
     let table = common::run_ok(
         Command::new(env!("CARGO_BIN_EXE_styledem"))
             .args(["eval", "--model"])
             .arg(&model)
             .arg("--reference")
             .arg(dem.join("srtm3/N28E083.tif"))
-            .args(["--samples", "8", "--max-real", "8", "--json"])
+            .args(["--samples", "8", "--max-real", "8", "--record", "--json"])
             .arg(&json),
     );
+    // --record keeps the figures beside the card, and the model's digest
+    // (its cached results) as it was.
+    let recorded: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(model.join("evaluation.json")).unwrap()).unwrap();
+    assert_eq!(
+        recorded["realism"],
+        serde_json::from_slice::<serde_json::Value>(&std::fs::read(&json).unwrap()).unwrap()
+    );
+    assert_eq!(styledem::nets::Model::load(&model).unwrap().digest, digest);
     assert!(
         table.contains("generated") && table.contains("encoded"),
         "{table}"
@@ -239,7 +253,17 @@ fn eval_sr_compares_super_resolution_and_bicubic_with_the_real_terrain() {
     };
     let tmp = tempfile::tempdir().unwrap();
     let json = tmp.path().join("sr.json");
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
+    let model = tmp.path().join("model");
+    copy_model(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny"),
+        &model,
+    );
+    // An earlier record of another evaluation is kept.
+    std::fs::write(
+        model.join("evaluation.json"),
+        r#"{"realism": {"kept": true}}"#,
+    )
+    .unwrap();
     let table = common::run_ok(
         Command::new(env!("CARGO_BIN_EXE_styledem"))
             .args(["eval-sr", "--model"])
@@ -247,8 +271,15 @@ fn eval_sr_compares_super_resolution_and_bicubic_with_the_real_terrain() {
             .arg("--reference")
             .arg(dem.join("srtm3/N28E083.tif"))
             .arg(dem.join("srtm3/N36W114.tif"))
-            .args(["--window", "96", "--json"])
+            .args(["--window", "96", "--record", "--json"])
             .arg(&json),
+    );
+    let recorded: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(model.join("evaluation.json")).unwrap()).unwrap();
+    assert_eq!(recorded["realism"]["kept"], true);
+    assert_eq!(
+        recorded["super_resolution"],
+        serde_json::from_slice::<serde_json::Value>(&std::fs::read(&json).unwrap()).unwrap()
     );
     assert!(
         table.contains("N28E083.tif") && table.contains("goal"),
