@@ -335,9 +335,22 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
         b
     });
     let on_node = |n: &NodeReport| {
-        let line = (n.status == Status::Computed).then(|| match &n.reason {
-            Some(r) => format!("computed {} ({}) in {:.1} ms: {r}", n.id, n.kind, n.ms),
-            None => format!("computed {} ({}) in {:.1} ms", n.id, n.kind, n.ms),
+        let line = (n.status == Status::Computed).then(|| {
+            // Nodes that work patch by patch say how many they recomputed.
+            let parts = n.tiles.as_ref().map_or(String::new(), |t| {
+                format!(
+                    ", {} of {} patches computed",
+                    t.computed,
+                    t.computed + t.cached
+                )
+            });
+            match &n.reason {
+                Some(r) => format!(
+                    "computed {} ({}) in {:.1} ms{parts}: {r}",
+                    n.id, n.kind, n.ms
+                ),
+                None => format!("computed {} ({}) in {:.1} ms{parts}", n.id, n.kind, n.ms),
+            }
         });
         match &bar {
             Some(b) => {

@@ -204,11 +204,26 @@ def round_to_half(G, E=None):
             p.copy_(_half(p))
 
 
+def _write(path, tensors=None, text=None):
+    """Writes one file of a model directory through a temporary file and a
+    rename (never half-written), with the permissions the umask gives."""
+    tmp = f"{path}.tmp.{os.getpid()}"
+    if tensors is not None:
+        save_file(tensors, tmp)
+    else:
+        with open(tmp, "w") as f:
+            f.write(text)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
+
+
 def write_model(G, E, cfg, out, name, cell_size_m, training):
     G.eval()
     round_to_half(G, E)
     os.makedirs(out, exist_ok=True)
-    save_file({k: v.half() for k, v in G.export().items()}, os.path.join(out, "generator.safetensors"))
+    _write(os.path.join(out, "generator.safetensors"), {k: v.half() for k, v in G.export().items()})
 
     # Golden data: z → w (mapping), a style-mixed W+, and images with const noise.
     g = torch.Generator().manual_seed(2024)
@@ -231,11 +246,11 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
         }
         if E is not None:
             E.eval()
-            save_file({k: v.half() for k, v in E.export().items()}, os.path.join(out, "encoder.safetensors"))
+            _write(os.path.join(out, "encoder.safetensors"), {k: v.half() for k, v in E.export().items()})
             x = torch.tanh(torch.randn(4, 1, cfg["resolution"], cfg["resolution"], generator=g))
             golden["encoder_in"] = x.contiguous()
             golden["encoder_out"] = E(x).contiguous()
-    save_file(golden, os.path.join(out, "golden.safetensors"))
+    _write(os.path.join(out, "golden.safetensors"), golden)
     card = {
         "format": 1,
         "name": name,
@@ -255,5 +270,4 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
     for k, v in card.items():
         text += f"    {k}: {ron_value(v, 2)},\n"
     text += ")\n"
-    with open(os.path.join(out, "card.ron"), "w") as f:
-        f.write(text)
+    _write(os.path.join(out, "card.ron"), text=text)

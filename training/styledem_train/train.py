@@ -214,8 +214,8 @@ def train(args):
 
         step += 1
         kimg += batch / 1000
-        losses["G"].append(float(loss_g))
-        losses["D"].append(float(loss_d))
+        losses["G"].append(loss_g.item())
+        losses["D"].append(loss_d.item())
         now = time.time()
         if now - t_last_print >= args.print_seconds:
             rate = (kimg - kimg0) * 1000 / (now - t0)
