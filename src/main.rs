@@ -344,13 +344,14 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
                     t.computed + t.cached
                 )
             });
-            match &n.reason {
-                Some(r) => format!(
-                    "computed {} ({}) in {:.1} ms{parts}: {r}",
-                    n.id, n.kind, n.ms
-                ),
-                None => format!("computed {} ({}) in {:.1} ms{parts}", n.id, n.kind, n.ms),
-            }
+            let why = n
+                .reason
+                .as_ref()
+                .map_or(String::new(), |r| format!(": {r}"));
+            format!(
+                "computed {} ({}) in {:.1} ms{parts}{why}",
+                n.id, n.kind, n.ms
+            )
         });
         match &bar {
             Some(b) => {
