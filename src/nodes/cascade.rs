@@ -12,11 +12,11 @@
 
 use std::path::Path;
 
+use super::latent::whole_noise;
 use super::super_resolve::{patch_noise_seed, super_resolve};
 use super::{RunContext, latent_value, models};
 use crate::error::{Error, Result};
 use crate::graph::{Digest, Value};
-use crate::nets::Noise;
 
 /// 3: every patch draws its own noise maps.
 pub const VERSION: u32 = 3;
@@ -48,8 +48,7 @@ pub fn run(
         Value::Latent(l) => {
             c.check_latent(l)?;
             // As the Generate node: the stored noise maps unless seeded.
-            let whole = noise_seed.map_or(Noise::Const, Noise::Seeded);
-            c.generate(&[l], whole)?.remove(0)
+            c.generate(&[l], whole_noise(noise_seed))?.remove(0)
         }
         Value::Heightfield(hf) => {
             super_resolve(ctx, &c, hf, None, None, noise, &[stage(b"coarse")])?

@@ -59,8 +59,15 @@ pub fn encode(model: &Path, input: &Value) -> Result<Value> {
 pub fn generate(model: &Path, latent: &Value, noise_seed: Option<u64>) -> Result<Value> {
     let m = models::get(model)?;
     let l = latent_value(latent)?;
-    let noise = noise_seed.map_or(Noise::Const, Noise::Seeded);
-    Ok(Value::Heightfield(m.generate(&[l], noise)?.remove(0)))
+    Ok(Value::Heightfield(
+        m.generate(&[l], whole_noise(noise_seed))?.remove(0),
+    ))
+}
+
+/// The noise of one whole generated terrain: the model's stored maps, or
+/// fresh maps from `noise_seed` when given.
+pub(crate) fn whole_noise(noise_seed: Option<u64>) -> Noise {
+    noise_seed.map_or(Noise::Const, Noise::Seeded)
 }
 
 pub fn style_mix(structure: &Value, style: &Value, level: usize) -> Result<Value> {
