@@ -9,7 +9,9 @@
 //! - the slope distribution: its distance to the real one (the earth mover's
 //!   distance between the pooled slope histograms, in degrees) and the means;
 //! - the log-log slope of the radially averaged power spectrum;
-//! - for the encoder, the reconstruction RMSE as a share of each patch's relief.
+//! - for the encoder, the reconstruction RMSE as a share of each patch's relief,
+//!   after retargeting the reconstruction to the patch's histogram (as the
+//!   super-resolution pipeline does, and as the paper measures it), and before.
 
 use std::path::PathBuf;
 
@@ -20,6 +22,7 @@ use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 use crate::nets::{Model, Noise};
 use crate::terrain::metrics::{metrics, slopes_deg};
+use crate::terrain::retarget::match_histogram;
 
 /// What to compare.
 #[derive(Debug, Clone)]
@@ -68,9 +71,23 @@ pub struct EvalReport {
     pub encoded: Option<SetStats>,
     pub breach_ratio_generated: f64,
     pub breach_ratio_encoded: Option<f64>,
-    /// Mean RMSE of the encoder's reconstructions, as a share of relief.
+    /// Mean RMSE of the encoder's reconstructions, retargeted to each real
+    /// patch's histogram, as a share of the patch's relief.
     pub encoder_rmse_of_relief: Option<f64>,
+    /// The same before retargeting: the generator's heights as they come.
+    pub encoder_rmse_of_relief_raw: Option<f64>,
     pub truncation: f32,
+}
+
+/// Root-mean-square difference of two grids of the same size.
+fn rms_difference(a: &Heightfield, b: &Heightfield) -> f64 {
+    let sum: f64 = a
+        .data()
+        .iter()
+        .zip(b.data())
+        .map(|(x, y)| ((x - y) as f64).powi(2))
+        .sum();
+    (sum / a.len().max(1) as f64).sqrt()
 }
 
 fn histogram(slopes: &[f64]) -> Vec<f64> {
@@ -207,9 +224,9 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
     }
     let (gen_stats, _) = stats(&generated, Some(&real_hist))?;
 
-    let (encoded, rmse) = if model.encoder.is_some() {
+    let (encoded, rmse, rmse_raw) = if model.encoder.is_some() {
         let mut out = Vec::with_capacity(real.len());
-        let mut rmse = 0.0;
+        let (mut rmse, mut rmse_raw) = (0.0, 0.0);
         for chunk in real.chunks(16) {
             let refs: Vec<&Heightfield> = chunk.iter().collect();
             let latents = model.encode(&refs)?;
@@ -218,21 +235,17 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
             for (a, b) in chunk.iter().zip(&rec) {
                 let st = a.stats();
                 let relief = (st.max - st.min).max(1e-3) as f64;
-                let mse = a
-                    .data()
-                    .iter()
-                    .zip(b.data())
-                    .map(|(x, y)| ((x - y) as f64).powi(2))
-                    .sum::<f64>()
-                    / a.len() as f64;
-                rmse += mse.sqrt() / relief;
+                let retargeted = match_histogram(b, a)?;
+                rmse_raw += rms_difference(a, b) / relief;
+                rmse += rms_difference(a, &retargeted) / relief;
+                out.push(retargeted);
             }
-            out.extend(rec);
         }
         let (s, _) = stats(&out, Some(&real_hist))?;
-        (Some(s), Some(rmse / real.len() as f64))
+        let n = real.len() as f64;
+        (Some(s), Some(rmse / n), Some(rmse_raw / n))
     } else {
-        (None, None)
+        (None, None, None)
     };
     let ratio =
         |s: &SetStats| s.breach_volume_m3_per_km2 / real_stats.breach_volume_m3_per_km2.max(1e-9);
@@ -247,6 +260,7 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         generated: gen_stats,
         encoded,
         encoder_rmse_of_relief: rmse,
+        encoder_rmse_of_relief_raw: rmse_raw,
         truncation: opts.truncation,
     })
 }

@@ -534,8 +534,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if let Some(e) = &r.encoded {
                 row("encoded", e, r.breach_ratio_encoded);
             }
-            if let Some(v) = r.encoder_rmse_of_relief {
-                println!("encoder reconstruction RMSE: {:.2} % of relief", 100.0 * v);
+            if let (Some(v), Some(raw)) = (r.encoder_rmse_of_relief, r.encoder_rmse_of_relief_raw) {
+                println!(
+                    "encoder reconstruction RMSE: {:.2} % of relief after retargeting ({:.2} % before)",
+                    100.0 * v,
+                    100.0 * raw
+                );
             }
             if let Some(path) = json {
                 write_json(&path, &r)?;

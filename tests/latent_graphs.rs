@@ -243,7 +243,14 @@ fn eval_compares_generated_and_encoded_terrains_with_real_patches() {
     let ratio = r["breach_ratio_generated"].as_f64().unwrap();
     assert!(real > 0.0 && (ratio - gen_ / real).abs() < 1e-9 * ratio.max(1.0));
     assert_eq!(r["real"]["slope_emd_deg"], 0.0);
-    assert!(r["encoder_rmse_of_relief"].as_f64().unwrap() > 0.0);
+    // Retargeting the reconstructions to the real patches' histograms (their
+    // exact elevations) takes out the range and distribution errors.
+    let retargeted = r["encoder_rmse_of_relief"].as_f64().unwrap();
+    let raw = r["encoder_rmse_of_relief_raw"].as_f64().unwrap();
+    assert!(
+        retargeted > 0.0 && retargeted < raw,
+        "{retargeted} vs {raw}"
+    );
 }
 
 #[test]

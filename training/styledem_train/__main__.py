@@ -22,6 +22,11 @@ def main():
     t.add_argument("--ckpt-minutes", type=float, default=5.0)
     t.add_argument("--sheet-kimg", type=float, default=20.0)
     t.add_argument("--print-seconds", type=float, default=30.0)
+    t.add_argument(
+        "--no-noise",
+        action="store_true",
+        help="no per-pixel noise inputs (strengths held at zero; kept in the run's cfg from then on)",
+    )
     t.add_argument("--init", default=None, help="start from a compact checkpoint when the run has none")
     e = sub.add_parser("export", help="export a run as a model directory")
     e.add_argument("--run", required=True)

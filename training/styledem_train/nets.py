@@ -144,6 +144,19 @@ class Generator(nn.Module):
             cin = ch[r]
             r *= 2
         self.num_ws = 2 * int(math.log2(self.res)) - 2
+        if not cfg.get("noise", True):
+            self.disable_noise()
+
+    def disable_noise(self):
+        """Holds every noise strength at zero and out of training: the
+        synthesis becomes a function of W+ alone. Call it again after loading
+        weights trained with noise. The tensors stay (exported as zeros), so
+        the candle networks load the model unchanged."""
+        with torch.no_grad():
+            for m in self.modules():
+                if isinstance(m, ModConv) and m.use_noise:
+                    m.noise_strength.zero_()
+                    m.noise_strength.requires_grad_(False)
 
     def block_ws(self, ws):
         """Slices W+ per block: block b gets its convs' ws and its toRGB's w."""

@@ -101,8 +101,14 @@ def train(args):
         cfg["r1_gamma"] = args.r1_gamma if args.r1_gamma is not None else 0.0002 * cfg["resolution"] ** 2 / args.batch
         cfg["lr"] = args.lr
         cfg["seed"] = args.seed
+        cfg["noise"] = not getattr(args, "no_noise", False)
         cfg["dataset"] = os.path.basename(args.data)
         cfg["dataset_meta"] = {k: data.meta[k] for k in ("cell_size_m", "size", "stride", "excluded", "counts") if k in data.meta}
+    if getattr(args, "no_noise", False) and cfg.get("noise", True):
+        # One way: a run trained without noise cannot take it back.
+        cfg = dict(cfg)
+        cfg["noise"] = False
+        print("noise inputs off from here on (strengths held at zero)", flush=True)
     if data.size != cfg["resolution"]:
         raise SystemExit(f"{args.data}: patches are {data.size}², the model is {cfg['resolution']}²")
 
@@ -119,6 +125,9 @@ def train(args):
         G.load_state_dict(ck["G"])
         D.load_state_dict(ck["D"])
         G_ema.load_state_dict(ck["G_ema"])
+        if not cfg.get("noise", True):
+            G.disable_noise()
+            G_ema.disable_noise()
         step, kimg, elapsed_base = ck["step"], ck["kimg"], ck.get("elapsed_s", 0.0)
         if "optG" in ck:
             optG.load_state_dict(ck["optG"])

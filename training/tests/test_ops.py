@@ -1,6 +1,7 @@
 """The fast ops equal their reference definitions; the nets have the shapes
 the card promises; a few training steps of the tiny preset run and resume."""
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -92,6 +93,22 @@ def test_tiny_training_runs_resumes_and_exports():
         small = os.path.join(d, "small.pt")
         subprocess.run([sys.executable, "-m", "styledem_train", "compact", "--run", run, "--out", small],
                        check=True, env=env)
+        # Switching noise off on resume: the strengths stay zero through
+        # training, and the synthesis no longer depends on the noise drawn.
+        run3 = os.path.join(d, "run3")
+        shutil.copytree(run, run3)
+        base3 = [a if a != run else run3 for a in base]
+        out = subprocess.run(base3 + ["--kimg", "0.12", "--no-noise"], check=True, env=env,
+                             capture_output=True, text=True)
+        assert "noise inputs off" in out.stdout
+        ck = torch.load(os.path.join(run3, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        assert ck["cfg"]["noise"] is False and ck["kimg"] > 0.1
+        g = Generator(ck["cfg"])
+        g.load_state_dict(ck["G_ema"])
+        strengths = [t for k, t in ck["G"].items() if k.endswith("noise_strength")]
+        assert strengths and all(float(t.abs().max()) == 0.0 for t in strengths)
+        z = torch.randn(2, ck["cfg"]["z_dim"])
+        assert torch.equal(g(z, noise_mode="random"), g(z, noise_mode="const"))
         run2 = os.path.join(d, "run2")
         base2 = [a if a != run else run2 for a in base]
         out = subprocess.run(base2 + ["--kimg", "0.1", "--init", small], check=True, env=env,
