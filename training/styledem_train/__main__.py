@@ -27,6 +27,14 @@ def main():
         action="store_true",
         help="no per-pixel noise inputs (strengths held at zero; kept in the run's cfg from then on)",
     )
+    t.add_argument(
+        "--d-gradients",
+        type=float,
+        default=None,
+        metavar="GAIN",
+        help="the discriminator also sees the height gradients times GAIN (0 = heights only); "
+        "switching a run's heights-only discriminator on widens it with zero weights",
+    )
     t.add_argument("--init", default=None, help="start from a compact checkpoint when the run has none")
     e = sub.add_parser("export", help="export a run as a model directory")
     e.add_argument("--run", required=True)

@@ -235,7 +235,12 @@ class Discriminator(nn.Module):
         super().__init__()
         res = cfg["resolution"]
         ch = {int(k): v for k, v in cfg["channels"].items()}
-        self.fromrgb = Conv(1, ch[res], 1)
+        # With a gain g > 0 the discriminator also sees the height's
+        # gradients, g·∂h/∂x and g·∂h/∂y: the small-scale relief (the pits and
+        # ripples that breaching measures) is a few hundredths of the
+        # normalised range, and at 8 channels the first layers barely see it.
+        self.gradient_gain = float(cfg.get("d_gradients", 0.0))
+        self.fromrgb = Conv(3 if self.gradient_gain else 1, ch[res], 1)
         blocks, r = [], res
         while r > 4:
             blocks.append(DBlock(ch[r], ch[r // 2]))
@@ -248,7 +253,11 @@ class Discriminator(nn.Module):
         self.out = FC(c, 1)
 
     def forward(self, img):
-        x = self.fromrgb(img)
+        if self.gradient_gain:
+            img = torch.cat([img, height_gradients(img) * self.gradient_gain], 1)
+        # Channels-last is ~10 % faster on CPU for the narrow full-resolution
+        # layers (the trainer stores the weights so too); the values are the same.
+        x = self.fromrgb(img.contiguous(memory_format=torch.channels_last))
         for b in self.blocks:
             x = b(x)
         n, c, h, w = x.shape
@@ -262,6 +271,29 @@ class Discriminator(nn.Module):
         x = self.conv(x)
         x = self.fc(x.flatten(1))
         return self.out(x)
+
+
+def height_gradients(x):
+    """Central differences of a [N, 1, H, W] batch along x and y (edges
+    replicated), in normalised units per cell: [N, 2, H, W]."""
+    p = torch.nn.functional.pad(x, [1, 1, 1, 1], mode="replicate")
+    dx = (p[..., 1:-1, 2:] - p[..., 1:-1, :-2]) * 0.5
+    dy = (p[..., 2:, 1:-1] - p[..., :-2, 1:-1]) * 0.5
+    return torch.cat([dx, dy], 1)
+
+
+def widen_fromrgb(state, d):
+    """A discriminator state trained on heights alone, made loadable by `d`
+    that also sees gradients: the new input channels start at zero weight, so
+    the discriminator starts out as it was."""
+    state = dict(state)
+    w = state["fromrgb.weight"]
+    want = d.fromrgb.weight.shape
+    if w.shape != want:
+        wide = torch.zeros(want, dtype=w.dtype)
+        wide[:, : w.shape[1]] = w
+        state["fromrgb.weight"] = wide
+    return state
 
 
 def parameter_count(m):

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 
 from . import sheets
 from .data import PatchDataset
-from .nets import Discriminator, Generator, parameter_count
+from .nets import Discriminator, Generator, parameter_count, widen_fromrgb
 
 # Model presets, sized to the CPU budget (see training/README.md).
 PRESETS = {
@@ -102,6 +102,7 @@ def train(args):
         cfg["lr"] = args.lr
         cfg["seed"] = args.seed
         cfg["noise"] = not getattr(args, "no_noise", False)
+        cfg["d_gradients"] = getattr(args, "d_gradients", None) or 0.0
         cfg["dataset"] = os.path.basename(args.data)
         cfg["dataset_meta"] = {k: data.meta[k] for k in ("cell_size_m", "size", "stride", "excluded", "counts") if k in data.meta}
     if getattr(args, "no_noise", False) and cfg.get("noise", True):
@@ -109,12 +110,21 @@ def train(args):
         cfg = dict(cfg)
         cfg["noise"] = False
         print("noise inputs off from here on (strengths held at zero)", flush=True)
+    widen_d = False
+    d_gradients = getattr(args, "d_gradients", None)
+    if d_gradients is not None and float(cfg.get("d_gradients", 0.0)) != d_gradients:
+        if cfg.get("d_gradients", 0.0) and ck is not None:
+            raise SystemExit("the discriminator already sees gradients at another gain; start a new run")
+        cfg = dict(cfg)
+        cfg["d_gradients"] = d_gradients
+        widen_d = ck is not None
+        print(f"discriminator sees height gradients (gain {d_gradients:g}) from here on", flush=True)
     if data.size != cfg["resolution"]:
         raise SystemExit(f"{args.data}: patches are {data.size}², the model is {cfg['resolution']}²")
 
     torch.manual_seed(cfg["seed"])
     G = Generator(cfg).to(device)
-    D = Discriminator(cfg).to(device)
+    D = Discriminator(cfg).to(device, memory_format=torch.channels_last)
     G_ema = copy.deepcopy(G).eval()
     c = 16 / 17  # lazy regularisation every 16 minibatches
     optG = torch.optim.Adam(G.parameters(), lr=cfg["lr"], betas=(0.0, 0.99), eps=1e-8)
@@ -123,7 +133,7 @@ def train(args):
     step, kimg, elapsed_base = 0, 0.0, 0.0
     if ck is not None:
         G.load_state_dict(ck["G"])
-        D.load_state_dict(ck["D"])
+        D.load_state_dict(widen_fromrgb(ck["D"], D) if widen_d else ck["D"])
         G_ema.load_state_dict(ck["G_ema"])
         if not cfg.get("noise", True):
             G.disable_noise()
@@ -131,7 +141,8 @@ def train(args):
         step, kimg, elapsed_base = ck["step"], ck["kimg"], ck.get("elapsed_s", 0.0)
         if "optG" in ck:
             optG.load_state_dict(ck["optG"])
-            optD.load_state_dict(ck["optD"])
+            if not widen_d:  # a widened D starts with fresh moments
+                optD.load_state_dict(ck["optD"])
             gen.set_state(ck["gen"])
             torch.set_rng_state(ck["torch_rng"])
         else:

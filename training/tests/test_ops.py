@@ -95,14 +95,21 @@ def test_tiny_training_runs_resumes_and_exports():
                        check=True, env=env)
         # Switching noise off on resume: the strengths stay zero through
         # training, and the synthesis no longer depends on the noise drawn.
+        # The discriminator is widened to see gradients at the same time.
         run3 = os.path.join(d, "run3")
         shutil.copytree(run, run3)
+        before = torch.load(os.path.join(run3, "checkpoint.pt"), map_location="cpu", weights_only=False)
         base3 = [a if a != run else run3 for a in base]
-        out = subprocess.run(base3 + ["--kimg", "0.12", "--no-noise"], check=True, env=env,
-                             capture_output=True, text=True)
-        assert "noise inputs off" in out.stdout
+        out = subprocess.run(base3 + ["--kimg", "0.12", "--no-noise", "--d-gradients", "8"], check=True,
+                             env=env, capture_output=True, text=True)
+        assert "noise inputs off" in out.stdout and "gradients (gain 8)" in out.stdout
         ck = torch.load(os.path.join(run3, "checkpoint.pt"), map_location="cpu", weights_only=False)
-        assert ck["cfg"]["noise"] is False and ck["kimg"] > 0.1
+        assert ck["cfg"]["noise"] is False and ck["kimg"] > 0.1 and ck["cfg"]["d_gradients"] == 8
+        wide, narrow = ck["D"]["fromrgb.weight"], before["D"]["fromrgb.weight"]
+        assert wide.shape[1] == 3 and narrow.shape[1] == 1 and wide.shape[0] == narrow.shape[0]
+        again = subprocess.run(base3 + ["--kimg", "0.14", "--d-gradients", "4"], env=env,
+                               capture_output=True, text=True)
+        assert again.returncode != 0 and "another gain" in again.stderr
         g = Generator(ck["cfg"])
         g.load_state_dict(ck["G_ema"])
         strengths = [t for k, t in ck["G"].items() if k.endswith("noise_strength")]
