@@ -404,15 +404,8 @@ pub fn evaluate_super_resolution(
         let real_hist = histogram(&slopes_deg(&real));
         let score = |x: &Heightfield| -> Result<SrScores> {
             let down = resample_to_size(x, n / f, n / f)?;
-            let mse = down
-                .data()
-                .iter()
-                .zip(low.data())
-                .map(|(a, b)| ((a - b) as f64).powi(2))
-                .sum::<f64>()
-                / down.len() as f64;
             Ok(SrScores {
-                lowpass_rmse_m: mse.sqrt(),
+                lowpass_rmse_m: rms_difference(&down, &low),
                 slope_emd_deg: emd(&histogram(&slopes_deg(x)), &real_hist),
                 spectrum_slope: crate::terrain::metrics::spectrum_slope(x)?,
             })
