@@ -35,6 +35,14 @@ def main():
         help="the discriminator also sees the height gradients times GAIN (0 = heights only); "
         "switching a run's heights-only discriminator on widens it with zero weights",
     )
+    t.add_argument(
+        "--depression-weight",
+        type=float,
+        default=None,
+        metavar="W",
+        help="penalise the generator by W times its samples' mean depression depth (filled to the spill "
+        "level, normalised heights; 0 = off); kept in the run's cfg, may be changed on resume",
+    )
     t.add_argument("--init", default=None, help="start from a compact checkpoint when the run has none")
     e = sub.add_parser("export", help="export a run as a model directory")
     e.add_argument("--run", required=True)
@@ -51,6 +59,8 @@ def main():
     en.add_argument("--lr", type=float, default=2e-4)
     en.add_argument("--w-weight", type=float, default=1.0)
     en.add_argument("--grad-weight", type=float, default=1.0)
+    en.add_argument("--init", default=None, metavar="ENCODER_RUN",
+                    help="start from another encoder run's weights when this run has none")
     en.add_argument("--seed", type=int, default=0)
     en.add_argument("--threads", type=int, default=2)
     en.add_argument("--ckpt-minutes", type=float, default=5.0)

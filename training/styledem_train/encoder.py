@@ -202,6 +202,16 @@ def train_encoder(args):
         kimg, step = ck["kimg"], ck["step"]
         gen.set_state(ck["gen"])
         print(f"resuming {args.run} at {kimg:.2f} kimg", flush=True)
+    elif getattr(args, "init", None):
+        # Another encoder run's weights (e.g. one trained against an earlier
+        # snapshot of this generator): its features carry over; the optimiser
+        # starts fresh, and w_avg is this generator's.
+        ick = torch.load(os.path.join(args.init, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        state = dict(ick["E"])
+        state["w_avg"] = G.mapping.w_avg.clone()
+        E.load_state_dict(state)
+        print(f"starting {args.run} from the encoder in {args.init} ({ick['kimg']:.1f} kimg, fresh optimiser state)",
+              flush=True)
 
     def checkpoint():
         save_atomic(

@@ -84,3 +84,55 @@ def modulated_conv2d_reference(x, weight, styles, demodulate=True, padding=0):
 def lrelu(x):
     """Leaky ReLU (0.2) with StyleGAN2's gain √2."""
     return F.leaky_relu(x, 0.2) * math.sqrt(2.0)
+
+
+
+def _min3(m, src, dim):
+    """The 3-cell minimum of `m` along `dim` (2 or 3) and the index carried
+    with it; ties keep the lower-index neighbour, then the centre."""
+    big = torch.finfo(m.dtype).max
+    pad = [1, 1, 0, 0] if dim == 3 else [0, 0, 1, 1]
+    p = F.pad(m, pad, value=big)
+    ps = F.pad(src, pad)
+    n = m.shape[dim]
+    parts = [(p.narrow(dim, k, n), ps.narrow(dim, k, n)) for k in (1, 0, 2)]
+    low, low_src = parts[0]
+    for v, vs in parts[1:]:
+        take = v < low
+        low = torch.where(take, v, low)
+        low_src = torch.where(take, vs, low_src)
+    return low, low_src
+
+
+def depression_depth(h, max_iters=None):
+    """How deep each cell lies under water when every closed depression of
+    the heights `h` (N×1×H×W) is filled to its spill level (8-connected,
+    draining over the patch's edge), as `styledem`'s priority-flood filling.
+
+    The filled surface is found by morphological reconstruction by erosion
+    (marker = max(h, 3×3 min of marker), from the edges inward, without
+    gradient), carrying for every cell the index of the cell that sets its
+    level. The result is gathered from `h` at those cells, so it is
+    differentiable: a penalty on it raises pit floors and lowers the spill
+    cells on their rims (carving an outlet), both of which drain the
+    depression."""
+    n, c, hh, ww = h.shape
+    flat = h.detach().reshape(n * c, 1, hh, ww)
+    big = torch.finfo(flat.dtype).max
+    interior = torch.zeros_like(flat, dtype=torch.bool)
+    interior[:, :, 1:-1, 1:-1] = True
+    idx = torch.arange(hh * ww, device=h.device).reshape(1, 1, hh, ww).expand_as(flat)
+    with torch.no_grad():
+        marker = torch.where(interior, torch.full_like(flat, big), flat)
+        src = idx.clone()
+        for it in range(max_iters or hh * ww):
+            low, low_src = _min3(*_min3(marker, src, 3), 2)
+            drains = (flat >= low) | ~interior
+            new = torch.where(drains, flat, low)
+            src = torch.where(drains, idx, low_src)
+            done = it % 8 == 7 and torch.equal(new, marker)
+            marker = new
+            if done:
+                break
+    filled = h.reshape(n * c, -1).gather(1, src.reshape(n * c, -1)).reshape_as(h)
+    return filled - h

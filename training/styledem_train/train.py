@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from . import sheets
 from .data import PatchDataset
 from .nets import Discriminator, Generator, parameter_count, widen_fromrgb
+from .ops import depression_depth
 
 # Model presets, sized to the CPU budget (see training/README.md).
 PRESETS = {
@@ -44,6 +45,11 @@ PRESETS = {
         "encoder_channels": [8, 16, 16, 16, 16],
     },
 }
+
+
+# The depression penalty is applied every this many generator steps (on half
+# the batch, scaled up by the same factor), as R1 is applied lazily.
+DEPRESSION_EVERY = 4
 
 
 def diff_augment(x, gen):
@@ -119,6 +125,12 @@ def train(args):
         cfg["d_gradients"] = d_gradients
         widen_d = ck is not None
         print(f"discriminator sees height gradients (gain {d_gradients:g}) from here on", flush=True)
+    dep_weight = getattr(args, "depression_weight", None)
+    if dep_weight is not None and float(cfg.get("depression_weight", 0.0)) != dep_weight:
+        cfg = dict(cfg)
+        cfg["depression_weight"] = dep_weight
+        print(f"generator penalised for closed depressions (weight {dep_weight:g}) from here on", flush=True)
+    dep_weight = float(cfg.get("depression_weight", 0.0))
     if data.size != cfg["resolution"]:
         raise SystemExit(f"{args.data}: patches are {data.size}², the model is {cfg['resolution']}²")
 
@@ -187,7 +199,10 @@ def train(args):
     train_start = t_last_ckpt = t_last_print = time.time()
     t0, kimg0 = time.time(), kimg
     next_sheet = (math.floor(kimg / args.sheet_kimg) + 1) * args.sheet_kimg
-    losses = {"G": [], "D": [], "R1": []}
+    losses = {"G": [], "D": [], "R1": [], "dep": []}
+    # Real terrain's mean depression depth (normalised heights), for the log.
+    with torch.no_grad():
+        dep_real = float(depression_depth(data.sample(32, torch.Generator().manual_seed(98))).mean())
 
     while kimg < args.kimg and not stop["now"]:
         real = data.sample(batch, gen).to(device)
@@ -202,6 +217,11 @@ def train(args):
             ws[:, cut:] = G.mapping(z2)[:, None]
         fake = G.synthesis(ws)
         loss_g = F.softplus(-D(diff_augment(fake, gen))).mean()
+        if dep_weight > 0 and step % DEPRESSION_EVERY == 0:
+            # Lazy, like R1: every few steps, on part of the batch, scaled up.
+            dep = depression_depth(fake[: max(1, batch // 2)]).mean()
+            loss_g = loss_g + dep * (dep_weight * DEPRESSION_EVERY)
+            losses["dep"].append(float(dep.detach()))
         optG.zero_grad(set_to_none=True)
         loss_g.backward()
         optG.step()
@@ -243,7 +263,8 @@ def train(args):
             print(
                 f"kimg {kimg:8.2f}/{args.kimg:g}  {rate:6.1f} img/s  {rate * 3600 / 1000:6.0f} kimg/h  "
                 f"ETA {fmt_time(eta)}  G {np.mean(losses['G']):.3f}  D {np.mean(losses['D']):.3f}  "
-                f"R1 {np.mean(losses['R1']) if losses['R1'] else 0:.4f}",
+                f"R1 {np.mean(losses['R1']) if losses['R1'] else 0:.4f}"
+                + (f"  depth {np.mean(losses['dep']):.5f}" if losses["dep"] else ""),
                 flush=True,
             )
             t_last_print = now
@@ -270,13 +291,15 @@ def train(args):
                 "grad_mean_real": r_mean,
                 "grad_p95_fake": g95,
                 "grad_p95_real": r95,
+                "depression_depth_fake": float(depression_depth(torch.from_numpy(samples)).mean()),
+                "depression_depth_real": dep_real,
                 "fake_min": float(samples.min()),
                 "fake_max": float(samples.max()),
             }
             with open(log_path, "a") as f:
                 f.write(json.dumps(line) + "\n")
             print("metrics " + json.dumps(line), flush=True)
-            losses = {"G": [], "D": [], "R1": []}
+            losses = {"G": [], "D": [], "R1": [], "dep": []}
             next_sheet += args.sheet_kimg
         if now - t_last_ckpt >= args.ckpt_minutes * 60:
             checkpoint()

@@ -12,6 +12,7 @@ import torch
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from styledem_train.nets import Generator  # noqa: E402
 from styledem_train.ops import (  # noqa: E402
+    depression_depth,
     downsample2x,
     fir_filter,
     modulated_conv2d,
@@ -37,6 +38,56 @@ def test_modulated_conv_matches_grouped_reference():
         a = modulated_conv2d(x, w, s, demod, padding=1)
         b = modulated_conv2d_reference(x, w, s, demod, padding=1)
         assert torch.allclose(a, b, atol=1e-4), (a - b).abs().max()
+
+
+def priority_flood_depth(h):
+    """Reference: priority-flood filling (Barnes 2014), 8-connected, draining
+    over the edge, as the Rust metrics fill."""
+    import heapq
+
+    rows, cols = h.shape
+    filled = np.full_like(h, np.inf)
+    queue = []
+    for y in range(rows):
+        for x in range(cols):
+            if y in (0, rows - 1) or x in (0, cols - 1):
+                filled[y, x] = h[y, x]
+                heapq.heappush(queue, (h[y, x], y, x))
+    while queue:
+        z, y, x = heapq.heappop(queue)
+        for yy in range(max(0, y - 1), min(rows, y + 2)):
+            for xx in range(max(0, x - 1), min(cols, x + 2)):
+                if filled[yy, xx] == np.inf:
+                    filled[yy, xx] = max(h[yy, xx], z)
+                    heapq.heappush(queue, (filled[yy, xx], yy, xx))
+    return filled - h
+
+
+def test_depression_depth_matches_priority_flood_and_drains_by_its_gradient():
+    g = torch.Generator().manual_seed(0)
+    for k in range(4):
+        x = torch.randn(2, 1, 23, 31, generator=g)
+        if k % 2:
+            x = x.cumsum(2)  # long slopes: depressions spill far from the edge
+        d = depression_depth(x)
+        for i in range(2):
+            ref = priority_flood_depth(x[i, 0].numpy().astype(np.float64))
+            assert np.abs(d[i, 0].numpy() - ref).max() < 1e-5
+    # A walled basin spilling at one rim cell: the gradient of the total depth
+    # lowers the pit floor's depth (raises the floor) and lowers the spill cell.
+    h = torch.zeros(1, 1, 9, 9)
+    h[0, 0, 2:7, 2:7] = 1.0
+    h[0, 0, 3:6, 3:6] = 0.2
+    h[0, 0, 2, 4] = 0.5
+    h.requires_grad_(True)
+    d = depression_depth(h)
+    assert torch.allclose(d[0, 0, 3:6, 3:6], torch.full((3, 3), 0.3))
+    outside = d.detach().clone()
+    outside[0, 0, 3:6, 3:6] = 0
+    assert float(outside.abs().max()) == 0.0
+    d.sum().backward()
+    assert torch.equal(h.grad[0, 0, 3:6, 3:6], -torch.ones(3, 3))
+    assert float(h.grad[0, 0, 2, 4]) == 9.0 and float(h.grad.abs().sum()) == 18.0
 
 
 def test_generator_shapes_and_export_names():
@@ -100,11 +151,16 @@ def test_tiny_training_runs_resumes_and_exports():
         shutil.copytree(run, run3)
         before = torch.load(os.path.join(run3, "checkpoint.pt"), map_location="cpu", weights_only=False)
         base3 = [a if a != run else run3 for a in base]
-        out = subprocess.run(base3 + ["--kimg", "0.12", "--no-noise", "--d-gradients", "8"], check=True,
+        out = subprocess.run(base3 + ["--kimg", "0.12", "--no-noise", "--d-gradients", "8",
+                                      "--depression-weight", "50"], check=True,
                              env=env, capture_output=True, text=True)
         assert "noise inputs off" in out.stdout and "gradients (gain 8)" in out.stdout
+        assert "closed depressions (weight 50)" in out.stdout and "  depth " in out.stdout
         ck = torch.load(os.path.join(run3, "checkpoint.pt"), map_location="cpu", weights_only=False)
         assert ck["cfg"]["noise"] is False and ck["kimg"] > 0.1 and ck["cfg"]["d_gradients"] == 8
+        assert ck["cfg"]["depression_weight"] == 50
+        with open(os.path.join(run3, "metrics.jsonl")) as f:
+            assert "depression_depth_fake" in f.readlines()[-1]
         wide, narrow = ck["D"]["fromrgb.weight"], before["D"]["fromrgb.weight"]
         assert wide.shape[1] == 3 and narrow.shape[1] == 1 and wide.shape[0] == narrow.shape[0]
         again = subprocess.run(base3 + ["--kimg", "0.14", "--d-gradients", "4"], env=env,
@@ -125,6 +181,18 @@ def test_tiny_training_runs_resumes_and_exports():
         subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
                         "--data", data, "--run", erun, "--kimg", "0.04", "--real-from-kimg", "0.02",
                         "--batch", "4", "--print-seconds", "0"], check=True, env=env)
+        # An encoder for the trained-on generator (run3) starts from the first
+        # one's weights, with run3's w_avg.
+        erun3 = os.path.join(d, "enc3")
+        out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run3,
+                              "--data", data, "--run", erun3, "--kimg", "0.008", "--init", erun,
+                              "--batch", "4", "--print-seconds", "0"], check=True, env=env,
+                             capture_output=True, text=True)
+        assert "from the encoder in" in out.stdout
+        e1 = torch.load(os.path.join(erun, "checkpoint.pt"), map_location="cpu", weights_only=False)["E"]
+        e3 = torch.load(os.path.join(erun3, "checkpoint.pt"), map_location="cpu", weights_only=False)["E"]
+        assert torch.equal(e3["w_avg"], ck["G_ema"]["mapping.w_avg"])
+        assert not torch.equal(e3["input.weight"], e1["input.weight"])  # trained on from there
         model = os.path.join(d, "model")
         subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model,
                         "--name", "tiny", "--encoder-run", erun], check=True, env=env)
