@@ -89,7 +89,7 @@ def lrelu(x):
 
 def _min3(m, src, dim):
     """The 3-cell minimum of `m` along `dim` (2 or 3) and the index carried
-    with it; ties keep the lower-index neighbour, then the centre."""
+    with it; ties keep the centre, then the lower-index neighbour."""
     big = torch.finfo(m.dtype).max
     pad = [1, 1, 0, 0] if dim == 3 else [0, 0, 1, 1]
     p = F.pad(m, pad, value=big)
@@ -104,7 +104,7 @@ def _min3(m, src, dim):
     return low, low_src
 
 
-def depression_depth(h, max_iters=None):
+def depression_depth(h):
     """How deep each cell lies under water when every closed depression of
     the heights `h` (N×1×H×W) is filled to its spill level (8-connected,
     draining over the patch's edge), as `styledem`'s priority-flood filling.
@@ -125,7 +125,7 @@ def depression_depth(h, max_iters=None):
     with torch.no_grad():
         marker = torch.where(interior, torch.full_like(flat, big), flat)
         src = idx.clone()
-        for it in range(max_iters or hh * ww):
+        for it in range(hh * ww):  # a flood path is at most every cell long
             low, low_src = _min3(*_min3(marker, src, 3), 2)
             drains = (flat >= low) | ~interior
             new = torch.where(drains, flat, low)
