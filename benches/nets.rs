@@ -89,6 +89,7 @@ fn main() {
         "{:<8} {:>5} {:<10} {:>9} {:>9} {:>9} {:>8}",
         "model", "batch", "network", "fast ms", "candle ms", "torch ms", "fast/torch"
     );
+    let mut torch_runs = Vec::new();
     for preset in ["coarse", "fine"] {
         let Some(dir) = model_dir(preset) else {
             println!("{preset}: skipped (no model, and the trainer could not write one)");
@@ -99,6 +100,7 @@ fn main() {
         fast.set_backend(Backend::Fast);
         reference.set_backend(Backend::Candle);
         let torch = pytorch(preset, threads);
+        torch_runs.push((preset, torch.clone()));
         let (l, d, r) = (fast.card.num_ws, fast.card.w_dim, fast.card.resolution);
         for n in [1usize, 16] {
             let ws = normal_vec(1, 0, n * l * d);
@@ -226,7 +228,48 @@ fn main() {
         );
     }
 
+    refine_steps(&torch_runs);
     super_resolve_pipeline(threads);
+}
+
+/// One step of Encode's `refine` (synthesis, backward to W+, Adam) at batch
+/// 1, on the differentiable backend against candle's autograd through the
+/// reference backend.
+fn refine_steps(torch_runs: &[(&str, Option<serde_json::Value>)]) {
+    use styledem::nets::invert::{Refine, refine_on};
+    println!();
+    println!(
+        "{:<8} {:>16} {:>19} {:>9} {:>11}",
+        "model", "refine step ms", "candle autograd ms", "torch ms", "ours/torch"
+    );
+    for (preset, torch) in torch_runs {
+        let Some(dir) = model_dir(preset) else {
+            continue;
+        };
+        let model = Model::load(&dir).expect("load");
+        let g = &model.generator;
+        let (l, d, r) = (g.num_ws, g.w_dim, g.resolution);
+        let ws = normal_vec(1, 0, l * d);
+        let x: Vec<f32> = normal_vec(2, 0, r * r).iter().map(|v| v.tanh()).collect();
+        let steps = 10;
+        let per_step = |backend: Backend| {
+            time(2, || {
+                refine_on(g, &ws, &x, 1, Noise::Const, Refine::steps(steps), backend)
+                    .expect("refine");
+            }) / steps as f64
+        };
+        let ours = per_step(Backend::Differentiable);
+        let candle = per_step(Backend::Candle);
+        let torch = torch.as_ref().and_then(|j| j["refine_step"].as_f64());
+        println!(
+            "{:<8} {:>16.1} {:>19.1} {:>9} {:>11}",
+            preset,
+            ours,
+            candle,
+            torch.map_or("skipped".into(), |t| format!("{t:.1}")),
+            torch.map_or("-".into(), |t| format!("{:.2}", ours / t)),
+        );
+    }
 }
 
 /// The whole SuperResolve pipeline (tile, per patch encode → generate →

@@ -20,7 +20,7 @@ use serde::Serialize;
 use crate::dataset::{self, DatasetOptions};
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
-use crate::nets::{Model, Noise};
+use crate::nets::{Model, Noise, Refine};
 use crate::terrain::metrics::{metrics, slopes_deg};
 use crate::terrain::retarget::match_histogram;
 
@@ -34,6 +34,9 @@ pub struct EvalOptions {
     pub truncation: f32,
     /// At most this many real patches (evenly spread over those cut).
     pub max_real: usize,
+    /// Adam steps refining each encoded latent through the generator
+    /// (Encode's `refine`; 0: the encoder alone).
+    pub refine: usize,
 }
 
 impl Default for EvalOptions {
@@ -43,6 +46,7 @@ impl Default for EvalOptions {
             seed: 0,
             truncation: 1.0,
             max_real: 64,
+            refine: 0,
         }
     }
 }
@@ -76,6 +80,8 @@ pub struct EvalReport {
     pub encoder_rmse_of_relief: Option<f64>,
     /// The same before retargeting: the generator's heights as they come.
     pub encoder_rmse_of_relief_raw: Option<f64>,
+    /// Adam steps that refined each encoded latent (0: the encoder alone).
+    pub encoder_refine_steps: usize,
     pub truncation: f32,
 }
 
@@ -229,7 +235,7 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         let (mut rmse, mut rmse_raw) = (0.0, 0.0);
         for chunk in real.chunks(16) {
             let refs: Vec<&Heightfield> = chunk.iter().collect();
-            let latents = model.encode(&refs)?;
+            let latents = model.encode(&refs, Refine::steps(opts.refine))?;
             let lrefs: Vec<_> = latents.iter().collect();
             let rec = model.generate(&lrefs, Noise::Const)?;
             for (a, b) in chunk.iter().zip(&rec) {
@@ -261,6 +267,7 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         encoded,
         encoder_rmse_of_relief: rmse,
         encoder_rmse_of_relief_raw: rmse_raw,
+        encoder_refine_steps: opts.refine,
         truncation: opts.truncation,
     })
 }

@@ -105,6 +105,10 @@ enum Command {
         /// At most this many real patches.
         #[arg(long, default_value_t = 64)]
         max_real: usize,
+        /// Refine each encoded latent with N Adam steps through the generator
+        /// (as Encode's `refine: N`); 0 measures the encoder alone.
+        #[arg(long, default_value_t = 0)]
+        refine: usize,
         /// Also write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -494,6 +498,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             seed,
             truncation,
             max_real,
+            refine,
             json,
             record,
         } => {
@@ -503,6 +508,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 seed,
                 truncation,
                 max_real,
+                refine,
             };
             let r = styledem::eval::evaluate(&m, &reference, &opts)?;
             println!(
@@ -535,8 +541,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 row("encoded", e, r.breach_ratio_encoded);
             }
             if let (Some(v), Some(raw)) = (r.encoder_rmse_of_relief, r.encoder_rmse_of_relief_raw) {
+                let how = match r.encoder_refine_steps {
+                    0 => String::new(),
+                    n => format!(", refined with {n} steps"),
+                };
                 println!(
-                    "encoder reconstruction RMSE: {:.2} % of relief after retargeting ({:.2} % before)",
+                    "encoder reconstruction RMSE{how}: {:.2} % of relief after retargeting ({:.2} % before)",
                     100.0 * v,
                     100.0 * raw
                 );
@@ -545,7 +555,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 write_json(&path, &r)?;
             }
             if record {
-                let at = styledem::eval::record(&model, "realism", &r)?;
+                // The refined reconstructions are recorded beside the
+                // encoder's own, not over them.
+                let section = match refine {
+                    0 => "realism".to_string(),
+                    n => format!("realism_refine{n}"),
+                };
+                let at = styledem::eval::record(&model, &section, &r)?;
                 println!("recorded in {}", at.display());
             }
             Ok(ExitCode::SUCCESS)

@@ -161,6 +161,55 @@ fn latent_nodes_build_cache_and_recompute_downstream_only() {
     assert!(!computed(&fourth).contains(&"patch".to_string()));
 }
 
+/// `Encode(refine: N)`: the reconstruction comes closer to the encoded
+/// patch, and changing `refine` recomputes the encoding and what follows.
+#[test]
+fn encode_refine_reconstructs_closer_and_is_part_of_the_cache_key() {
+    const G: &str = r#"Graph(
+    format: 1,
+    nodes: {
+        "dem":   Load(path: "in.tif"),
+        "patch": Resample(input: "dem", width: 16, height: 16),
+        "enc":   Encode(input: "patch", model: "models/tiny"),
+        "rec":   Generate(latent: "enc", model: "models/tiny"),
+        "out":   Export(input: "rec", path: "rec.tif"),
+        "inp":   Export(input: "patch", path: "patch.tif"),
+    },
+)
+"#;
+    let f = Fixture::new(G);
+    let rmse = || {
+        let a = io::read(&f.root.join("rec.tif")).unwrap();
+        let b = io::read(&f.root.join("patch.tif")).unwrap();
+        let sum: f64 = a
+            .data()
+            .iter()
+            .zip(b.data())
+            .map(|(x, y)| ((x - y) as f64).powi(2))
+            .sum();
+        (sum / a.len() as f64).sqrt()
+    };
+    f.build_ok();
+    let plain = rmse();
+    std::fs::write(
+        f.root.join("g.ron"),
+        G.replace(
+            r#"model: "models/tiny"),
+        "rec""#,
+            r#"model: "models/tiny", refine: 80),
+        "rec""#,
+        ),
+    )
+    .unwrap();
+    let report = f.build_ok();
+    assert_eq!(computed(&report), ["enc", "out", "rec"]);
+    let refined = rmse();
+    assert!(
+        refined < 0.7 * plain,
+        "refining took the RMSE from {plain} m to {refined} m"
+    );
+}
+
 #[test]
 fn type_errors_are_located_in_the_graph_file() {
     // A heightfield where a latent belongs.

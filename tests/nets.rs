@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use styledem::Heightfield;
-use styledem::nets::{Backend, Latent, Model, Noise};
+use styledem::nets::{Backend, Latent, Model, Noise, Refine};
 
 fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny")
@@ -198,7 +198,7 @@ fn encode_then_generate_runs_for_each_kind_of_input() {
         ("flat", flat),
     ] {
         let hf = Heightfield::new(r, r, data.clone(), cell).unwrap();
-        let lat = model.encode(&[&hf]).unwrap().remove(0);
+        let lat = model.encode(&[&hf], Refine::NONE).unwrap().remove(0);
         assert_eq!(lat.ws.len(), model.card.num_ws * model.card.w_dim, "{name}");
         assert!(lat.ws.iter().all(|v| v.is_finite()), "{name}");
         let lo = data.iter().cloned().fold(f32::INFINITY, f32::min);
@@ -210,7 +210,10 @@ fn encode_then_generate_runs_for_each_kind_of_input() {
     }
     // Wrong sizes and voids are refused with a reason.
     let small = Heightfield::new(r / 2, r / 2, vec![0.0; r * r / 4], cell).unwrap();
-    let e = model.encode(&[&small]).unwrap_err().to_string();
+    let e = model
+        .encode(&[&small], Refine::NONE)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("Resample or Tile"), "{e}");
 }
 
@@ -266,4 +269,87 @@ fn broken_model_directories_name_the_file_and_tensor() {
     std::fs::remove_file(dir.join("generator.safetensors")).unwrap();
     let e = Model::load(&dir).err().unwrap().to_string();
     assert!(e.contains("generator.safetensors: file not found"), "{e}");
+}
+
+/// The refinement backend: the same synthesis as the fast path, and the same
+/// gradient with respect to W+ as candle's autograd through the reference.
+#[test]
+fn differentiable_synthesis_matches_and_its_gradient_matches_the_reference() {
+    use candle_core::Var;
+    for dir in [
+        fixture(),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-90m"),
+    ] {
+        let model = Model::load(&dir).unwrap();
+        let g = &model.generator;
+        let n = 3;
+        let ws = styledem::nets::rng::normal_vec(4, 2, n * g.num_ws * g.w_dim);
+        let fast = model.synthesize(&ws, n, Noise::Seeded(5)).unwrap();
+        let w =
+            Var::from_tensor(&Tensor::from_vec(ws, (n, g.num_ws, g.w_dim), &Device::Cpu).unwrap())
+                .unwrap();
+        let mut grads = Vec::new();
+        for backend in [Backend::Differentiable, Backend::Candle] {
+            let y = g
+                .synthesis_on(w.as_tensor(), Noise::Seeded(5), backend)
+                .unwrap();
+            let d = max_abs_diff(&vec(&y), &fast);
+            assert!(d < 1e-4, "{}: {backend:?} differs by {d}", dir.display());
+            // A loss that weighs every output cell differently.
+            let weights = Tensor::from_vec(
+                styledem::nets::rng::normal_vec(8, 8, y.elem_count()),
+                y.shape(),
+                &Device::Cpu,
+            )
+            .unwrap();
+            let loss = (y.sqr().unwrap() * weights).unwrap().sum_all().unwrap();
+            let store = loss.backward().unwrap();
+            grads.push(vec(store.get(w.as_tensor()).unwrap()));
+        }
+        let scale = grads[1].iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let d = max_abs_diff(&grads[0], &grads[1]);
+        assert!(
+            scale > 0.0 && d <= 1e-4 * scale,
+            "{}: gradient differs by {d} of {scale}",
+            dir.display()
+        );
+    }
+}
+
+/// Refining an encoded latent brings the reconstruction closer to the input,
+/// keeps the latent's range, and gives the same latent every time.
+#[test]
+fn refine_lowers_the_reconstruction_error_deterministically() {
+    let model = Model::load(&fixture()).unwrap();
+    let (r, cell) = (model.card.resolution, model.card.cell_size_m);
+    // A target the generator can make: one of its own samples.
+    let lat = model.sample(11, 1.0, (100.0, 900.0)).unwrap();
+    let target = model.generate(&[&lat], Noise::Const).unwrap().remove(0);
+    assert_eq!((target.width(), target.cell_size()), (r, cell));
+    let error = |l: &Latent| {
+        let out = model.generate(&[l], Noise::Const).unwrap().remove(0);
+        let sum: f64 = out
+            .data()
+            .iter()
+            .zip(target.data())
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum();
+        (sum / (r * r) as f64).sqrt()
+    };
+    let plain = model.encode(&[&target], Refine::NONE).unwrap().remove(0);
+    let refined = model
+        .encode(&[&target], Refine::steps(60))
+        .unwrap()
+        .remove(0);
+    assert_eq!(refined.range, plain.range);
+    let (e0, e1) = (error(&plain), error(&refined));
+    assert!(
+        e1 < 0.5 * e0,
+        "refining took the RMSE from {e0} m to {e1} m"
+    );
+    let again = model
+        .encode(&[&target], Refine::steps(60))
+        .unwrap()
+        .remove(0);
+    assert_eq!(again.ws, refined.ws);
 }

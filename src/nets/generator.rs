@@ -145,7 +145,7 @@ impl Generator {
     pub fn mapping(&self, z: &Tensor, psi: f32) -> candle_core::Result<Tensor> {
         let (n, _) = z.dims2()?;
         let w = match self.backend {
-            Backend::Candle => {
+            Backend::Candle | Backend::Differentiable => {
                 let ms = (z.sqr()?.mean_keepdim(1)? + 1e-8)?.sqrt()?.recip()?;
                 let mut x = z.broadcast_mul(&ms)?;
                 for (w, b) in &self.mapping {
@@ -184,6 +184,17 @@ impl Generator {
     /// W+ `[n, num_ws, w_dim]` → heights `[n, 1, res, res]`, normalised as the
     /// training patches were (about −1..1).
     pub fn synthesis(&self, ws: &Tensor, noise: Noise) -> candle_core::Result<Tensor> {
+        self.synthesis_on(ws, noise, self.backend)
+    }
+
+    /// [`Self::synthesis`] on an explicit backend ([`Backend::Candle`] is
+    /// differentiable: candle's autograd runs through it).
+    pub fn synthesis_on(
+        &self,
+        ws: &Tensor,
+        noise: Noise,
+        be: Backend,
+    ) -> candle_core::Result<Tensor> {
         let (n, l, d) = ws.dims3()?;
         if l != self.num_ws || d != self.w_dim {
             candle_core::bail!(
@@ -192,7 +203,6 @@ impl Generator {
                 self.w_dim
             );
         }
-        let be = self.backend;
         let mut x: Option<Tensor> = None;
         let mut img: Option<Tensor> = None;
         let mut i = 0;

@@ -8,6 +8,7 @@
 pub mod card;
 pub mod encoder;
 pub mod generator;
+pub mod invert;
 pub mod kernels;
 pub mod latent;
 pub mod model;
@@ -17,6 +18,7 @@ mod weights;
 
 pub use card::ModelCard;
 pub use generator::Noise;
+pub use invert::Refine;
 pub use latent::Latent;
 pub use model::Model;
 pub use ops::Backend;

@@ -10,6 +10,7 @@ use candle_core::{Device, Tensor};
 use super::card::ModelCard;
 use super::encoder::Encoder;
 use super::generator::{Generator, Noise};
+use super::invert::{self, Refine};
 use super::latent::Latent;
 use super::ops::Backend;
 use super::rng::normal_vec;
@@ -149,8 +150,10 @@ impl Model {
     }
 
     /// Encodes heightfields of exactly the model's size: each is normalised by
-    /// its own range (kept in its latent, so Generate can restore metres).
-    pub fn encode(&self, inputs: &[&Heightfield]) -> Result<Vec<Latent>> {
+    /// its own range (kept in its latent, so Generate can restore metres),
+    /// then, with `refine.steps` > 0, refines each latent by gradient descent
+    /// through the generator (with its stored noise, as Generate uses).
+    pub fn encode(&self, inputs: &[&Heightfield], refine: Refine) -> Result<Vec<Latent>> {
         let r = self.card.resolution;
         let mut x = Vec::with_capacity(inputs.len() * r * r);
         let mut ranges = Vec::with_capacity(inputs.len());
@@ -174,6 +177,8 @@ impl Model {
             x.extend(normalise(hf.data(), lo, hi));
         }
         let ws = self.encode_normalised(&x, inputs.len())?;
+        let ws = invert::refine(&self.generator, &ws, &x, inputs.len(), Noise::Const, refine)
+            .map_err(|e| self.err("refining the encoded latent", e))?;
         let per = self.card.num_ws * self.card.w_dim;
         Ok(ws
             .chunks_exact(per)

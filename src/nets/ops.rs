@@ -1,9 +1,14 @@
-//! The networks' layers as candle operations, each in two implementations:
+//! The networks' layers as candle operations, in three implementations:
 //! [`Backend::Fast`] runs our fused CPU kernels ([`super::kernels`]) as candle
 //! custom ops; [`Backend::Candle`] is written with candle's built-in ops only
-//! and serves as the reference the fast path is tested against.
+//! and serves as the reference the fast path is tested against;
+//! [`Backend::Differentiable`] is the generator's synthesis in a form candle's
+//! autograd runs through quickly (modulation and demodulation as scalings of
+//! the input and output, around a convolution with fixed weights whose
+//! backward pass is the same kernel on the flipped, transposed weights), for
+//! refining latents ([`super::invert`]).
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
 
@@ -17,6 +22,9 @@ pub enum Backend {
     Fast,
     /// candle's built-in operations: the reference.
     Candle,
+    /// Differentiable with respect to the layers' inputs and styles (not the
+    /// weights); the generator's synthesis only.
+    Differentiable,
 }
 
 fn contiguous<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
@@ -50,6 +58,9 @@ pub struct ConvWeights {
     pub weight: Tensor,
     pub bias: Option<Tensor>,
     packed: kernels::PackedConv,
+    /// The flipped, transposed kernel (`[cin, cout, k, k]`), packed when a
+    /// backward pass first needs it.
+    transposed: OnceLock<kernels::PackedConv>,
     flat_bias: Option<Vec<f32>>,
     pub shape: ConvShape,
 }
@@ -70,6 +81,7 @@ impl ConvWeights {
             weight,
             bias,
             packed: kernels::PackedConv::new(&flat, shape),
+            transposed: OnceLock::new(),
             flat_bias,
             shape,
         })
@@ -88,7 +100,7 @@ impl ConvWeights {
                 act,
                 post: 1.0,
             }),
-            Backend::Candle => {
+            Backend::Candle | Backend::Differentiable => {
                 let mut y = x.conv2d(&self.weight, self.shape.pad, self.shape.stride, 1, 1)?;
                 if let Some(b) = &self.bias {
                     y = y.broadcast_add(&b.reshape((1, (), 1, 1))?)?;
@@ -120,7 +132,7 @@ impl ConvWeights {
                     post,
                 },
             ),
-            Backend::Candle => {
+            Backend::Candle | Backend::Differentiable => {
                 let y = ((self.forward(x, Act::None, backend)? + residual)? * post as f64)?;
                 match act {
                     Act::None => Ok(y),
@@ -197,21 +209,27 @@ impl CustomOp1 for ConvOp {
 pub fn upsample2x(x: &Tensor, backend: Backend) -> candle_core::Result<Tensor> {
     match backend {
         Backend::Fast => x.apply_op1_no_bwd(&UpsampleOp),
-        Backend::Candle => {
-            let (n, c, h, w) = x.dims4()?;
-            let f = [1.0f32, 3.0, 3.0, 1.0];
-            let mut k = Vec::with_capacity(16);
-            for a in f {
-                for b in f {
-                    k.push(a * b / 64.0 * 4.0);
-                }
-            }
-            let k = Tensor::from_vec(k, (1, 1, 4, 4), x.device())?;
-            x.reshape((n * c, 1, h, w))?
-                .conv_transpose2d(&k, 1, 0, 2, 1)?
-                .reshape((n, c, 2 * h, 2 * w))
-        }
+        Backend::Candle | Backend::Differentiable => upsample_1d(&upsample_1d(x, 2)?, 3),
     }
+}
+
+/// 2× FIR upsampling along `dim` in candle's differentiable ops: the
+/// polyphase form of zero insertion and the [1, 3, 3, 1] filter,
+/// `y[2i] = (x[i−1] + 3·x[i]) / 4` and `y[2i+1] = (3·x[i] + x[i+1]) / 4`,
+/// zero beyond the edges.
+fn upsample_1d(x: &Tensor, dim: usize) -> candle_core::Result<Tensor> {
+    let len = x.dim(dim)?;
+    let mut edge = x.dims().to_vec();
+    edge[dim] = 1;
+    let zero = Tensor::zeros(edge, x.dtype(), x.device())?;
+    let prev = Tensor::cat(&[&zero, &x.narrow(dim, 0, len - 1)?], dim)?;
+    let next = Tensor::cat(&[&x.narrow(dim, 1, len - 1)?, &zero], dim)?;
+    let x3 = (x * 3.0)?;
+    let even = ((prev + &x3)? * 0.25)?;
+    let odd = ((x3 + next)? * 0.25)?;
+    let mut dims = x.dims().to_vec();
+    dims[dim] *= 2;
+    Tensor::stack(&[even, odd], dim + 1)?.reshape(dims)
 }
 
 struct UpsampleOp;
@@ -310,7 +328,35 @@ impl ModConv {
                 )
             }
             Backend::Candle => self.forward_reference(x, &styles, noise),
+            Backend::Differentiable => self.forward_differentiable(x, &styles, noise),
         }
+    }
+
+    /// `demod · conv(x · styles, weight)`: the per-sample weights of the
+    /// reference factored into scalings of the input and output channels, so
+    /// that the convolution's weights are fixed and its gradient with respect
+    /// to the input is one more convolution on the fast kernel.
+    fn forward_differentiable(
+        &self,
+        x: &Tensor,
+        styles: &Tensor,
+        noise: Option<Tensor>,
+    ) -> candle_core::Result<Tensor> {
+        let x = if self.up {
+            upsample2x(x, Backend::Differentiable)?
+        } else {
+            x.clone()
+        };
+        let n = x.dim(0)?;
+        let xs = x.broadcast_mul(&styles.reshape((n, (), 1, 1))?)?;
+        let mut y = xs.apply_op1(FixedConvOp {
+            w: self.conv.clone(),
+            transposed: false,
+        })?;
+        if self.demod {
+            y = y.broadcast_mul(&self.demodulation(styles)?.reshape((n, (), 1, 1))?)?;
+        }
+        self.finish_reference(y, noise)
     }
 
     /// One grouped convolution with per-sample weights, as the trainer's
@@ -326,7 +372,7 @@ impl ModConv {
         } else {
             x.clone()
         };
-        let (n, _, h, w) = x.dims4()?;
+        let n = x.dim(0)?;
         let wt = &self.conv.weight;
         let mut outs = Vec::with_capacity(n);
         for i in 0..n {
@@ -344,7 +390,16 @@ impl ModConv {
                     .conv2d(&wi, self.conv.shape.pad, 1, 1, 1)?,
             );
         }
-        let mut y = Tensor::cat(&outs, 0)?;
+        self.finish_reference(Tensor::cat(&outs, 0)?, noise)
+    }
+
+    /// Noise, bias and activation on a convolution's output, in candle ops.
+    fn finish_reference(
+        &self,
+        mut y: Tensor,
+        noise: Option<Tensor>,
+    ) -> candle_core::Result<Tensor> {
+        let (_, _, h, w) = y.dims4()?;
         if let Some(nz) = noise {
             let nz = nz.reshape(((), 1, h, w))?;
             y = y.broadcast_add(&(nz * self.noise_strength as f64)?)?;
@@ -364,6 +419,82 @@ impl ModConv {
         (styles.sqr()?.matmul(&self.wsq.t()?)? + 1e-8)?
             .sqrt()?
             .recip()
+    }
+}
+
+/// A stride-1 convolution with a layer's fixed weights and no bias on the
+/// fast kernel, differentiable with respect to its input: the gradient of a
+/// "same"-padded convolution is the convolution of the output's gradient with
+/// the kernel flipped and its channel axes swapped.
+struct FixedConvOp {
+    w: Arc<ConvWeights>,
+    transposed: bool,
+}
+
+impl FixedConvOp {
+    fn packed(&self) -> candle_core::Result<&kernels::PackedConv> {
+        if !self.transposed {
+            return Ok(&self.w.packed);
+        }
+        if let Some(p) = self.w.transposed.get() {
+            return Ok(p);
+        }
+        let ConvShape { cin, cout, k, .. } = self.w.shape;
+        let w = self.w.weight.flatten_all()?.to_vec1::<f32>()?;
+        let mut t = vec![0.0f32; w.len()];
+        for o in 0..cout {
+            for i in 0..cin {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        t[((i * cout + o) * k + (k - 1 - ky)) * k + (k - 1 - kx)] =
+                            w[((o * cin + i) * k + ky) * k + kx];
+                    }
+                }
+            }
+        }
+        let shape = ConvShape {
+            cin: cout,
+            cout: cin,
+            ..self.w.shape
+        };
+        Ok(self
+            .w
+            .transposed
+            .get_or_init(|| kernels::PackedConv::new(&t, shape)))
+    }
+}
+
+impl CustomOp1 for FixedConvOp {
+    fn name(&self) -> &'static str {
+        "styledem-fixed-conv2d"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = contiguous(s, l)?;
+        let (n, c, h, w) = dims4(l)?;
+        let packed = self.packed()?;
+        let shape = packed.shape;
+        if shape.stride != 1 || shape.pad * 2 + 1 != shape.k {
+            candle_core::bail!("a differentiable convolution must keep its input's size");
+        }
+        if c != shape.cin {
+            candle_core::bail!("convolution expects {} channels, got {c}", shape.cin);
+        }
+        let y = kernels::conv2d_packed(x, n, h, w, packed, Fused::default(), Act::None);
+        Ok((CpuStorage::F32(y), Shape::from((n, shape.cout, h, w))))
+    }
+
+    fn bwd(
+        &self,
+        _arg: &Tensor,
+        _res: &Tensor,
+        grad_res: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        let back = FixedConvOp {
+            w: self.w.clone(),
+            transposed: !self.transposed,
+        };
+        grad_res.contiguous()?.apply_op1(back).map(Some)
     }
 }
 

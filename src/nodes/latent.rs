@@ -1,5 +1,5 @@
 //! The latent nodes: `Sample(model, seed, truncation, range)`,
-//! `Encode(input, model)`, `Generate(latent, model, noise_seed)` and
+//! `Encode(input, model, refine)`, `Generate(latent, model, noise_seed)` and
 //! `StyleMix(structure, style, level)` (`Lerp` on latents is in [`super::blend`]).
 //! Models come from the process-wide store ([`super::models`]).
 
@@ -7,7 +7,7 @@ use std::path::Path;
 
 use crate::error::Result;
 use crate::graph::Value;
-use crate::nets::{Latent, Noise};
+use crate::nets::{Latent, Noise, Refine};
 
 use super::{heightfield, latent_value, models};
 
@@ -50,10 +50,12 @@ pub fn sample(
         .map(Value::Latent)
 }
 
-pub fn encode(model: &Path, input: &Value) -> Result<Value> {
+pub fn encode(model: &Path, input: &Value, refine: usize) -> Result<Value> {
     let m = models::get(model)?;
     let hf = heightfield(input)?;
-    Ok(Value::Latent(m.encode(&[hf])?.remove(0)))
+    Ok(Value::Latent(
+        m.encode(&[hf], Refine::steps(refine))?.remove(0),
+    ))
 }
 
 pub fn generate(model: &Path, latent: &Value, noise_seed: Option<u64>) -> Result<Value> {

@@ -100,7 +100,15 @@ pub enum Node {
     },
     /// The latent of a heightfield of the model's patch size, by the model's
     /// encoder; it keeps the input's elevation range and georeferencing.
-    Encode { input: String, model: String },
+    /// `refine: N` then takes N Adam steps on W+ through the generator
+    /// towards the input (a closer reconstruction; about 0.1 s a step for
+    /// the shipped 128² model).
+    Encode {
+        input: String,
+        model: String,
+        #[serde(default)]
+        refine: usize,
+    },
     /// The terrain of a latent, in metres at the model's cell size. Noise
     /// maps are the model's stored ones, or fresh ones from `noise_seed`.
     Generate {
@@ -615,7 +623,9 @@ impl Node {
                 truncation,
                 range,
             } => latent::sample(&ctx.graph_dir.join(model), *seed, *truncation, *range),
-            Node::Encode { model, .. } => latent::encode(&ctx.graph_dir.join(model), inputs[0]),
+            Node::Encode { model, refine, .. } => {
+                latent::encode(&ctx.graph_dir.join(model), inputs[0], *refine)
+            }
             Node::Generate {
                 model, noise_seed, ..
             } => latent::generate(&ctx.graph_dir.join(model), inputs[0], *noise_seed),

@@ -155,7 +155,7 @@ pub(crate) fn super_resolve_stitched(
                 let mut shared = shared.clone();
                 shared.extend(place);
                 ctx.per_tile(&[&patch], &shared, || {
-                    let mut lat = m.encode(&[&patch])?.remove(0);
+                    let mut lat = m.encode(&[&patch], crate::nets::Refine::NONE)?.remove(0);
                     if let Some(s) = style {
                         lat = Latent::style_mix(&lat, s, level)?;
                     }

@@ -121,6 +121,22 @@ def bench_inference(preset, seed, batches, iters, threads):
                     ts.append((time.perf_counter() - t) * 1000)
                 res[name] = sorted(ts)[len(ts) // 2]
             out["batches"][str(n)] = res
+    # One step of latent refinement at batch 1 (synthesis, backward to W+,
+    # Adam), as styledem's Encode(refine) takes it.
+    ws = torch.randn(1, G.num_ws, cfg["w_dim"]).requires_grad_(True)
+    x = torch.tanh(torch.randn(1, 1, r, r))
+    G.requires_grad_(False)
+    opt = torch.optim.Adam([ws], lr=0.03)
+    ts = []
+    for i in range(iters + 2):
+        t = time.perf_counter()
+        loss = (G.synthesis(ws, noise_mode="const") - x).square().mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if i >= 2:
+            ts.append((time.perf_counter() - t) * 1000)
+    out["refine_step"] = sorted(ts)[len(ts) // 2]
     print(json.dumps(out))
 
 
