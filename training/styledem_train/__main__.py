@@ -59,8 +59,9 @@ def main():
     en.add_argument("--lr", type=float, default=2e-4)
     en.add_argument("--w-weight", type=float, default=1.0)
     en.add_argument("--grad-weight", type=float, default=1.0)
-    en.add_argument("--init", default=None, metavar="ENCODER_RUN",
-                    help="start from another encoder run's weights when this run has none")
+    en.add_argument("--init", default=None, metavar="ENCODER_RUN_OR_MODEL",
+                    help="start from another encoder run's weights, or a model directory's "
+                         "encoder.safetensors, when this run has none")
     en.add_argument("--seed", type=int, default=0)
     en.add_argument("--threads", type=int, default=2)
     en.add_argument("--ckpt-minutes", type=float, default=5.0)

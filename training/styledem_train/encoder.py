@@ -126,6 +126,27 @@ class Encoder(nn.Module):
         return {k: v.detach().float().contiguous().clone() for k, v in out.items()}
 
 
+def exported_state(path):
+    """An `Encoder` state dict from an exported encoder.safetensors (the
+    export's names mapped back onto the module tree; it stores the weights
+    as they are, in float16, so nothing is rescaled)."""
+    from safetensors.torch import load_file
+
+    t = load_file(path)
+    state = {}
+    for k, v in t.items():
+        parts = k.split(".")
+        if parts[0].startswith("body"):
+            parts = ["bodies", parts[0][4:]] + parts[1:]
+        elif parts[0].startswith("style"):
+            rest = parts[1:]
+            if rest[0].startswith("conv"):
+                rest = ["convs", rest[0][4:]] + rest[1:]
+            parts = ["styles", parts[0][5:]] + rest
+        state[".".join(parts)] = v.float()
+    return state
+
+
 def normalise(x):
     """Each patch mapped to [-1, 1] by its own range, as at inference."""
     lo = x.amin(dim=[1, 2, 3], keepdim=True)
@@ -204,13 +225,21 @@ def train_encoder(args):
         print(f"resuming {args.run} at {kimg:.2f} kimg", flush=True)
     elif getattr(args, "init", None):
         # Another encoder run's weights (e.g. one trained against an earlier
-        # snapshot of this generator): its features carry over; the optimiser
-        # starts fresh, and w_avg is this generator's.
-        ick = torch.load(os.path.join(args.init, "checkpoint.pt"), map_location="cpu", weights_only=False)
-        state = dict(ick["E"])
+        # snapshot of this generator), or a model directory's exported
+        # encoder: its features carry over; the optimiser starts fresh, and
+        # w_avg is this generator's.
+        run_ckpt = os.path.join(args.init, "checkpoint.pt")
+        exported = os.path.join(args.init, "encoder.safetensors")
+        if os.path.exists(run_ckpt):
+            ick = torch.load(run_ckpt, map_location="cpu", weights_only=False)
+            state, what = dict(ick["E"]), f"{ick['kimg']:.1f} kimg"
+        elif os.path.exists(exported):
+            state, what = exported_state(exported), "exported"
+        else:
+            raise SystemExit(f"{args.init}: neither an encoder run (checkpoint.pt) nor a model (encoder.safetensors)")
         state["w_avg"] = G.mapping.w_avg.clone()
         E.load_state_dict(state)
-        print(f"starting {args.run} from the encoder in {args.init} ({ick['kimg']:.1f} kimg, fresh optimiser state)",
+        print(f"starting {args.run} from the encoder in {args.init} ({what}, fresh optimiser state)",
               flush=True)
 
     def checkpoint():

@@ -198,3 +198,16 @@ def test_tiny_training_runs_resumes_and_exports():
                         "--name", "tiny", "--encoder-run", erun], check=True, env=env)
         for f in ("generator.safetensors", "golden.safetensors", "card.ron", "encoder.safetensors"):
             assert os.path.exists(os.path.join(model, f))
+        # An exported encoder maps back onto the module exactly, and --init
+        # takes a model directory.
+        from styledem_train.encoder import exported_state
+        state = exported_state(os.path.join(model, "encoder.safetensors"))
+        trained = torch.load(os.path.join(erun, "checkpoint.pt"), map_location="cpu", weights_only=False)["E"]
+        assert state.keys() == trained.keys()
+        assert all(torch.equal(state[k], trained[k].half().float()) for k in trained)  # exported in float16
+        erun4 = os.path.join(d, "enc4")
+        out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
+                              "--data", data, "--run", erun4, "--kimg", "0.004", "--init", model,
+                              "--batch", "4", "--print-seconds", "0"], check=True, env=env,
+                             capture_output=True, text=True)
+        assert "(exported, fresh optimiser state)" in out.stdout
