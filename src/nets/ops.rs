@@ -309,16 +309,18 @@ impl ModConv {
         backend: Backend,
     ) -> candle_core::Result<Tensor> {
         let styles = self.styles(w)?;
+        let up;
+        let x = if self.up {
+            up = upsample2x(x, backend)?;
+            &up
+        } else {
+            x
+        };
         match backend {
             Backend::Fast => {
                 let noise = noise
                     .map(|t| t.flatten_all()?.to_vec1::<f32>())
                     .transpose()?;
-                let x = if self.up {
-                    upsample2x(x, backend)?
-                } else {
-                    x.clone()
-                };
                 x.apply_op2_no_bwd(
                     &styles,
                     &ModConvOp {
@@ -335,18 +337,14 @@ impl ModConv {
     /// `demod · conv(x · styles, weight)`: the per-sample weights of the
     /// reference factored into scalings of the input and output channels, so
     /// that the convolution's weights are fixed and its gradient with respect
-    /// to the input is one more convolution on the fast kernel.
+    /// to the input is one more convolution on the fast kernel. `x` is the
+    /// layer's input after upsampling.
     fn forward_differentiable(
         &self,
         x: &Tensor,
         styles: &Tensor,
         noise: Option<Tensor>,
     ) -> candle_core::Result<Tensor> {
-        let x = if self.up {
-            upsample2x(x, Backend::Differentiable)?
-        } else {
-            x.clone()
-        };
         let n = x.dim(0)?;
         let xs = x.broadcast_mul(&styles.reshape((n, (), 1, 1))?)?;
         let mut y = xs.apply_op1(FixedConvOp {
@@ -360,18 +358,14 @@ impl ModConv {
     }
 
     /// One grouped convolution with per-sample weights, as the trainer's
-    /// `modulated_conv2d_reference`, sample by sample.
+    /// `modulated_conv2d_reference`, sample by sample. `x` is the layer's
+    /// input after upsampling.
     fn forward_reference(
         &self,
         x: &Tensor,
         styles: &Tensor,
         noise: Option<Tensor>,
     ) -> candle_core::Result<Tensor> {
-        let x = if self.up {
-            upsample2x(x, Backend::Candle)?
-        } else {
-            x.clone()
-        };
         let n = x.dim(0)?;
         let wt = &self.conv.weight;
         let mut outs = Vec::with_capacity(n);
