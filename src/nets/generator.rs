@@ -187,8 +187,9 @@ impl Generator {
         self.synthesis_on(ws, noise, self.backend)
     }
 
-    /// [`Self::synthesis`] on an explicit backend ([`Backend::Candle`] is
-    /// differentiable: candle's autograd runs through it).
+    /// [`Self::synthesis`] on an explicit backend (candle's autograd runs
+    /// through [`Backend::Differentiable`] quickly and through
+    /// [`Backend::Candle`] slowly).
     pub fn synthesis_on(
         &self,
         ws: &Tensor,
