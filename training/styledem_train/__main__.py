@@ -59,6 +59,12 @@ def main():
     en.add_argument("--lr", type=float, default=2e-4)
     en.add_argument("--w-weight", type=float, default=1.0)
     en.add_argument("--grad-weight", type=float, default=1.0)
+    en.add_argument("--slope-weight", type=float, default=0.0,
+                    help="weight of a term matching the distribution of the reconstruction's "
+                         "gradient magnitudes to the target's (per patch Wasserstein-1; 0 = off)")
+    en.add_argument("--depression-weight", type=float, default=0.0,
+                    help="penalise reconstructions by W times the mean depression depth they "
+                         "have beyond their target's (normalised heights; 0 = off)")
     en.add_argument("--init", default=None, metavar="ENCODER_RUN_OR_MODEL",
                     help="start from another encoder run's weights, or a model directory's "
                          "encoder.safetensors, when this run has none")

@@ -185,6 +185,24 @@ def gradient_loss(a, b):
     return F.mse_loss(ax, bx) + F.mse_loss(ay, by)
 
 
+def slope_distribution_loss(a, b):
+    """Wasserstein-1 distance between the per-cell gradient magnitudes of
+    each reconstruction and its target (sorted and compared, patch by patch),
+    averaged over the batch. Unlike the L2 terms it is not lowered by
+    predicting the mean of the plausible fine relief, only by reproducing how
+    steep the patch is, cell for cell in distribution: the slope EMD that
+    `styledem eval` and `eval-sr` measure, in normalised units."""
+
+    def magnitudes(x):
+        gx = (x[..., 1:-1, 2:] - x[..., 1:-1, :-2]) / 2
+        gy = (x[..., 2:, 1:-1] - x[..., :-2, 1:-1]) / 2
+        return (gx * gx + gy * gy + 1e-12).sqrt().flatten(1)
+
+    ma, _ = magnitudes(a).sort(dim=1)
+    mb, _ = magnitudes(b).sort(dim=1)
+    return (ma - mb).abs().mean()
+
+
 def train_encoder(args):
     """Trains the encoder against a frozen EMA generator: first on pairs the
     generator makes (loss on W+ and on the regenerated heights, L2 plus a
@@ -200,7 +218,8 @@ def train_encoder(args):
 
     from .data import PatchDataset
     from .nets import Generator
-    from .train import fmt_time, save_atomic
+    from .ops import depression_depth
+    from .train import DEPRESSION_EVERY, fmt_time, save_atomic
 
     torch.set_num_threads(args.threads)
     gck = torch.load(os.path.join(args.generator_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
@@ -254,7 +273,7 @@ def train_encoder(args):
     signal.signal(signal.SIGINT, lambda *_: stop.update(now=True))
     n, num_ws = args.batch, G.num_ws
     t0, kimg0, t_print, t_ckpt = time.time(), kimg, time.time(), time.time()
-    losses = []
+    losses, slope_terms, dep_terms = [], [], []
     while kimg < args.kimg and not stop["now"]:
         with torch.no_grad():
             z = torch.randn(n, cfg["z_dim"], generator=gen)
@@ -272,6 +291,21 @@ def train_encoder(args):
         pred = E(x)
         rec = normalise(G.synthesis(pred, noise_mode="const"))
         loss = F.mse_loss(rec, target) + args.grad_weight * gradient_loss(rec, target)
+        slope_weight = getattr(args, "slope_weight", 0.0)
+        if slope_weight > 0:
+            slope_term = slope_distribution_loss(rec, target)
+            loss = loss + slope_weight * slope_term
+            slope_terms.append(float(slope_term.detach()))
+        dep_weight = getattr(args, "depression_weight", 0.0)
+        if dep_weight > 0 and step % DEPRESSION_EVERY == 0:
+            # Lazy, as in the generator's training: every few steps, on half
+            # the batch, scaled up. Only closed depressions beyond the
+            # target's own are penalised (real patches have some).
+            k = max(1, n // 2)
+            excess = (depression_depth(rec[:k]).mean(dim=[1, 2, 3])
+                      - depression_depth(target[:k]).mean(dim=[1, 2, 3])).clamp_min(0).mean()
+            loss = loss + excess * (dep_weight * DEPRESSION_EVERY)
+            dep_terms.append(float(excess.detach()))
         if synthetic.any():
             loss = loss + args.w_weight * F.mse_loss(pred[synthetic], ws[synthetic])
         opt.zero_grad(set_to_none=True)
@@ -285,11 +319,19 @@ def train_encoder(args):
             rate = (kimg - kimg0) * 1000 / (now - t0)
             # Reconstruction RMSE as a share of relief (targets span 2).
             rmse = float(((rec - target) ** 2).mean().sqrt().detach()) / 2
+            slope_note = f"  slope W1 {np.mean(slope_terms):.5f}" if slope_terms else ""
+            if dep_terms:
+                slope_note += f"  excess depth {np.mean(dep_terms):.5f}"
             print(f"kimg {kimg:8.2f}/{args.kimg:g}  {rate:6.1f} img/s  ETA {fmt_time((args.kimg - kimg) * 1000 / max(rate, 1e-9))}  "
-                  f"loss {np.mean(losses):.4f}  rec RMSE {100 * rmse:.2f} % of relief", flush=True)
+                  f"loss {np.mean(losses):.4f}  rec RMSE {100 * rmse:.2f} % of relief{slope_note}", flush=True)
+            line = {"kimg": round(kimg, 3), "loss": float(np.mean(losses)), "rmse_of_relief": rmse}
+            if slope_terms:
+                line["slope_w1"] = float(np.mean(slope_terms))
+            if dep_terms:
+                line["excess_depression_depth"] = float(np.mean(dep_terms))
             with open(os.path.join(args.run, "metrics.jsonl"), "a") as f:
-                f.write(json.dumps({"kimg": round(kimg, 3), "loss": float(np.mean(losses)), "rmse_of_relief": rmse}) + "\n")
-            losses, t_print = [], now
+                f.write(json.dumps(line) + "\n")
+            losses, slope_terms, dep_terms, t_print = [], [], [], now
         if now - t_ckpt >= args.ckpt_minutes * 60:
             checkpoint()
             t_ckpt = now

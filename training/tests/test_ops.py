@@ -115,6 +115,23 @@ def test_encoder_shapes_and_degradations():
         assert "style0.linear.weight" in e.export()
 
 
+def test_slope_distribution_loss_compares_steepness_not_placement():
+    import torch.nn.functional as F
+    from styledem_train.encoder import slope_distribution_loss
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 1, 32, 32, generator=g).cumsum(-1).cumsum(-2) / 40
+    # The same relief turned or mirrored has the same slope distribution.
+    assert float(slope_distribution_loss(torch.rot90(x, 1, (2, 3)), x)) < 1e-6
+    assert float(slope_distribution_loss(x.flip(-1), x)) < 1e-6
+    # A smoothed copy is flatter; descending the term steepens it again.
+    smooth = F.avg_pool2d(F.pad(x, [2, 2, 2, 2], mode="replicate"), 5, stride=1).requires_grad_(True)
+    before = slope_distribution_loss(smooth, x)
+    assert float(before) > 1e-3
+    before.backward()
+    stepped = (smooth - 20.0 * smooth.grad).detach()
+    assert float(slope_distribution_loss(stepped, x)) < float(before)
+
+
 def test_tiny_training_runs_resumes_and_exports():
     rng = np.random.default_rng(0)
     from safetensors.numpy import save_file
@@ -186,9 +203,10 @@ def test_tiny_training_runs_resumes_and_exports():
         erun3 = os.path.join(d, "enc3")
         out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run3,
                               "--data", data, "--run", erun3, "--kimg", "0.008", "--init", erun,
-                              "--batch", "4", "--print-seconds", "0"], check=True, env=env,
-                             capture_output=True, text=True)
-        assert "from the encoder in" in out.stdout
+                              "--slope-weight", "2", "--depression-weight", "100", "--batch", "4", "--print-seconds", "0"],
+                             check=True, env=env, capture_output=True, text=True)
+        assert "from the encoder in" in out.stdout and "slope W1" in out.stdout
+        assert "excess depth" in out.stdout
         e1 = torch.load(os.path.join(erun, "checkpoint.pt"), map_location="cpu", weights_only=False)["E"]
         e3 = torch.load(os.path.join(erun3, "checkpoint.pt"), map_location="cpu", weights_only=False)["E"]
         assert torch.equal(e3["w_avg"], ck["G_ema"]["mapping.w_avg"])
