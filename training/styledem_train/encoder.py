@@ -147,6 +147,18 @@ def exported_state(path):
     return state
 
 
+def card_encoder_kimg(path):
+    """The encoder images (thousands) a model card records, 0 if none."""
+    import re
+
+    try:
+        text = open(path).read()
+    except OSError:
+        return 0.0
+    m = re.search(r'"encoder_images_shown":\s*(\d+)', text)
+    return int(m.group(1)) / 1000 if m else 0.0
+
+
 def normalise(x):
     """Each patch mapped to [-1, 1] by its own range, as at inference."""
     lo = x.amin(dim=[1, 2, 3], keepdim=True)
@@ -234,12 +246,15 @@ def train_encoder(args):
     E.w_avg.copy_(G.mapping.w_avg)
     opt = torch.optim.Adam(E.parameters(), lr=args.lr, betas=(0.9, 0.999))
     gen = torch.Generator().manual_seed(args.seed)
-    kimg, step = 0.0, 0
+    # Images the encoder saw before this run (in the runs it was started
+    # from with --init), so that a model card counts them all.
+    kimg, step, kimg_before = 0.0, 0, 0.0
     if os.path.exists(ckpt_path):
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         E.load_state_dict(ck["E"])
         opt.load_state_dict(ck["opt"])
         kimg, step = ck["kimg"], ck["step"]
+        kimg_before = ck.get("kimg_before", 0.0)
         gen.set_state(ck["gen"])
         print(f"resuming {args.run} at {kimg:.2f} kimg", flush=True)
     elif getattr(args, "init", None):
@@ -252,8 +267,10 @@ def train_encoder(args):
         if os.path.exists(run_ckpt):
             ick = torch.load(run_ckpt, map_location="cpu", weights_only=False)
             state, what = dict(ick["E"]), f"{ick['kimg']:.1f} kimg"
+            kimg_before = ick.get("kimg_before", 0.0) + ick["kimg"]
         elif os.path.exists(exported):
             state, what = exported_state(exported), "exported"
+            kimg_before = card_encoder_kimg(os.path.join(args.init, "card.ron"))
         else:
             raise SystemExit(f"{args.init}: neither an encoder run (checkpoint.pt) nor a model (encoder.safetensors)")
         state["w_avg"] = G.mapping.w_avg.clone()
@@ -264,7 +281,7 @@ def train_encoder(args):
     def checkpoint():
         save_atomic(
             {"cfg": cfg, "E": E.state_dict(), "opt": opt.state_dict(), "kimg": kimg, "step": step,
-             "gen": gen.get_state(), "generator_kimg": gck["kimg"]},
+             "gen": gen.get_state(), "generator_kimg": gck["kimg"], "kimg_before": kimg_before},
             ckpt_path,
         )
 

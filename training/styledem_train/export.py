@@ -47,7 +47,9 @@ def export(run, out, name, encoder_run=None):
         eck = torch.load(os.path.join(encoder_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
         E = Encoder(cfg)
         E.load_state_dict(eck["E"])
-        encoder_kimg = eck["kimg"]
+        # Every image the encoder saw, in this run and those it was started
+        # from (--init).
+        encoder_kimg = eck["kimg"] + eck.get("kimg_before", 0.0)
     meta = cfg.get("dataset_meta", {})
     hours = ck.get("elapsed_s", 0.0) / 3600
     training = {

@@ -229,3 +229,11 @@ def test_tiny_training_runs_resumes_and_exports():
                               "--batch", "4", "--print-seconds", "0"], check=True, env=env,
                              capture_output=True, text=True)
         assert "(exported, fresh optimiser state)" in out.stdout
+        # The images seen before a run started from another are counted on:
+        # from a run's checkpoint, and from a model card's record.
+        def seen(r):
+            c = torch.load(os.path.join(r, "checkpoint.pt"), map_location="cpu", weights_only=False)
+            return c["kimg"], c["kimg_before"]
+        k1, _ = seen(erun)
+        assert seen(erun3)[1] == k1 and abs(seen(erun4)[1] - k1) < 1e-3
+        assert f'"encoder_images_shown": {int(round(k1 * 1000))}' in open(os.path.join(model, "card.ron")).read()
