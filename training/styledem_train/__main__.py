@@ -43,6 +43,14 @@ def main():
         help="penalise the generator by W times its samples' mean depression depth (filled to the spill "
         "level, normalised heights; 0 = off); kept in the run's cfg, may be changed on resume",
     )
+    t.add_argument(
+        "--depression-spread",
+        type=int,
+        default=None,
+        metavar="K",
+        help="the depression penalty's gradient taken through a K×K box mean, so that it carves outlets "
+        "K cells wide (1 = at the single spill cell); kept in the run's cfg, may be changed on resume",
+    )
     t.add_argument("--init", default=None, help="start from a compact checkpoint when the run has none")
     e = sub.add_parser("export", help="export a run as a model directory")
     e.add_argument("--run", required=True)

@@ -104,7 +104,7 @@ def _min3(m, src, dim):
     return low, low_src
 
 
-def depression_depth(h):
+def depression_depth(h, spread=1):
     """How deep each cell lies under water when every closed depression of
     the heights `h` (N×1×H×W) is filled to its spill level (8-connected,
     draining over the patch's edge), as `styledem`'s priority-flood filling.
@@ -115,7 +115,13 @@ def depression_depth(h):
     level. The result is gathered from `h` at those cells, so it is
     differentiable: a penalty on it raises pit floors and lowers the spill
     cells on their rims (carving an outlet), both of which drain the
-    depression."""
+    depression.
+
+    With `spread` K > 1 the values are the same, but the gradient is that of
+    the depth gathered from the K×K box mean of `h` (straight through): a
+    penalty then lowers a K×K block around each spill cell and raises K×K
+    blocks of the floor, carving outlets K cells wide instead of one-cell
+    notches."""
     n, c, hh, ww = h.shape
     flat = h.detach().reshape(n * c, 1, hh, ww)
     big = torch.finfo(flat.dtype).max
@@ -134,5 +140,15 @@ def depression_depth(h):
             marker = new
             if done:
                 break
-    filled = h.reshape(n * c, -1).gather(1, src.reshape(n * c, -1)).reshape_as(h)
-    return filled - h
+    def gathered_depth(x):
+        filled = x.reshape(n * c, -1).gather(1, src.reshape(n * c, -1)).reshape_as(x)
+        return filled - x
+
+    depth = gathered_depth(h)
+    if spread > 1:
+        lo, hi = (spread - 1) // 2, spread // 2
+        box = F.avg_pool2d(F.pad(h.reshape(n * c, 1, hh, ww), [lo, hi, lo, hi], mode="replicate"),
+                           spread, stride=1).reshape_as(h)
+        smooth = gathered_depth(box)
+        depth = depth.detach() + (smooth - smooth.detach())
+    return depth

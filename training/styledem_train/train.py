@@ -131,6 +131,12 @@ def train(args):
         cfg["depression_weight"] = dep_weight
         print(f"generator penalised for closed depressions (weight {dep_weight:g}) from here on", flush=True)
     dep_weight = float(cfg.get("depression_weight", 0.0))
+    dep_spread = getattr(args, "depression_spread", None)
+    if dep_spread is not None and int(cfg.get("depression_spread", 1)) != dep_spread:
+        cfg = dict(cfg)
+        cfg["depression_spread"] = dep_spread
+        print(f"the depression penalty carves outlets {dep_spread} cells wide from here on", flush=True)
+    dep_spread = int(cfg.get("depression_spread", 1))
     if data.size != cfg["resolution"]:
         raise SystemExit(f"{args.data}: patches are {data.size}², the model is {cfg['resolution']}²")
 
@@ -219,7 +225,7 @@ def train(args):
         loss_g = F.softplus(-D(diff_augment(fake, gen))).mean()
         if dep_weight > 0 and step % DEPRESSION_EVERY == 0:
             # Lazy, like R1: every few steps, on part of the batch, scaled up.
-            dep = depression_depth(fake[: max(1, batch // 2)]).mean()
+            dep = depression_depth(fake[: max(1, batch // 2)], spread=dep_spread).mean()
             loss_g = loss_g + dep * (dep_weight * DEPRESSION_EVERY)
             losses["dep"].append(float(dep.detach()))
         optG.zero_grad(set_to_none=True)

@@ -88,6 +88,15 @@ def test_depression_depth_matches_priority_flood_and_drains_by_its_gradient():
     d.sum().backward()
     assert torch.equal(h.grad[0, 0, 3:6, 3:6], -torch.ones(3, 3))
     assert float(h.grad[0, 0, 2, 4]) == 9.0 and float(h.grad.abs().sum()) == 18.0
+    # Spread over 3×3 boxes: the same depths, and the gradient lowers the
+    # spill cell's 3×3 block (an outlet three cells wide), with the same total.
+    h2 = h.detach().clone().requires_grad_(True)
+    d3 = depression_depth(h2, spread=3)
+    assert torch.equal(d3.detach(), d.detach())
+    d3.sum().backward()
+    rim = h2.grad[0, 0, 1:4, 3:6]
+    assert bool((rim > 0).all()) and abs(float(h2.grad.sum()) - float(h.grad.sum())) < 1e-4
+    assert float(h2.grad[0, 0, 2, 4]) < 9.0
 
 
 def test_generator_shapes_and_export_names():
