@@ -125,18 +125,21 @@ def train(args):
         cfg["d_gradients"] = d_gradients
         widen_d = ck is not None
         print(f"discriminator sees height gradients (gain {d_gradients:g}) from here on", flush=True)
-    dep_weight = getattr(args, "depression_weight", None)
-    if dep_weight is not None and float(cfg.get("depression_weight", 0.0)) != dep_weight:
-        cfg = dict(cfg)
-        cfg["depression_weight"] = dep_weight
-        print(f"generator penalised for closed depressions (weight {dep_weight:g}) from here on", flush=True)
-    dep_weight = float(cfg.get("depression_weight", 0.0))
-    dep_spread = getattr(args, "depression_spread", None)
-    if dep_spread is not None and int(cfg.get("depression_spread", 1)) != dep_spread:
-        cfg = dict(cfg)
-        cfg["depression_spread"] = dep_spread
-        print(f"the depression penalty carves outlets {dep_spread} cells wide from here on", flush=True)
-    dep_spread = int(cfg.get("depression_spread", 1))
+    def kept_option(name, default, kind, message):
+        # A loss option kept in the run's cfg: a value given on the command
+        # line replaces the stored one (said once), else the stored one holds.
+        nonlocal cfg
+        given = getattr(args, name, None)
+        if given is not None and kind(cfg.get(name, default)) != given:
+            cfg = dict(cfg)
+            cfg[name] = given
+            print(message.format(given), flush=True)
+        return kind(cfg.get(name, default))
+
+    dep_weight = kept_option("depression_weight", 0.0, float,
+                             "generator penalised for closed depressions (weight {:g}) from here on")
+    dep_spread = kept_option("depression_spread", 1, int,
+                             "the depression penalty carves outlets {} cells wide from here on")
     if data.size != cfg["resolution"]:
         raise SystemExit(f"{args.data}: patches are {data.size}², the model is {cfg['resolution']}²")
 
