@@ -8,7 +8,7 @@
 //! Everything here is deterministic whatever the thread count: work is split
 //! by output element, never by a reduction.
 
-use std::cell::RefCell;
+use std::cell::Cell;
 
 use rayon::prelude::*;
 
@@ -79,7 +79,18 @@ pub struct Fused<'a> {
 thread_local! {
     // The reused unfold and product buffers, one pair per thread: fresh
     // allocations of this size cost page faults on every call.
-    static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+    static SCRATCH: Cell<(Vec<f32>, Vec<f32>)> = const { Cell::new((Vec::new(), Vec::new())) };
+}
+
+/// Runs `f` with this thread's unfold and product buffers. They are taken
+/// out for the duration, not borrowed: a worker waiting on its tile's
+/// parallel GEMM may run another convolution's tile on this same thread
+/// meanwhile, which then finds no buffers and allocates its own.
+fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>, &mut Vec<f32>) -> R) -> R {
+    let (mut col, mut dst) = SCRATCH.take();
+    let r = f(&mut col, &mut dst);
+    SCRATCH.set((col, dst));
+    r
 }
 
 /// Target size of one unfolded tile, in floats (512 KiB): it stays in the
@@ -324,8 +335,7 @@ pub fn conv2d_packed(
                     }],
                 );
             } else {
-                SCRATCH.with(|s| {
-                    let (col, _) = &mut *s.borrow_mut();
+                with_scratch(|col, _| {
                     let phases = phases(shape, tr, ow);
                     let len = phases.last().map_or(0, |ph| ph.offset + ck * ph.rows * ow);
                     resize(col, len);
@@ -350,8 +360,7 @@ pub fn conv2d_packed(
             let s1 = (s0 + samples).min(n);
             let cols = (s1 - s0) * p;
             let kk = ck * k;
-            SCRATCH.with(|s| {
-                let (col, dst) = &mut *s.borrow_mut();
+            with_scratch(|col, dst| {
                 let one = s1 - s0 == 1;
                 resize(col, kk * cols);
                 if !one {
@@ -924,6 +933,43 @@ mod tests {
                 let g = got[oy * ow + ox];
                 assert!((g - acc).abs() < 1e-6, "({oy},{ox}): {g} vs {acc}");
             }
+        }
+    }
+
+    /// Convolutions called from inside a parallel loop (the encoder's heads,
+    /// super-resolution's patches) whose own GEMMs are parallel: a worker
+    /// waiting on its GEMM's other half may start another iteration's
+    /// convolution meanwhile, on the same thread, while its own is under way.
+    #[test]
+    fn nested_parallel_convolutions_match_the_sequential_ones() {
+        // One sample of 32 channels, 24×24: a single row tile, so the
+        // tile's GEMMs are split across the pool.
+        let s = ConvShape {
+            cin: 32,
+            cout: 32,
+            k: 3,
+            stride: 1,
+            pad: 1,
+        };
+        let (h, w) = (24, 24);
+        let wt = pseudo(32 * 32 * 9, 3);
+        let inputs: Vec<Vec<f32>> = (0..64).map(|i| pseudo(32 * h * w, 10 + i)).collect();
+        let want: Vec<Vec<f32>> = inputs
+            .iter()
+            .map(|x| conv2d(x, 1, h, w, &wt, s, Fused::default(), Act::None))
+            .collect();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .expect("a thread pool");
+        for _ in 0..20 {
+            let got: Vec<Vec<f32>> = pool.install(|| {
+                inputs
+                    .par_iter()
+                    .map(|x| conv2d(x, 1, h, w, &wt, s, Fused::default(), Act::None))
+                    .collect()
+            });
+            assert!(got == want, "a nested convolution differs");
         }
     }
 
