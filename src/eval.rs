@@ -8,6 +8,9 @@
 //!   drainage-consistency measure, as means and as ratios to real;
 //! - the slope distribution: its distance to the real one (the earth mover's
 //!   distance between the pooled slope histograms, in degrees) and the means;
+//! - the curvature distribution (the Laplacian of the heights, in 1/km): its
+//!   Wasserstein-1 distance to the real one and the 99th percentile of its
+//!   magnitude, where features sharper than real terrain's show;
 //! - the log-log slope of the radially averaged power spectrum;
 //! - for the encoder, the reconstruction RMSE as a share of each patch's relief,
 //!   after retargeting the reconstruction to the patch's histogram (as the
@@ -21,7 +24,7 @@ use crate::dataset::{self, DatasetOptions};
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 use crate::nets::{Model, Noise, Refine};
-use crate::terrain::metrics::{metrics, slopes_deg};
+use crate::terrain::metrics::{curvatures_per_km, metrics, slopes_deg};
 use crate::terrain::retarget::match_histogram;
 
 /// What to compare.
@@ -60,6 +63,11 @@ pub struct SetStats {
     /// Earth mover's distance between this set's pooled slope histogram and
     /// the real one, in degrees (0 for the real set).
     pub slope_emd_deg: f64,
+    /// Wasserstein-1 distance between this set's pooled curvatures and the
+    /// real ones, in 1/km (0 for the real set).
+    pub curvature_emd_per_km: f64,
+    /// The 99th percentile of the curvature's magnitude, in 1/km.
+    pub curvature_p99_per_km: f64,
     pub spectrum_slope: f64,
 }
 
@@ -117,13 +125,55 @@ fn emd(a: &[f64], b: &[f64]) -> f64 {
     d
 }
 
-fn stats(set: &[Heightfield], real_hist: Option<&[f64]>) -> Result<(SetStats, Vec<f64>)> {
-    let ms = set.iter().map(metrics).collect::<Result<Vec<_>>>()?;
-    let mut slopes = Vec::new();
-    for hf in set {
-        slopes.extend(slopes_deg(hf));
+/// Quantiles at which [`wasserstein`] compares two distributions.
+const QUANTILES: usize = 1000;
+
+/// Wasserstein-1 distance between the empirical distributions of two
+/// sorted samples of any sizes: the mean gap between their quantile
+/// functions, sampled at [`QUANTILES`] evenly spaced levels.
+fn wasserstein(a: &[f64], b: &[f64]) -> f64 {
+    if a.is_empty() || b.is_empty() {
+        return 0.0;
     }
-    let hist = histogram(&slopes);
+    let q = |v: &[f64], u: f64| v[((u * v.len() as f64) as usize).min(v.len() - 1)];
+    (0..QUANTILES)
+        .map(|i| {
+            let u = (i as f64 + 0.5) / QUANTILES as f64;
+            (q(a, u) - q(b, u)).abs()
+        })
+        .sum::<f64>()
+        / QUANTILES as f64
+}
+
+/// A set's distributions, kept to compare other sets with.
+struct Distributions {
+    slope_hist: Vec<f64>,
+    /// Sorted.
+    curvatures: Vec<f64>,
+}
+
+impl Distributions {
+    fn of(set: &[Heightfield]) -> Self {
+        let (mut slopes, mut curvatures) = (Vec::new(), Vec::new());
+        for hf in set {
+            slopes.extend(slopes_deg(hf));
+            curvatures.extend(curvatures_per_km(hf));
+        }
+        curvatures.sort_by(f64::total_cmp);
+        Distributions {
+            slope_hist: histogram(&slopes),
+            curvatures,
+        }
+    }
+
+    fn curvature_p99(&self) -> f64 {
+        percentile(self.curvatures.iter().map(|v| v.abs()).collect(), 0.99)
+    }
+}
+
+fn stats(set: &[Heightfield], real: Option<&Distributions>) -> Result<(SetStats, Distributions)> {
+    let ms = set.iter().map(metrics).collect::<Result<Vec<_>>>()?;
+    let dist = Distributions::of(set);
     let n = ms.len().max(1) as f64;
     let mean =
         |f: &dyn Fn(&crate::terrain::metrics::Metrics) -> f64| ms.iter().map(f).sum::<f64>() / n;
@@ -132,10 +182,13 @@ fn stats(set: &[Heightfield], real_hist: Option<&[f64]>) -> Result<(SetStats, Ve
             patches: set.len(),
             breach_volume_m3_per_km2: mean(&|m| m.breach_volume_m3_per_km2),
             slope_mean_deg: mean(&|m| m.slope_mean_deg),
-            slope_emd_deg: real_hist.map_or(0.0, |r| emd(&hist, r)),
+            slope_emd_deg: real.map_or(0.0, |r| emd(&dist.slope_hist, &r.slope_hist)),
+            curvature_emd_per_km: real
+                .map_or(0.0, |r| wasserstein(&dist.curvatures, &r.curvatures)),
+            curvature_p99_per_km: dist.curvature_p99(),
             spectrum_slope: mean(&|m| m.spectrum_slope),
         },
-        hist,
+        dist,
     ))
 }
 
@@ -210,7 +263,7 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
             Heightfield::new(r, r, data, card.cell_size_m)
         })
         .collect::<Result<_>>()?;
-    let (real_stats, real_hist) = stats(&real, None)?;
+    let (real_stats, real_dist) = stats(&real, None)?;
 
     // Samples, each with the range of a real patch in turn, in batches.
     let mut generated = Vec::with_capacity(opts.samples);
@@ -228,7 +281,7 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         let refs: Vec<_> = latents.iter().collect();
         generated.extend(model.generate(&refs, Noise::Const)?);
     }
-    let (gen_stats, _) = stats(&generated, Some(&real_hist))?;
+    let (gen_stats, _) = stats(&generated, Some(&real_dist))?;
 
     let (encoded, rmse, rmse_raw) = if model.encoder.is_some() {
         let mut out = Vec::with_capacity(real.len());
@@ -247,7 +300,7 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
                 out.push(retargeted);
             }
         }
-        let (s, _) = stats(&out, Some(&real_hist))?;
+        let (s, _) = stats(&out, Some(&real_dist))?;
         let n = real.len() as f64;
         (Some(s), Some(rmse / n), Some(rmse_raw / n))
     } else {
@@ -303,6 +356,10 @@ pub struct SrScores {
     pub lowpass_rmse_m: f64,
     /// Earth mover's distance to the real slope histogram, in degrees.
     pub slope_emd_deg: f64,
+    /// Wasserstein-1 distance to the real curvatures, in 1/km.
+    pub curvature_emd_per_km: f64,
+    /// The 99th percentile of the curvature's magnitude, in 1/km.
+    pub curvature_p99_per_km: f64,
     pub spectrum_slope: f64,
 }
 
@@ -312,6 +369,8 @@ pub struct SrTile {
     pub tile: String,
     pub cells: usize,
     pub real_spectrum_slope: f64,
+    /// The 99th percentile of the real terrain's curvature magnitude, 1/km.
+    pub real_curvature_p99_per_km: f64,
     pub super_resolved: SrScores,
     pub bicubic: SrScores,
     /// The 99th percentile of the gradient magnitude on seam cells over that
@@ -333,6 +392,12 @@ pub struct SrReport {
     pub lowpass_rmse_ratio: f64,
     /// Mean over tiles of super-resolved ÷ bicubic slope EMD (goal ≤ 0.5).
     pub slope_emd_ratio: f64,
+    /// Mean over tiles of super-resolved ÷ bicubic curvature distance (no
+    /// goal: bicubic is too smooth, a generator's notches too sharp; both
+    /// show here).
+    pub curvature_emd_ratio: f64,
+    /// Mean over tiles of the super-resolved curvature p99 ÷ the real one's.
+    pub curvature_p99_ratio: f64,
     /// Tiles whose super-resolved spectrum slope is closer to the real one
     /// than bicubic's.
     pub spectrum_closer_tiles: usize,
@@ -408,12 +473,15 @@ pub fn evaluate_super_resolution(
         let seams = seams.unwrap_or_default();
         let sr = crate::nodes::super_resolve::back_project(sr, &low)?;
         let bicubic = resample_to_size(&low, n, n)?;
-        let real_hist = histogram(&slopes_deg(&real));
+        let real_dist = Distributions::of(std::slice::from_ref(&real));
         let score = |x: &Heightfield| -> Result<SrScores> {
             let down = resample_to_size(x, n / f, n / f)?;
+            let dist = Distributions::of(std::slice::from_ref(x));
             Ok(SrScores {
                 lowpass_rmse_m: rms_difference(&down, &low),
-                slope_emd_deg: emd(&histogram(&slopes_deg(x)), &real_hist),
+                slope_emd_deg: emd(&dist.slope_hist, &real_dist.slope_hist),
+                curvature_emd_per_km: wasserstein(&dist.curvatures, &real_dist.curvatures),
+                curvature_p99_per_km: dist.curvature_p99(),
                 spectrum_slope: crate::terrain::metrics::spectrum_slope(x)?,
             })
         };
@@ -432,6 +500,7 @@ pub fn evaluate_super_resolution(
             ),
             cells: n,
             real_spectrum_slope: crate::terrain::metrics::spectrum_slope(&real)?,
+            real_curvature_p99_per_km: real_dist.curvature_p99(),
             super_resolved: score(&sr)?,
             bicubic: score(&bicubic)?,
             seam_gradient_max_ratio: ratio(max_on, max_off),
@@ -452,6 +521,12 @@ pub fn evaluate_super_resolution(
         }),
         slope_emd_ratio: mean(&|t| {
             t.super_resolved.slope_emd_deg / t.bicubic.slope_emd_deg.max(1e-9)
+        }),
+        curvature_emd_ratio: mean(&|t| {
+            t.super_resolved.curvature_emd_per_km / t.bicubic.curvature_emd_per_km.max(1e-9)
+        }),
+        curvature_p99_ratio: mean(&|t| {
+            t.super_resolved.curvature_p99_per_km / t.real_curvature_p99_per_km.max(1e-9)
         }),
         spectrum_closer_tiles: tiles
             .iter()
@@ -482,5 +557,22 @@ mod tests {
         assert_eq!(emd(&a, &a), 0.0);
         let h = histogram(&[0.5, 1.5, 1.7, 95.0]);
         assert_eq!((h[0], h[1], h[89]), (0.25, 0.5, 0.25));
+    }
+
+    #[test]
+    fn wasserstein_is_the_shift_between_samples_of_any_sizes() {
+        let a: Vec<f64> = (0..500).map(|i| i as f64 / 10.0).collect();
+        let b: Vec<f64> = (0..2000).map(|i| i as f64 / 40.0 + 3.0).collect();
+        // b is a's distribution, finer and shifted by 3.
+        assert!(
+            (wasserstein(&a, &b) - 3.0).abs() < 0.05,
+            "{}",
+            wasserstein(&a, &b)
+        );
+        assert_eq!(wasserstein(&a, &a), 0.0);
+        // Symmetric, and a spread-out copy is farther than the original.
+        assert_eq!(wasserstein(&a, &b), wasserstein(&b, &a));
+        let wide: Vec<f64> = a.iter().map(|v| 2.0 * v - 25.0).collect();
+        assert!(wasserstein(&a, &wide) > 5.0);
     }
 }

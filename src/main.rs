@@ -450,17 +450,18 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 r.cell_size_m
             );
             println!(
-                "{:<12} {:>6} {:>17} {:>17} {:>24} {:>9}",
+                "{:<12} {:>6} {:>17} {:>17} {:>24} {:>9} {:>12}",
                 "tile",
                 "cells",
                 "low-pass RMSE m",
                 "slope EMD°",
                 "spectrum real/SR/bic",
-                "seam p99"
+                "seam p99",
+                "curv p99 ×"
             );
             for t in &r.tiles {
                 println!(
-                    "{:<12} {:>6} {:>8.1} {:>8.1} {:>8.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>9.2}",
+                    "{:<12} {:>6} {:>8.1} {:>8.1} {:>8.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>9.2} {:>12.2}",
                     t.tile,
                     t.cells,
                     t.super_resolved.lowpass_rmse_m,
@@ -470,7 +471,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     t.real_spectrum_slope,
                     t.super_resolved.spectrum_slope,
                     t.bicubic.spectrum_slope,
-                    t.seam_gradient_p99_ratio
+                    t.seam_gradient_p99_ratio,
+                    t.super_resolved.curvature_p99_per_km / t.real_curvature_p99_per_km.max(1e-9)
                 );
             }
             println!(
@@ -481,6 +483,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 r.spectrum_closer_tiles,
                 r.tiles.len(),
                 r.seam_gradient_p99_ratio_max
+            );
+            println!(
+                "curvature: distance to real SR/bicubic {:.2}; p99 SR/real {:.2} (above 1: sharper than real)",
+                r.curvature_emd_ratio, r.curvature_p99_ratio
             );
             if let Some(path) = json {
                 write_json(&path, &r)?;
@@ -520,19 +526,29 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 r.reference_tiles.len()
             );
             println!(
-                "{:<10} {:>8} {:>16} {:>8} {:>12} {:>10} {:>9}",
-                "set", "patches", "breach m³/km²", "ratio", "slope mean°", "slope EMD°", "spectrum"
+                "{:<10} {:>8} {:>16} {:>8} {:>12} {:>10} {:>9} {:>10} {:>10}",
+                "set",
+                "patches",
+                "breach m³/km²",
+                "ratio",
+                "slope mean°",
+                "slope EMD°",
+                "spectrum",
+                "curv EMD",
+                "curv p99"
             );
             let row = |name: &str, s: &styledem::eval::SetStats, ratio: Option<f64>| {
                 println!(
-                    "{:<10} {:>8} {:>16.0} {:>8} {:>12.2} {:>10.2} {:>9.2}",
+                    "{:<10} {:>8} {:>16.0} {:>8} {:>12.2} {:>10.2} {:>9.2} {:>10.2} {:>10.2}",
                     name,
                     s.patches,
                     s.breach_volume_m3_per_km2,
                     ratio.map_or("-".into(), |v| format!("{v:.2}")),
                     s.slope_mean_deg,
                     s.slope_emd_deg,
-                    s.spectrum_slope
+                    s.spectrum_slope,
+                    s.curvature_emd_per_km,
+                    s.curvature_p99_per_km
                 )
             };
             row("real", &r.real, None);

@@ -292,6 +292,11 @@ fn eval_compares_generated_and_encoded_terrains_with_real_patches() {
     let ratio = r["breach_ratio_generated"].as_f64().unwrap();
     assert!(real > 0.0 && (ratio - gen_ / real).abs() < 1e-9 * ratio.max(1.0));
     assert_eq!(r["real"]["slope_emd_deg"], 0.0);
+    // The curvature distribution: real against itself is 0; the untrained
+    // model's samples are some distance from it.
+    assert_eq!(r["real"]["curvature_emd_per_km"], 0.0);
+    assert!(r["real"]["curvature_p99_per_km"].as_f64().unwrap() > 0.0);
+    assert!(r["generated"]["curvature_emd_per_km"].as_f64().unwrap() > 0.0);
     // Retargeting the reconstructions to the real patches' histograms (their
     // exact elevations) takes out the range and distribution errors.
     let retargeted = r["encoder_rmse_of_relief"].as_f64().unwrap();
@@ -356,7 +361,16 @@ fn eval_sr_compares_super_resolution_and_bicubic_with_the_real_terrain() {
             t["bicubic"]["spectrum_slope"].as_f64().unwrap()
                 < t["real_spectrum_slope"].as_f64().unwrap()
         );
+        // Bicubic enlargement is smoother than the real terrain: its
+        // sharpest curvatures fall short of the real ones.
+        assert!(
+            t["bicubic"]["curvature_p99_per_km"].as_f64().unwrap()
+                < t["real_curvature_p99_per_km"].as_f64().unwrap(),
+            "{t}"
+        );
+        assert!(t["bicubic"]["curvature_emd_per_km"].as_f64().unwrap() > 0.0);
     }
+    assert!(r["curvature_emd_ratio"].as_f64().unwrap() > 0.0);
     assert!(r["spectrum_closer_tiles"].as_u64().unwrap() <= 2);
 }
 

@@ -67,6 +67,34 @@ pub fn slopes_deg(hf: &Heightfield) -> Vec<f64> {
     out
 }
 
+/// Curvature of every interior valid cell in 1/km: the Laplacian of the
+/// heights (five-point, ground cell sizes), positive where the surface is
+/// concave up (valley floors), negative on ridges. Its tails show features
+/// sharper than real terrain has, such as notches one cell wide, that the
+/// slope distribution and the spectrum barely register.
+pub fn curvatures_per_km(hf: &Heightfield) -> Vec<f64> {
+    let (w, h) = (hf.width(), hf.height());
+    let (dx, dy) = hf.ground_cell_size();
+    let mut out = Vec::with_capacity(w.saturating_sub(2) * h.saturating_sub(2));
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
+            let at = |x: usize, y: usize| hf.get(x, y) as f64;
+            let (c, l, r, u, d) = (
+                at(x, y),
+                at(x - 1, y),
+                at(x + 1, y),
+                at(x, y - 1),
+                at(x, y + 1),
+            );
+            let lap = (l + r - 2.0 * c) / (dx * dx) + (u + d - 2.0 * c) / (dy * dy);
+            if lap.is_finite() {
+                out.push(lap * 1000.0);
+            }
+        }
+    }
+    out
+}
+
 /// Log-log slope of the radially averaged power spectrum (mean removed, Hann
 /// window), over the frequencies from 1 cycle per grid to the Nyquist limit.
 pub fn spectrum_slope(hf: &Heightfield) -> Result<f64> {
@@ -187,6 +215,32 @@ mod tests {
                 .count()
                 >= 8 * 18
         );
+    }
+
+    #[test]
+    fn curvature_is_the_laplacian_in_per_km() {
+        // z = x² on 10 m cells: ∇²z = 2 per metre everywhere, 2000 per km;
+        // a bowl z = x² + y² has twice that.
+        let (n, c) = (8, 10.0);
+        let field = |f: &dyn Fn(f64, f64) -> f64| {
+            let data = (0..n * n)
+                .map(|i| f((i % n) as f64 * c, (i / n) as f64 * c) as f32)
+                .collect();
+            Heightfield::new(n, n, data, c).unwrap()
+        };
+        let k = curvatures_per_km(&field(&|x, _| x * x));
+        assert_eq!(k.len(), (n - 2) * (n - 2));
+        assert!(k.iter().all(|v| (v - 2000.0).abs() < 1e-6), "{k:?}");
+        let k = curvatures_per_km(&field(&|x, y| x * x + y * y));
+        assert!(k.iter().all(|v| (v - 4000.0).abs() < 1e-6));
+        // A plane has none; a ridge line is negative on its crest.
+        assert!(
+            curvatures_per_km(&field(&|x, y| 3.0 * x - y))
+                .iter()
+                .all(|v| v.abs() < 1e-9)
+        );
+        let ridge = curvatures_per_km(&field(&|x, _| -(x - 40.0).abs()));
+        assert!(ridge.iter().any(|&v| v < -1.0) && ridge.iter().all(|&v| v <= 1e-9));
     }
 
     #[test]

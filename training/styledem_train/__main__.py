@@ -51,6 +51,15 @@ def main():
         help="the depression penalty's gradient taken through a K×K box mean, so that it carves outlets "
         "K cells wide (1 = at the single spill cell); kept in the run's cfg, may be changed on resume",
     )
+    t.add_argument(
+        "--curvature-weight",
+        type=float,
+        default=None,
+        metavar="W",
+        help="add W times the Wasserstein-1 distance between the batch's curvatures (Laplacians) and a real "
+        "batch's, over the real mean (0 = off): pulls sharp one-cell creases to real terrain's; kept in the "
+        "run's cfg, may be changed on resume",
+    )
     t.add_argument("--init", default=None, help="start from a compact checkpoint when the run has none")
     e = sub.add_parser("export", help="export a run as a model directory")
     e.add_argument("--run", required=True)
@@ -70,6 +79,10 @@ def main():
     en.add_argument("--slope-weight", type=float, default=0.0,
                     help="weight of a term matching the distribution of the reconstruction's "
                          "gradient magnitudes to the target's (per patch Wasserstein-1; 0 = off)")
+    en.add_argument("--curvature-weight", type=float, default=0.0,
+                    help="weight of a term matching the distribution of the reconstruction's "
+                         "curvatures (Laplacians) to the target's (per patch Wasserstein-1 over the "
+                         "targets' mean curvature; 0 = off): against creases sharper than the target's")
     en.add_argument("--depression-weight", type=float, default=0.0,
                     help="penalise reconstructions by W times the mean depression depth they "
                          "have beyond their target's (normalised heights; 0 = off)")

@@ -17,6 +17,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .ops import laplacian
+
 
 def lrelu(x):
     return F.leaky_relu(x, 0.2)
@@ -215,6 +217,18 @@ def slope_distribution_loss(a, b):
     return (ma - mb).abs().mean()
 
 
+def curvature_match_loss(a, b):
+    """Wasserstein-1 distance between the curvatures (Laplacians) of each
+    reconstruction and its target, sorted and compared patch by patch, over
+    the targets' mean curvature magnitude. The slope term alone is lowered by
+    steep one-cell creases as well as by real relief; this one is not: a
+    reconstruction sharper or smoother than its target, in distribution,
+    raises it. `styledem eval` measures the same distribution (curv EMD)."""
+    la, _ = laplacian(a).flatten(1).sort(dim=1)
+    lb, _ = laplacian(b).flatten(1).sort(dim=1)
+    return (la - lb).abs().mean() / (lb.abs().mean() + 1e-8)
+
+
 def train_encoder(args):
     """Trains the encoder against a frozen EMA generator: first on pairs the
     generator makes (loss on W+ and on the regenerated heights, L2 plus a
@@ -290,7 +304,7 @@ def train_encoder(args):
     signal.signal(signal.SIGINT, lambda *_: stop.update(now=True))
     n, num_ws = args.batch, G.num_ws
     t0, kimg0, t_print, t_ckpt = time.time(), kimg, time.time(), time.time()
-    losses, slope_terms, dep_terms = [], [], []
+    losses, slope_terms, dep_terms, curv_terms = [], [], [], []
     while kimg < args.kimg and not stop["now"]:
         with torch.no_grad():
             z = torch.randn(n, cfg["z_dim"], generator=gen)
@@ -313,6 +327,11 @@ def train_encoder(args):
             slope_term = slope_distribution_loss(rec, target)
             loss = loss + slope_weight * slope_term
             slope_terms.append(float(slope_term.detach()))
+        curv_weight = getattr(args, "curvature_weight", 0.0)
+        if curv_weight > 0:
+            curv_term = curvature_match_loss(rec, target)
+            loss = loss + curv_weight * curv_term
+            curv_terms.append(float(curv_term.detach()))
         dep_weight = getattr(args, "depression_weight", 0.0)
         if dep_weight > 0 and step % DEPRESSION_EVERY == 0:
             # Lazy, as in the generator's training: every few steps, on half
@@ -339,6 +358,8 @@ def train_encoder(args):
             slope_note = f"  slope W1 {np.mean(slope_terms):.5f}" if slope_terms else ""
             if dep_terms:
                 slope_note += f"  excess depth {np.mean(dep_terms):.5f}"
+            if curv_terms:
+                slope_note += f"  curvature W1 {np.mean(curv_terms):.4f}"
             print(f"kimg {kimg:8.2f}/{args.kimg:g}  {rate:6.1f} img/s  ETA {fmt_time((args.kimg - kimg) * 1000 / max(rate, 1e-9))}  "
                   f"loss {np.mean(losses):.4f}  rec RMSE {100 * rmse:.2f} % of relief{slope_note}", flush=True)
             line = {"kimg": round(kimg, 3), "loss": float(np.mean(losses)), "rmse_of_relief": rmse}
@@ -346,9 +367,11 @@ def train_encoder(args):
                 line["slope_w1"] = float(np.mean(slope_terms))
             if dep_terms:
                 line["excess_depression_depth"] = float(np.mean(dep_terms))
+            if curv_terms:
+                line["curvature_w1"] = float(np.mean(curv_terms))
             with open(os.path.join(args.run, "metrics.jsonl"), "a") as f:
                 f.write(json.dumps(line) + "\n")
-            losses, slope_terms, dep_terms, t_print = [], [], [], now
+            losses, slope_terms, dep_terms, curv_terms, t_print = [], [], [], [], now
         if now - t_ckpt >= args.ckpt_minutes * 60:
             checkpoint()
             t_ckpt = now

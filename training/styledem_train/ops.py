@@ -152,3 +152,25 @@ def depression_depth(h, spread=1):
         smooth = gathered_depth(box)
         depth = depth.detach() + (smooth - smooth.detach())
     return depth
+
+
+def laplacian(h):
+    """The five-point Laplacian of the heights `h` (N×1×H×W) at the interior
+    cells, in height units per cell²: positive on valley floors, negative on
+    ridges. `styledem eval`'s curvature is this over the cell size squared."""
+    return (h[..., 1:-1, :-2] + h[..., 1:-1, 2:] + h[..., :-2, 1:-1] + h[..., 2:, 1:-1]
+            - 4 * h[..., 1:-1, 1:-1])
+
+
+def curvature_distribution_loss(fake, real):
+    """Wasserstein-1 distance between the curvatures (Laplacians) of a batch
+    of generated patches and those of a real batch of the same size, pooled
+    over each batch and sorted, over the real batch's mean curvature
+    magnitude (so that the term does not depend on how rough the batch is).
+    Its gradient pulls the generator's curvature distribution to the real
+    one, its tails above all: notches and creases one cell wide, sharper
+    than real terrain has, that the discriminator (few channels at full
+    resolution) lets through. Placement-free, like the slope term."""
+    f, _ = laplacian(fake).flatten().sort()
+    r, _ = laplacian(real).flatten().sort()
+    return (f - r).abs().mean() / (r.abs().mean() + 1e-8)

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from . import sheets
 from .data import PatchDataset
 from .nets import Discriminator, Generator, parameter_count, widen_fromrgb
-from .ops import depression_depth
+from .ops import curvature_distribution_loss, depression_depth, laplacian
 
 # Model presets, sized to the CPU budget (see training/README.md).
 PRESETS = {
@@ -140,6 +140,8 @@ def train(args):
                              "generator penalised for closed depressions (weight {:g}) from here on")
     dep_spread = kept_option("depression_spread", 1, int,
                              "the depression penalty carves outlets {} cells wide from here on")
+    curv_weight = kept_option("curvature_weight", 0.0, float,
+                              "generator's curvature distribution pulled to the real one (weight {:g}) from here on")
     if data.size != cfg["resolution"]:
         raise SystemExit(f"{args.data}: patches are {data.size}², the model is {cfg['resolution']}²")
 
@@ -208,7 +210,7 @@ def train(args):
     train_start = t_last_ckpt = t_last_print = time.time()
     t0, kimg0 = time.time(), kimg
     next_sheet = (math.floor(kimg / args.sheet_kimg) + 1) * args.sheet_kimg
-    losses = {"G": [], "D": [], "R1": [], "dep": []}
+    losses = {"G": [], "D": [], "R1": [], "dep": [], "curv": []}
     # Real terrain's mean depression depth (normalised heights), for the log.
     with torch.no_grad():
         dep_real = float(depression_depth(data.sample(32, torch.Generator().manual_seed(98))).mean())
@@ -231,6 +233,10 @@ def train(args):
             dep = depression_depth(fake[: max(1, batch // 2)], spread=dep_spread).mean()
             loss_g = loss_g + dep * (dep_weight * DEPRESSION_EVERY)
             losses["dep"].append(float(dep.detach()))
+        if curv_weight > 0:
+            curv = curvature_distribution_loss(fake, real)
+            loss_g = loss_g + curv * curv_weight
+            losses["curv"].append(float(curv.detach()))
         optG.zero_grad(set_to_none=True)
         loss_g.backward()
         optG.step()
@@ -273,7 +279,8 @@ def train(args):
                 f"kimg {kimg:8.2f}/{args.kimg:g}  {rate:6.1f} img/s  {rate * 3600 / 1000:6.0f} kimg/h  "
                 f"ETA {fmt_time(eta)}  G {np.mean(losses['G']):.3f}  D {np.mean(losses['D']):.3f}  "
                 f"R1 {np.mean(losses['R1']) if losses['R1'] else 0:.4f}"
-                + (f"  depth {np.mean(losses['dep']):.5f}" if losses["dep"] else ""),
+                + (f"  depth {np.mean(losses['dep']):.5f}" if losses["dep"] else "")
+                + (f"  curvature {np.mean(losses['curv']):.4f}" if losses["curv"] else ""),
                 flush=True,
             )
             t_last_print = now
@@ -302,13 +309,15 @@ def train(args):
                 "grad_p95_real": r95,
                 "depression_depth_fake": float(depression_depth(torch.from_numpy(samples)).mean()),
                 "depression_depth_real": dep_real,
+                "curvature_p99_fake": float(laplacian(torch.from_numpy(samples)).abs().quantile(0.99)),
+                "curvature_p99_real": float(laplacian(torch.from_numpy(reals)).abs().quantile(0.99)),
                 "fake_min": float(samples.min()),
                 "fake_max": float(samples.max()),
             }
             with open(log_path, "a") as f:
                 f.write(json.dumps(line) + "\n")
             print("metrics " + json.dumps(line), flush=True)
-            losses = {"G": [], "D": [], "R1": [], "dep": []}
+            losses = {"G": [], "D": [], "R1": [], "dep": [], "curv": []}
             next_sheet += args.sheet_kimg
         if now - t_last_ckpt >= args.ckpt_minutes * 60:
             checkpoint()

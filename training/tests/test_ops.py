@@ -12,6 +12,7 @@ import torch
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from styledem_train.nets import Generator  # noqa: E402
 from styledem_train.ops import (  # noqa: E402
+    curvature_distribution_loss,
     depression_depth,
     downsample2x,
     fir_filter,
@@ -141,6 +142,48 @@ def test_slope_distribution_loss_compares_steepness_not_placement():
     assert float(slope_distribution_loss(stepped, x)) < float(before)
 
 
+def test_curvature_distribution_loss_compares_sharpness_not_placement():
+    g = torch.Generator().manual_seed(1)
+    real = torch.randn(4, 1, 32, 32, generator=g).cumsum(-1).cumsum(-2) / 40
+    # A batch of the same terrains turned, mirrored or reordered matches.
+    assert float(curvature_distribution_loss(torch.rot90(real, 1, (2, 3)), real)) < 1e-6
+    assert float(curvature_distribution_loss(real.flip(0).flip(-1), real)) < 1e-6
+    # Notches one cell wide cut into the same terrain are far from it, and
+    # descending the term fills them in again.
+    notch = torch.zeros_like(real)
+    notch[:, :, 8:24, 16] = -0.5
+    cut = (real + notch).requires_grad_(True)
+    before = curvature_distribution_loss(cut, real)
+    assert before.item() > 0.1
+    before.backward()
+    # Descending the gradient raises the notch cells.
+    assert float(cut.grad[:, :, 8:24, 16].mean()) < 0
+    stepped = (cut - 0.05 * cut.grad / cut.grad.abs().max()).detach()
+    assert float(curvature_distribution_loss(stepped, real)) < before.item()
+
+
+def test_curvature_match_loss_penalises_creases_the_slope_term_rewards():
+    from styledem_train.encoder import curvature_match_loss, slope_distribution_loss
+    g = torch.Generator().manual_seed(2)
+    target = torch.randn(2, 1, 32, 32, generator=g).cumsum(-1).cumsum(-2) / 40
+    # Turned or mirrored, a patch matches itself.
+    assert float(curvature_match_loss(torch.rot90(target, 1, (2, 3)), target)) < 1e-6
+    # Notches one cell wide are far from the target, and the descent fills
+    # them in (the slope term alone is not raised by them as much).
+    notch = torch.zeros_like(target)
+    notch[:, :, 4:28:6, 10:22] = -0.3
+    cut = (target + notch).requires_grad_(True)
+    before = curvature_match_loss(cut, target)
+    assert before.item() > 0.2
+    before.backward()
+    assert float(cut.grad[notch < 0].mean()) < 0
+    stepped = (cut - 0.05 * cut.grad / cut.grad.abs().max()).detach()
+    assert float(curvature_match_loss(stepped, target)) < before.item()
+    smooth = torch.nn.functional.avg_pool2d(
+        torch.nn.functional.pad(target, [1, 1, 1, 1], mode="replicate"), 3, stride=1)
+    assert float(curvature_match_loss(smooth, target)) > 0.2
+
+
 def test_tiny_training_runs_resumes_and_exports():
     rng = np.random.default_rng(0)
     from safetensors.numpy import save_file
@@ -178,15 +221,17 @@ def test_tiny_training_runs_resumes_and_exports():
         before = torch.load(os.path.join(run3, "checkpoint.pt"), map_location="cpu", weights_only=False)
         base3 = [a if a != run else run3 for a in base]
         out = subprocess.run(base3 + ["--kimg", "0.12", "--no-noise", "--d-gradients", "8",
-                                      "--depression-weight", "50"], check=True,
+                                      "--depression-weight", "50", "--curvature-weight", "2"], check=True,
                              env=env, capture_output=True, text=True)
         assert "noise inputs off" in out.stdout and "gradients (gain 8)" in out.stdout
         assert "closed depressions (weight 50)" in out.stdout and "  depth " in out.stdout
+        assert "curvature distribution pulled" in out.stdout and "  curvature " in out.stdout
         ck = torch.load(os.path.join(run3, "checkpoint.pt"), map_location="cpu", weights_only=False)
         assert ck["cfg"]["noise"] is False and ck["kimg"] > 0.1 and ck["cfg"]["d_gradients"] == 8
-        assert ck["cfg"]["depression_weight"] == 50
+        assert ck["cfg"]["depression_weight"] == 50 and ck["cfg"]["curvature_weight"] == 2
         with open(os.path.join(run3, "metrics.jsonl")) as f:
-            assert "depression_depth_fake" in f.readlines()[-1]
+            last = f.readlines()[-1]
+            assert "depression_depth_fake" in last and "curvature_p99_fake" in last
         wide, narrow = ck["D"]["fromrgb.weight"], before["D"]["fromrgb.weight"]
         assert wide.shape[1] == 3 and narrow.shape[1] == 1 and wide.shape[0] == narrow.shape[0]
         again = subprocess.run(base3 + ["--kimg", "0.14", "--d-gradients", "4"], env=env,
@@ -212,10 +257,11 @@ def test_tiny_training_runs_resumes_and_exports():
         erun3 = os.path.join(d, "enc3")
         out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run3,
                               "--data", data, "--run", erun3, "--kimg", "0.008", "--init", erun,
-                              "--slope-weight", "2", "--depression-weight", "100", "--batch", "4", "--print-seconds", "0"],
+                              "--slope-weight", "2", "--depression-weight", "100", "--curvature-weight", "1",
+                              "--batch", "4", "--print-seconds", "0"],
                              check=True, env=env, capture_output=True, text=True)
         assert "from the encoder in" in out.stdout and "slope W1" in out.stdout
-        assert "excess depth" in out.stdout
+        assert "excess depth" in out.stdout and "curvature W1" in out.stdout
         e1 = torch.load(os.path.join(erun, "checkpoint.pt"), map_location="cpu", weights_only=False)["E"]
         e3 = torch.load(os.path.join(erun3, "checkpoint.pt"), map_location="cpu", weights_only=False)["E"]
         assert torch.equal(e3["w_avg"], ck["G_ema"]["mapping.w_avg"])
