@@ -57,7 +57,7 @@ def main():
         default=None,
         metavar="W",
         help="add W times the Wasserstein-1 distance between the batch's curvatures (Laplacians) and a real "
-        "batch's, over the real mean (0 = off): pulls sharp one-cell creases to real terrain's; kept in the "
+        "batch's, over the real mean (0 = off): pulls the samples' finest texture to real terrain's; kept in the "
         "run's cfg, may be changed on resume",
     )
     t.add_argument("--init", default=None, help="start from a compact checkpoint when the run has none")

@@ -167,10 +167,10 @@ def curvature_distribution_loss(fake, real):
     of generated patches and those of a real batch of the same size, pooled
     over each batch and sorted, over the real batch's mean curvature
     magnitude (so that the term does not depend on how rough the batch is).
-    Its gradient pulls the generator's curvature distribution to the real
-    one, its tails above all: notches and creases one cell wide, sharper
-    than real terrain has, that the discriminator (few channels at full
-    resolution) lets through. Placement-free, like the slope term."""
+    Its gradient pulls the generator's curvature distribution, its texture
+    at the finest scale, to the real one wherever it differs: the fine
+    generator's samples were measured smoother than real patches at every
+    quantile. Placement-free, like the encoder's slope term."""
     f, _ = laplacian(fake).flatten().sort()
     r, _ = laplacian(real).flatten().sort()
     return (f - r).abs().mean() / (r.abs().mean() + 1e-8)
