@@ -234,13 +234,15 @@ fn main() {
 
 /// One step of Encode's `refine` (synthesis, backward to W+, Adam) at batch
 /// 1, on the differentiable backend against candle's autograd through the
-/// reference backend.
+/// reference backend and PyTorch, all three on the squared error alone (what
+/// the PyTorch side computes); then Encode's full objective (with the slope,
+/// curvature and depression terms) on ours.
 fn refine_steps(torch_runs: &[(&str, Option<serde_json::Value>)]) {
     use styledem::nets::invert::{Refine, refine_on};
     println!();
     println!(
-        "{:<8} {:>16} {:>19} {:>9} {:>11}",
-        "model", "refine step ms", "candle autograd ms", "torch ms", "ours/torch"
+        "{:<8} {:>16} {:>19} {:>9} {:>11} {:>17}",
+        "model", "refine step ms", "candle autograd ms", "torch ms", "ours/torch", "with terms ms"
     );
     for (preset, torch) in torch_runs {
         let Some(dir) = model_dir(preset) else {
@@ -252,22 +254,24 @@ fn refine_steps(torch_runs: &[(&str, Option<serde_json::Value>)]) {
         let ws = normal_vec(1, 0, l * d);
         let x: Vec<f32> = normal_vec(2, 0, r * r).iter().map(|v| v.tanh()).collect();
         let steps = 10;
-        let per_step = |backend: Backend| {
+        let per_step = |backend: Backend, opts: Refine| {
             time(2, || {
-                refine_on(g, &ws, &x, 1, Noise::Const, Refine::steps(steps), backend)
-                    .expect("refine");
+                refine_on(g, &ws, &x, 1, Noise::Const, opts, backend).expect("refine");
             }) / steps as f64
         };
-        let ours = per_step(Backend::Differentiable);
-        let candle = per_step(Backend::Candle);
+        let mse = Refine::steps(steps).mse_only();
+        let ours = per_step(Backend::Differentiable, mse);
+        let candle = per_step(Backend::Candle, mse);
+        let full = per_step(Backend::Differentiable, Refine::steps(steps));
         let torch = torch.as_ref().and_then(|j| j["refine_step"].as_f64());
         println!(
-            "{:<8} {:>16.1} {:>19.1} {:>9} {:>11}",
+            "{:<8} {:>16.1} {:>19.1} {:>9} {:>11} {:>17.1}",
             preset,
             ours,
             candle,
             torch.map_or("skipped".into(), |t| format!("{t:.1}")),
             torch.map_or("-".into(), |t| format!("{:.2}", ours / t)),
+            full,
         );
     }
 }

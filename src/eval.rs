@@ -40,6 +40,9 @@ pub struct EvalOptions {
     /// Adam steps refining each encoded latent through the generator
     /// (Encode's `refine`; 0: the encoder alone).
     pub refine: usize,
+    /// Refine by the squared error alone, without the slope, curvature and
+    /// depression terms Encode uses (for comparison).
+    pub refine_mse_only: bool,
 }
 
 impl Default for EvalOptions {
@@ -50,6 +53,7 @@ impl Default for EvalOptions {
             truncation: 1.0,
             max_real: 64,
             refine: 0,
+            refine_mse_only: false,
         }
     }
 }
@@ -90,6 +94,9 @@ pub struct EvalReport {
     pub encoder_rmse_of_relief_raw: Option<f64>,
     /// Adam steps that refined each encoded latent (0: the encoder alone).
     pub encoder_refine_steps: usize,
+    /// What the refinement lowered: "mse" (the squared error alone) or
+    /// "mse+slope+curvature+depression" (Encode's objective).
+    pub encoder_refine_objective: &'static str,
     pub truncation: f32,
 }
 
@@ -283,12 +290,16 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
     }
     let (gen_stats, _) = stats(&generated, Some(&real_dist))?;
 
+    let (refine, objective) = match opts.refine_mse_only {
+        false => (Refine::steps(opts.refine), "mse+slope+curvature+depression"),
+        true => (Refine::steps(opts.refine).mse_only(), "mse"),
+    };
     let (encoded, rmse, rmse_raw) = if model.encoder.is_some() {
         let mut out = Vec::with_capacity(real.len());
         let (mut rmse, mut rmse_raw) = (0.0, 0.0);
         for chunk in real.chunks(16) {
             let refs: Vec<&Heightfield> = chunk.iter().collect();
-            let latents = model.encode(&refs, Refine::steps(opts.refine))?;
+            let latents = model.encode(&refs, refine)?;
             let lrefs: Vec<_> = latents.iter().collect();
             let rec = model.generate(&lrefs, Noise::Const)?;
             for (a, b) in chunk.iter().zip(&rec) {
@@ -321,6 +332,7 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         encoder_rmse_of_relief: rmse,
         encoder_rmse_of_relief_raw: rmse_raw,
         encoder_refine_steps: opts.refine,
+        encoder_refine_objective: objective,
         truncation: opts.truncation,
     })
 }

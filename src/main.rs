@@ -109,6 +109,10 @@ enum Command {
         /// (as Encode's `refine: N`); 0 measures the encoder alone.
         #[arg(long, default_value_t = 0)]
         refine: usize,
+        /// Refine by the squared error alone, without Encode's slope,
+        /// curvature and depression terms (recorded as realism_refineN_mse).
+        #[arg(long)]
+        refine_mse_only: bool,
         /// Also write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -505,6 +509,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             truncation,
             max_real,
             refine,
+            refine_mse_only,
             json,
             record,
         } => {
@@ -515,6 +520,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 truncation,
                 max_real,
                 refine,
+                refine_mse_only,
             };
             let r = styledem::eval::evaluate(&m, &reference, &opts)?;
             println!(
@@ -559,7 +565,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if let (Some(v), Some(raw)) = (r.encoder_rmse_of_relief, r.encoder_rmse_of_relief_raw) {
                 let how = match r.encoder_refine_steps {
                     0 => String::new(),
-                    n => format!(", refined with {n} steps"),
+                    n => format!(", refined with {n} steps ({})", r.encoder_refine_objective),
                 };
                 println!(
                     "encoder reconstruction RMSE{how}: {:.2} % of relief after retargeting ({:.2} % before)",
@@ -573,9 +579,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if record {
                 // The refined reconstructions are recorded beside the
                 // encoder's own, not over them.
-                let section = match refine {
-                    0 => "realism".to_string(),
-                    n => format!("realism_refine{n}"),
+                let section = match (refine, refine_mse_only) {
+                    (0, _) => "realism".to_string(),
+                    (n, false) => format!("realism_refine{n}"),
+                    (n, true) => format!("realism_refine{n}_mse"),
                 };
                 let at = styledem::eval::record(&model, &section, &r)?;
                 println!("recorded in {}", at.display());

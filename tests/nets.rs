@@ -316,6 +316,67 @@ fn differentiable_synthesis_matches_and_its_gradient_matches_the_reference() {
     }
 }
 
+/// Encode's refinement objective keeps the input's texture: against a target
+/// with fine relief the generator cannot place cell for cell (one of its own
+/// samples plus a ripple), the squared error alone is lowered by smoothing,
+/// so its reconstruction's slope distribution drifts away from the target's;
+/// with the slope and curvature terms it stays closer, and closed
+/// depressions beyond the target's are no deeper.
+#[test]
+fn refine_terms_keep_the_slope_distribution_and_drainage() {
+    let model = Model::load(&fixture()).unwrap();
+    let r = model.card.resolution;
+    let lat = model.sample(3, 1.0, (0.0, 800.0)).unwrap();
+    let base = model.generate(&[&lat], Noise::Const).unwrap().remove(0);
+    let ripple: Vec<f32> = base
+        .data()
+        .iter()
+        .enumerate()
+        .map(|(i, z)| {
+            let (x, y) = ((i % r) as f32, (i / r) as f32);
+            z + 40.0 * (1.9 * x + 0.7 * y).sin() * (1.3 * y - 0.4 * x).cos()
+        })
+        .collect();
+    let target = Heightfield::new(r, r, ripple, base.cell_size()).unwrap();
+    let slopes = |h: &Heightfield| {
+        let d = h.data();
+        let mut m: Vec<f32> = (1..r - 1)
+            .flat_map(|y| (1..r - 1).map(move |x| (x, y)))
+            .map(|(x, y)| {
+                let gx = (d[y * r + x + 1] - d[y * r + x - 1]) / 2.0;
+                let gy = (d[(y + 1) * r + x] - d[(y - 1) * r + x]) / 2.0;
+                (gx * gx + gy * gy).sqrt()
+            })
+            .collect();
+        m.sort_by(f32::total_cmp);
+        m
+    };
+    let want = slopes(&target);
+    let w1 = |opts: Refine| {
+        let l = model.encode(&[&target], opts).unwrap().remove(0);
+        let out = model.generate(&[&l], Noise::Const).unwrap().remove(0);
+        let have = slopes(&out);
+        let d: f32 = have.iter().zip(&want).map(|(a, b)| (a - b).abs()).sum();
+        let filled = styledem::terrain::hydrology::fill_depressions(&out)
+            .1
+            .volume_m3;
+        (d / want.len() as f32, filled)
+    };
+    let (plain, plain_fill) = w1(Refine::steps(40).mse_only());
+    let (terms, terms_fill) = w1(Refine::steps(40));
+    assert!(
+        terms < 0.8 * plain,
+        "slope W1 {terms} m/cell with the terms, {plain} without"
+    );
+    let target_fill = styledem::terrain::hydrology::fill_depressions(&target)
+        .1
+        .volume_m3;
+    assert!(
+        terms_fill <= plain_fill.max(target_fill) * 1.05,
+        "filled volume {terms_fill} m³ with the terms, {plain_fill} without, target {target_fill}"
+    );
+}
+
 /// Refining an encoded latent brings the reconstruction closer to the input,
 /// keeps the latent's range, and gives the same latent every time.
 #[test]

@@ -4,15 +4,27 @@
 //! generated patch and the (normalised) input. The encoder gives the start in
 //! one pass; a few dozen steps close most of the gap it leaves.
 //!
+//! The squared error alone is lowered most by smoothing away the fine relief
+//! that the generator cannot place cell for cell (measured on the shipped
+//! 90 m model: 100 such steps halved the mean gradient magnitude of the
+//! reconstructions). Two placement-free terms keep the reconstruction as
+//! rough as its input: the Wasserstein-1 distances between their slope
+//! distributions and between their curvature distributions, as the
+//! encoder's training uses. A third keeps it draining like the input: the
+//! mean depth of its closed depressions beyond the input's, gathered at the
+//! spill cells of a priority flood (`terrain::hydrology::spill_cells`).
+//!
 //! The generator runs on [`Backend::Differentiable`], through which candle's
 //! autograd runs on our fast kernels; only W+ is a variable. Each sample's
-//! loss is its own mean squared error and the losses are summed, so the steps
-//! of a sample's W+ follow from its own error alone.
+//! loss is its own (mean squared error plus its own distribution terms) and
+//! the losses are summed, so the steps of a sample's W+ follow from its own
+//! error alone.
 
 use candle_core::{Device, Tensor, Var};
 
 use super::generator::{Generator, Noise};
 use super::ops::Backend;
+use crate::terrain::hydrology::spill_cells;
 
 /// How an encoded latent is refined.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -21,24 +33,103 @@ pub struct Refine {
     pub steps: usize,
     /// Adam's learning rate, in units of w.
     pub lr: f32,
+    /// Weight of the slope-distribution term: the Wasserstein-1 distance
+    /// between the per-cell gradient magnitudes of the reconstruction and of
+    /// the input (normalised heights), sorted and compared. The squared error
+    /// alone is lowered most by smoothing away the fine relief the generator
+    /// cannot place cell for cell; this term keeps it as steep as the input.
+    pub slope_weight: f32,
+    /// Weight of the curvature-distribution term: the same distance between
+    /// the Laplacians, over the input's mean |Laplacian| (against creases and
+    /// against smoothing, as the encoder's training term).
+    pub curvature_weight: f32,
+    /// Weight of the depression term: each reconstruction's mean depth of
+    /// closed depressions (filled to their spill level) beyond its input's,
+    /// in normalised heights. The roughness the two terms above restore
+    /// otherwise comes with pits that real terrain drains.
+    pub depression_weight: f32,
 }
 
 impl Refine {
-    pub const DEFAULT_LR: f32 = 0.03;
+    // Chosen on 32 held-out patches with the shipped 90 m model, 100 steps
+    // (training/README.md): lr 0.1 fits closer than 0.03 in 100 steps; the
+    // terms at these weights keep the slope, curvature and spectrum of the
+    // input and its drainage (breaching ratio 1.38 against 3.52) for 0.2
+    // points of RMSE (5.09 % of relief against 4.89 %).
+    pub const DEFAULT_LR: f32 = 0.1;
+    pub const DEFAULT_SLOPE_WEIGHT: f32 = 0.25;
+    pub const DEFAULT_CURVATURE_WEIGHT: f32 = 0.01;
+    pub const DEFAULT_DEPRESSION_WEIGHT: f32 = 3.0;
 
     /// No refinement.
     pub const NONE: Refine = Refine {
         steps: 0,
         lr: Self::DEFAULT_LR,
+        slope_weight: Self::DEFAULT_SLOPE_WEIGHT,
+        curvature_weight: Self::DEFAULT_CURVATURE_WEIGHT,
+        depression_weight: Self::DEFAULT_DEPRESSION_WEIGHT,
     };
 
-    /// `steps` Adam steps at the default learning rate.
+    /// `steps` Adam steps with the default learning rate and terms.
     pub fn steps(steps: usize) -> Refine {
         Refine {
             steps,
-            lr: Self::DEFAULT_LR,
+            ..Self::NONE
         }
     }
+
+    /// The squared error alone (no distribution or depression terms): the
+    /// closest fit, but smoother than the input.
+    pub fn mse_only(self) -> Refine {
+        Refine {
+            slope_weight: 0.0,
+            curvature_weight: 0.0,
+            depression_weight: 0.0,
+            ..self
+        }
+    }
+}
+
+/// The central-difference gradient magnitudes of `y` (`[n, 1, r, r]`) at
+/// its interior cells, `[n, (r−2)²]`.
+fn slope_magnitudes(y: &Tensor, r: usize) -> candle_core::Result<Tensor> {
+    let rows = y.narrow(2, 1, r - 2)?;
+    let cols = y.narrow(3, 1, r - 2)?;
+    let gx = ((rows.narrow(3, 2, r - 2)? - rows.narrow(3, 0, r - 2)?)? * 0.5)?;
+    let gy = ((cols.narrow(2, 2, r - 2)? - cols.narrow(2, 0, r - 2)?)? * 0.5)?;
+    ((gx.sqr()? + gy.sqr()?)? + 1e-12)?
+        .sqrt()?
+        .flatten_from(1)?
+        .contiguous()
+}
+
+/// The five-point Laplacian of `y` (`[n, 1, r, r]`) at its interior cells,
+/// `[n, (r−2)²]`.
+fn laplacian(y: &Tensor, r: usize) -> candle_core::Result<Tensor> {
+    let rows = y.narrow(2, 1, r - 2)?;
+    let cols = y.narrow(3, 1, r - 2)?;
+    let sum = (((rows.narrow(3, 0, r - 2)? + rows.narrow(3, 2, r - 2)?)?
+        + cols.narrow(2, 0, r - 2)?)?
+        + cols.narrow(2, 2, r - 2)?)?;
+    (sum - (rows.narrow(3, 1, r - 2)? * 4.0)?)?
+        .flatten_from(1)?
+        .contiguous()
+}
+
+/// The mean depth of closed depressions of each row of `flat` (`[n, r²]`),
+/// `[n]`: gathered from the spill cells, so differentiable (a penalty raises
+/// pit floors and lowers the spill cells on their rims).
+fn mean_depression_depth(flat: &Tensor, r: usize) -> candle_core::Result<Tensor> {
+    let rows = flat.to_vec2::<f32>()?;
+    let n = rows.len();
+    let spill: Vec<u32> = rows.iter().flat_map(|v| spill_cells(v, r, r)).collect();
+    let spill = Tensor::from_vec(spill, (n, r * r), flat.device())?;
+    (flat.gather(&spill, 1)? - flat)?.mean(1)
+}
+
+/// Each row of `x` sorted ascending (differentiable: a gather).
+fn sorted(x: &Tensor) -> candle_core::Result<Tensor> {
+    Ok(x.sort_last_dim(true)?.0)
 }
 
 /// W+ `ws` (`[n, num_ws, w_dim]`, flat) refined towards `targets`
@@ -85,9 +176,42 @@ pub fn refine_on(
     let mut v = w.as_tensor().zeros_like()?;
     let per_sample = 1.0 / (r * r) as f64;
     let lr = opts.lr as f64;
+    // The distribution terms, against the input's sorted values (fixed).
+    let cells = (r.saturating_sub(2) * r.saturating_sub(2)).max(1) as f64;
+    let slope_target = if opts.slope_weight != 0.0 && r > 2 {
+        Some(sorted(&slope_magnitudes(&target, r)?)?)
+    } else {
+        None
+    };
+    let curvature_target = if opts.curvature_weight != 0.0 && r > 2 {
+        let lap = laplacian(&target, r)?;
+        let mean = lap.abs()?.mean_keepdim(1)?;
+        let scale = ((mean + 1e-8)?.recip()? * (opts.curvature_weight as f64 / cells))?;
+        Some((sorted(&lap)?, scale))
+    } else {
+        None
+    };
+    let depth_target = if opts.depression_weight != 0.0 {
+        Some(mean_depression_depth(&target.flatten_from(1)?, r)?)
+    } else {
+        None
+    };
     for t in 1..=opts.steps {
         let y = g.synthesis_on(w.as_tensor(), noise, backend)?;
-        let loss = ((y - &target)?.sqr()?.sum_all()? * per_sample)?;
+        let mut loss = ((&y - &target)?.sqr()?.sum_all()? * per_sample)?;
+        if let Some(want) = &slope_target {
+            let have = sorted(&slope_magnitudes(&y, r)?)?;
+            let w1 = ((have - want)?.abs()?.sum_all()? * (opts.slope_weight as f64 / cells))?;
+            loss = (loss + w1)?;
+        }
+        if let Some((want, scale)) = &curvature_target {
+            let have = sorted(&laplacian(&y, r)?)?;
+            loss = (loss + (have - want)?.abs()?.broadcast_mul(scale)?.sum_all()?)?;
+        }
+        if let Some(want) = &depth_target {
+            let excess = (mean_depression_depth(&y.flatten_from(1)?.contiguous()?, r)? - want)?;
+            loss = (loss + (excess.relu()?.sum_all()? * opts.depression_weight as f64)?)?;
+        }
         let grads = loss.backward()?;
         let grad = grads
             .get(w.as_tensor())
@@ -100,4 +224,88 @@ pub fn refine_on(
         w.set(&(w.as_tensor() - step)?)?;
     }
     w.as_tensor().flatten_all()?.to_vec1::<f32>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(r: usize, f: impl Fn(f32, f32) -> f32) -> Tensor {
+        let v: Vec<f32> = (0..r * r)
+            .map(|i| f((i % r) as f32, (i / r) as f32))
+            .collect();
+        Tensor::from_vec(v, (1, 1, r, r), &Device::Cpu).unwrap()
+    }
+
+    fn values(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    /// A plane 0.3 x + 0.4 y has slope 0.5 at every interior cell and no
+    /// curvature; the bowl x² + y² has Laplacian 4 everywhere.
+    #[test]
+    fn slope_magnitudes_and_laplacian_of_known_surfaces() {
+        let r = 7;
+        let plane = grid(r, |x, y| 0.3 * x + 0.4 * y);
+        let s = slope_magnitudes(&plane, r).unwrap();
+        assert_eq!(s.dims(), &[1, (r - 2) * (r - 2)]);
+        assert!(values(&s).iter().all(|v| (v - 0.5).abs() < 1e-5));
+        assert!(
+            values(&laplacian(&plane, r).unwrap())
+                .iter()
+                .all(|v| v.abs() < 1e-5)
+        );
+        let bowl = grid(r, |x, y| x * x + y * y);
+        assert!(
+            values(&laplacian(&bowl, r).unwrap())
+                .iter()
+                .all(|v| (v - 4.0).abs() < 1e-4)
+        );
+    }
+
+    /// A 5×5 slope with a one-cell pit: its mean depth is the pit's depth
+    /// over the cells, and the gradient raises the pit floor and lowers the
+    /// cell it spills over, nothing else.
+    #[test]
+    fn depression_depth_and_its_gradient() {
+        let r = 5;
+        let mut v: Vec<f32> = (0..r * r).map(|i| (i / r) as f32).collect();
+        let pit = 2 * r + 2;
+        v[pit] = 0.5; // its row is at 2; the lowest rim cell is (·, 1) at 1
+        let h = Var::from_tensor(&Tensor::from_vec(v, (1, r * r), &Device::Cpu).unwrap()).unwrap();
+        let depth = mean_depression_depth(h.as_tensor(), r).unwrap();
+        let d = depth.to_vec1::<f32>().unwrap()[0];
+        assert!((d - 0.5 / 25.0).abs() < 1e-6, "{d}");
+        let grads = depth.sum_all().unwrap().backward().unwrap();
+        let g = values(grads.get(h.as_tensor()).unwrap());
+        assert!((g[pit] + 1.0 / 25.0).abs() < 1e-6, "{g:?}");
+        let spill: Vec<usize> = (0..r * r).filter(|&i| g[i] > 0.0).collect();
+        assert_eq!(spill.len(), 1, "{g:?}");
+        assert_eq!(spill[0] / r, 1, "the spill cell is on the row at 1");
+        assert_eq!(g.iter().filter(|x| **x != 0.0).count(), 2);
+    }
+
+    /// Sorting keeps the gradient: the W1 of a row against itself is 0 and
+    /// its gradient reaches every element.
+    #[test]
+    fn sorted_is_differentiable() {
+        let x = Var::from_tensor(
+            &Tensor::from_vec(vec![3.0f32, -1.0, 2.0, 0.5], (1, 4), &Device::Cpu).unwrap(),
+        )
+        .unwrap();
+        let s = sorted(x.as_tensor()).unwrap();
+        assert_eq!(values(&s), vec![-1.0, 0.5, 2.0, 3.0]);
+        let weights = Tensor::from_vec(vec![1.0f32, 2.0, 3.0, 4.0], (1, 4), &Device::Cpu).unwrap();
+        let grads = (s * weights)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        // Element k's gradient is the weight of the rank it sorts to.
+        assert_eq!(
+            values(grads.get(x.as_tensor()).unwrap()),
+            vec![4.0, 1.0, 3.0, 2.0]
+        );
+    }
 }

@@ -12,7 +12,9 @@ use crate::nets::{Latent, Noise, Refine};
 use super::{heightfield, latent_value, models};
 
 /// 2: the convolution kernels sum in a new order (row-tap GEMMs).
-pub const VERSION: u32 = 2;
+/// 3: Encode's refinement adds the slope, curvature and depression terms
+/// and steps at learning rate 0.1.
+pub const VERSION: u32 = 3;
 
 /// Elevation range of a sampled latent when the graph gives none, in metres.
 pub const DEFAULT_RANGE: (f32, f32) = (0.0, 1000.0);

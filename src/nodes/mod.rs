@@ -101,8 +101,9 @@ pub enum Node {
     /// The latent of a heightfield of the model's patch size, by the model's
     /// encoder; it keeps the input's elevation range and georeferencing.
     /// `refine: N` then takes N Adam steps on W+ through the generator
-    /// towards the input (a closer reconstruction; about 50 ms a step for
-    /// the shipped 128² model).
+    /// towards the input (a closer reconstruction that keeps the input's
+    /// slope and curvature distributions and its drainage; about 50 ms a
+    /// step for the shipped 128² model).
     Encode {
         input: String,
         model: String,

@@ -2,6 +2,8 @@
 //! table: SRTM 57, generator 117, encoder 97 m³/km² of breaching).
 //!
 //! - [`fill_depressions`]: priority-flood filling (Barnes et al. 2014).
+//! - [`spill_cells`]: for every cell, the cell whose height sets its filled
+//!   level (what makes the depression depth differentiable in refinement).
 //! - [`breach_depressions`]: complete breaching (Lindsay 2016), as RichDEM
 //!   does it: a priority flood from the grid's edge (and voids) records for
 //!   each cell the cell it was reached from; when a pit is reached, the path
@@ -261,6 +263,50 @@ pub fn fill_depressions(hf: &Heightfield) -> (Heightfield, Change) {
     (out, ch)
 }
 
+/// For each cell of a `w`×`h` grid of heights `d` (no voids), the cell whose
+/// height is its level once every closed depression is filled to its spill
+/// level (D8, draining over the grid's edge): itself where it drains, the
+/// depression's spill cell where it lies under water. So
+/// `d[spill[i]] − d[i]` is the filled surface's depth at `i`, equal to
+/// [`fill_depressions`]' (tested), and a function of the heights that
+/// gradients can flow through: refinement penalises it (`nets::invert`).
+/// A plain priority flood, ties broken by insertion order.
+pub fn spill_cells(d: &[f32], w: usize, h: usize) -> Vec<u32> {
+    assert_eq!(
+        d.len(),
+        w * h,
+        "spill_cells: {} heights for {w}×{h}",
+        d.len()
+    );
+    let mut spill: Vec<u32> = (0..(w * h) as u32).collect();
+    let mut level = d.to_vec();
+    let mut visited = vec![false; w * h];
+    let mut pq = BinaryHeap::new();
+    let mut order = 0u32;
+    for i in 0..w * h {
+        let (x, y) = (i % w, i / w);
+        if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
+            visited[i] = true;
+            pq.push(entry(d[i], &mut order, i));
+        }
+    }
+    while let Some(Reverse((_, c))) = pq.pop() {
+        let c = c as usize;
+        for n in neighbours(w, h, c) {
+            if visited[n] {
+                continue;
+            }
+            visited[n] = true;
+            if d[n] <= level[c] {
+                level[n] = level[c];
+                spill[n] = spill[c];
+            }
+            pq.push(entry(level[n], &mut order, n));
+        }
+    }
+    spill
+}
+
 /// Complete breaching (Lindsay 2016), as RichDEM's `BreachDepressions`:
 /// returns the breached DEM and the volume removed (cells lowered).
 ///
@@ -460,6 +506,50 @@ mod tests {
                 bits(&fill_reference(&real))
             );
         }
+    }
+
+    /// The spill cells give the filled surface: every cell's level is its
+    /// spill cell's height, and that is exactly `fill_depressions`' result,
+    /// on pits, plateaus and a real tile's corner.
+    #[test]
+    fn spill_cells_give_the_filled_surface() {
+        let (w, h) = (83, 59);
+        let synthetic: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let z =
+                    (x * 0.41).sin() * 30.0 + (y * 0.29).cos() * 25.0 + (x * y * 0.013).sin() * 9.0;
+                (z / 3.0).round() * 3.0
+            })
+            .collect();
+        let mut grids = vec![Heightfield::new(w, h, synthetic, 30.0).unwrap()];
+        let tile = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/dem/srtm3/N28E083.tif");
+        if let Ok(real) = crate::io::read(&tile) {
+            grids.push(real.crop(600, 400, 128, 128).unwrap());
+        }
+        for hf in &grids {
+            let (w, h) = (hf.width(), hf.height());
+            let spill = spill_cells(hf.data(), w, h);
+            let filled = fill_depressions(hf).0;
+            // Equal values (−0 and 0 are the same level).
+            let diff: Vec<(usize, f32, f32)> = (0..w * h)
+                .map(|i| (i, hf.data()[spill[i] as usize], filled.data()[i]))
+                .filter(|(_, a, b)| a != b)
+                .take(5)
+                .collect();
+            assert!(diff.is_empty(), "spill level, filled level: {diff:?}");
+            let under = (0..w * h).filter(|&i| spill[i] as usize != i).count();
+            assert!(under > 0, "the test grid has depressions");
+        }
+        // The corridor's depression (20 and 10 m) lies under its 50 m spill
+        // level; a level run takes the source of the cell it was reached
+        // from (here the corridor's first cell); the outlet drains.
+        let c = corridor();
+        let spill = spill_cells(c.data(), c.width(), c.height());
+        let row = |x: usize| spill[2 * 9 + x] as usize;
+        assert_eq!((c.data()[row(6)], c.data()[row(7)]), (50.0, 50.0));
+        assert_eq!((row(0), row(1), row(6)), (2 * 9, 2 * 9 + 1, 2 * 9 + 1));
     }
 
     #[test]

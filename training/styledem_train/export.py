@@ -124,7 +124,7 @@ def bench_inference(preset, seed, batches, iters, threads):
                 res[name] = sorted(ts)[len(ts) // 2]
             out["batches"][str(n)] = res
     # One step of latent refinement at batch 1 (synthesis, backward to W+,
-    # Adam), as styledem's Encode(refine) takes it.
+    # Adam) on the squared error alone, as styledem's bench times its own.
     ws = torch.randn(1, G.num_ws, cfg["w_dim"]).requires_grad_(True)
     x = torch.tanh(torch.randn(1, 1, r, r))
     G.requires_grad_(False)
