@@ -94,8 +94,8 @@ pub struct EvalReport {
     pub encoder_rmse_of_relief_raw: Option<f64>,
     /// Adam steps that refined each encoded latent (0: the encoder alone).
     pub encoder_refine_steps: usize,
-    /// What the refinement lowered: "mse" (the squared error alone) or
-    /// "mse+slope+curvature+depression" (Encode's objective).
+    /// What the refinement lowered: "none" (no steps), "mse" (the squared
+    /// error alone) or "mse+slope+curvature+depression" (Encode's objective).
     pub encoder_refine_objective: &'static str,
     pub truncation: f32,
 }
@@ -290,9 +290,10 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
     }
     let (gen_stats, _) = stats(&generated, Some(&real_dist))?;
 
-    let (refine, objective) = match opts.refine_mse_only {
-        false => (Refine::steps(opts.refine), "mse+slope+curvature+depression"),
-        true => (Refine::steps(opts.refine).mse_only(), "mse"),
+    let (refine, objective) = match (opts.refine, opts.refine_mse_only) {
+        (0, _) => (Refine::NONE, "none"),
+        (n, false) => (Refine::steps(n), "mse+slope+curvature+depression"),
+        (n, true) => (Refine::steps(n).mse_only(), "mse"),
     };
     let (encoded, rmse, rmse_raw) = if model.encoder.is_some() {
         let mut out = Vec::with_capacity(real.len());
