@@ -472,18 +472,24 @@ mod tests {
         out
     }
 
+    /// A `w`×`h` grid of crossing waves (`sin(fx·x)·30 + cos(fy·y)·25 +
+    /// sin(fxy·x·y)·a`) quantised to multiples of `step`: pits, saddles and
+    /// plateaus.
+    fn wavy_grid(w: usize, h: usize, [fx, fy, fxy]: [f32; 3], a: f32, step: f32) -> Vec<f32> {
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let z = (x * fx).sin() * 30.0 + (y * fy).cos() * 25.0 + (x * y * fxy).sin() * a;
+                (z / step).round() * step
+            })
+            .collect()
+    }
+
     #[test]
     fn fast_filling_equals_the_plain_priority_flood() {
         // Pits, plateaus (quantised heights), voids and a real tile's corner.
         let (w, h) = (97, 61);
-        let mut data: Vec<f32> = (0..w * h)
-            .map(|i| {
-                let (x, y) = ((i % w) as f32, (i / w) as f32);
-                let z =
-                    (x * 0.37).sin() * 30.0 + (y * 0.23).cos() * 25.0 + (x * y * 0.01).sin() * 12.0;
-                (z / 4.0).round() * 4.0
-            })
-            .collect();
+        let mut data = wavy_grid(w, h, [0.37, 0.23, 0.01], 12.0, 4.0);
         for i in (0..w * h).step_by(53) {
             data[i] = f32::NAN;
         }
@@ -514,14 +520,7 @@ mod tests {
     #[test]
     fn spill_cells_give_the_filled_surface() {
         let (w, h) = (83, 59);
-        let synthetic: Vec<f32> = (0..w * h)
-            .map(|i| {
-                let (x, y) = ((i % w) as f32, (i / w) as f32);
-                let z =
-                    (x * 0.41).sin() * 30.0 + (y * 0.29).cos() * 25.0 + (x * y * 0.013).sin() * 9.0;
-                (z / 3.0).round() * 3.0
-            })
-            .collect();
+        let synthetic = wavy_grid(w, h, [0.41, 0.29, 0.013], 9.0, 3.0);
         let mut grids = vec![Heightfield::new(w, h, synthetic, 30.0).unwrap()];
         let tile = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../shared/dem/srtm3/N28E083.tif");
