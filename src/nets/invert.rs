@@ -13,6 +13,8 @@
 //! encoder's training uses. A third keeps it draining like the input: the
 //! mean depth of its closed depressions beyond the input's, gathered at the
 //! spill cells of a priority flood (`terrain::hydrology::spill_cells`).
+//! The learning rate ramps up over the first steps and settles along a half
+//! cosine over the last ones, as StyleGAN2's projector's does.
 //!
 //! The generator runs on [`Backend::Differentiable`], through which candle's
 //! autograd runs on our fast kernels; only W+ is a variable. Each sample's
@@ -48,18 +50,57 @@ pub struct Refine {
     /// in normalised heights. The roughness the two terms above restore
     /// otherwise comes with pits that real terrain drains.
     pub depression_weight: f32,
+    /// Fraction of the steps at the start over which the learning rate
+    /// rises linearly from 0 (StyleGAN2's projector: 0.05).
+    pub rampup: f32,
+    /// Fraction of the steps at the end over which it falls to 0 along a
+    /// half cosine (StyleGAN2's projector: 0.25), so that the last steps
+    /// settle instead of jittering at the full rate.
+    pub rampdown: f32,
 }
 
 impl Refine {
     // Chosen on 32 held-out patches with the shipped 90 m model, 100 steps
-    // (training/README.md): lr 0.1 fits closer than 0.03 in 100 steps; the
-    // terms at these weights keep the slope, curvature and spectrum of the
-    // input and its drainage (breaching ratio 1.38 against 3.52) for 0.2
-    // points of RMSE (5.09 % of relief against 4.89 %).
-    pub const DEFAULT_LR: f32 = 0.1;
+    // (training/README.md): the terms at these weights keep the slope,
+    // curvature and spectrum of the input and its drainage (breaching ratio
+    // 1.38 against 3.52 for the squared error alone) for 0.2 points of RMSE
+    // (5.09 % of relief against 4.89 %, at a constant lr 0.1). StyleGAN2's
+    // projector's ramps then took the RMSE to 4.81 % at lr 0.1 and 4.79 % at
+    // lr 0.2 (breaching ratio 1.26, spectrum −4.04 against the input's −4.03).
+    pub const DEFAULT_LR: f32 = 0.2;
     pub const DEFAULT_SLOPE_WEIGHT: f32 = 0.25;
     pub const DEFAULT_CURVATURE_WEIGHT: f32 = 0.01;
     pub const DEFAULT_DEPRESSION_WEIGHT: f32 = 3.0;
+    pub const DEFAULT_RAMPUP: f32 = 0.05;
+    pub const DEFAULT_RAMPDOWN: f32 = 0.25;
+
+    /// The learning rate of step `t` (1-based) of `self.steps`, taken at
+    /// the step's midpoint (so that neither the first nor the last step is
+    /// lost to a zero rate, and a single step takes the full rate).
+    pub fn lr_at(&self, t: usize) -> f32 {
+        let frac = (t as f32 - 0.5) / self.steps.max(1) as f32;
+        let down = if self.rampdown > 0.0 {
+            let x = ((1.0 - frac) / self.rampdown).min(1.0);
+            0.5 - 0.5 * (x * std::f32::consts::PI).cos()
+        } else {
+            1.0
+        };
+        let up = if self.rampup > 0.0 {
+            (frac / self.rampup).min(1.0)
+        } else {
+            1.0
+        };
+        self.lr * down * up
+    }
+
+    /// A constant learning rate (no ramps).
+    pub fn constant_lr(self) -> Refine {
+        Refine {
+            rampup: 0.0,
+            rampdown: 0.0,
+            ..self
+        }
+    }
 
     /// No refinement.
     pub const NONE: Refine = Refine {
@@ -68,6 +109,8 @@ impl Refine {
         slope_weight: Self::DEFAULT_SLOPE_WEIGHT,
         curvature_weight: Self::DEFAULT_CURVATURE_WEIGHT,
         depression_weight: Self::DEFAULT_DEPRESSION_WEIGHT,
+        rampup: Self::DEFAULT_RAMPUP,
+        rampdown: Self::DEFAULT_RAMPDOWN,
     };
 
     /// `steps` Adam steps with the default learning rate and terms.
@@ -175,7 +218,6 @@ pub fn refine_on(
     let mut m = w.as_tensor().zeros_like()?;
     let mut v = w.as_tensor().zeros_like()?;
     let per_sample = 1.0 / (r * r) as f64;
-    let lr = opts.lr as f64;
     // The distribution terms, against the input's sorted values (fixed).
     let cells = (r.saturating_sub(2) * r.saturating_sub(2)).max(1) as f64;
     let slope_target = if opts.slope_weight != 0.0 && r > 2 {
@@ -220,7 +262,7 @@ pub fn refine_on(
         v = ((v * b2)? + (grad.sqr()? * (1.0 - b2))?)?;
         let m_hat = (&m / (1.0 - b1.powi(t as i32)))?;
         let v_hat = (&v / (1.0 - b2.powi(t as i32)))?;
-        let step = ((m_hat / (v_hat.sqrt()? + eps)?)? * lr)?;
+        let step = ((m_hat / (v_hat.sqrt()? + eps)?)? * opts.lr_at(t) as f64)?;
         w.set(&(w.as_tensor() - step)?)?;
     }
     w.as_tensor().flatten_all()?.to_vec1::<f32>()
@@ -239,6 +281,24 @@ mod tests {
 
     fn values(t: &Tensor) -> Vec<f32> {
         t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    /// The learning rate rises over the first 5 % of the steps, holds, and
+    /// falls along a half cosine over the last 25 % to near 0.
+    #[test]
+    fn learning_rate_ramps_up_holds_and_settles() {
+        let r = Refine::steps(100);
+        let lr: Vec<f32> = (1..=100).map(|t| r.lr_at(t)).collect();
+        let full = Refine::DEFAULT_LR;
+        assert!((lr[0] - 0.1 * full).abs() < 1e-6);
+        assert!(lr[..6].windows(2).all(|p| p[0] < p[1]));
+        assert!(lr[5..75].iter().all(|&v| v == full));
+        assert!(lr[74..].windows(2).all(|p| p[0] > p[1]));
+        assert!((lr[87] - 0.5 * full).abs() < 1e-6);
+        assert!(lr[99] > 0.0 && lr[99] < 0.01 * full);
+        let flat = r.constant_lr();
+        assert!((1..=100).all(|t| flat.lr_at(t) == full));
+        assert_eq!(Refine::steps(1).lr_at(1), full);
     }
 
     /// A plane 0.3 x + 0.4 y has slope 0.5 at every interior cell and no

@@ -14,7 +14,8 @@ use super::{heightfield, latent_value, models};
 /// 2: the convolution kernels sum in a new order (row-tap GEMMs).
 /// 3: Encode's refinement adds the slope, curvature and depression terms
 /// and steps at learning rate 0.1.
-pub const VERSION: u32 = 3;
+/// 4: the refinement's learning rate ramps up and settles (peak 0.2).
+pub const VERSION: u32 = 4;
 
 /// Elevation range of a sampled latent when the graph gives none, in metres.
 pub const DEFAULT_RANGE: (f32, f32) = (0.0, 1000.0);

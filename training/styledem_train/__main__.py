@@ -14,7 +14,8 @@ def main():
     t.add_argument("--preset", default="coarse", choices=["coarse", "fine", "tiny"])
     t.add_argument("--kimg", type=float, default=2000.0, help="stop after this many thousand images")
     t.add_argument("--batch", type=int, default=16)
-    t.add_argument("--lr", type=float, default=0.0025)
+    t.add_argument("--lr", type=float, default=None,
+                   help="Adam's learning rate (default 0.0025); kept in the run's cfg, may be changed on resume")
     t.add_argument("--r1-gamma", type=float, default=None)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", default="cpu", help="cpu or cuda")

@@ -105,7 +105,7 @@ def train(args):
         cfg = dict(PRESETS[args.preset])
         cfg["batch"] = args.batch
         cfg["r1_gamma"] = args.r1_gamma if args.r1_gamma is not None else 0.0002 * cfg["resolution"] ** 2 / args.batch
-        cfg["lr"] = args.lr
+        cfg["lr"] = args.lr if args.lr is not None else 0.0025
         cfg["seed"] = args.seed
         cfg["noise"] = not getattr(args, "no_noise", False)
         cfg["d_gradients"] = getattr(args, "d_gradients", None) or 0.0
@@ -142,6 +142,7 @@ def train(args):
                              "the depression penalty carves outlets {} cells wide from here on")
     curv_weight = kept_option("curvature_weight", 0.0, float,
                               "generator's curvature distribution pulled to the real one (weight {:g}) from here on")
+    lr = kept_option("lr", 0.0025, float, "learning rate {:g} from here on")
     if data.size != cfg["resolution"]:
         raise SystemExit(f"{args.data}: patches are {data.size}², the model is {cfg['resolution']}²")
 
@@ -150,8 +151,8 @@ def train(args):
     D = Discriminator(cfg).to(device, memory_format=torch.channels_last)
     G_ema = copy.deepcopy(G).eval()
     c = 16 / 17  # lazy regularisation every 16 minibatches
-    optG = torch.optim.Adam(G.parameters(), lr=cfg["lr"], betas=(0.0, 0.99), eps=1e-8)
-    optD = torch.optim.Adam(D.parameters(), lr=cfg["lr"] * c, betas=(0.0, 0.99**c), eps=1e-8)
+    optG = torch.optim.Adam(G.parameters(), lr=lr, betas=(0.0, 0.99), eps=1e-8)
+    optD = torch.optim.Adam(D.parameters(), lr=lr * c, betas=(0.0, 0.99**c), eps=1e-8)
     gen = torch.Generator().manual_seed(cfg["seed"] + 1)
     step, kimg, elapsed_base = 0, 0.0, 0.0
     if ck is not None:
@@ -170,6 +171,10 @@ def train(args):
             torch.set_rng_state(ck["torch_rng"])
         else:
             gen.manual_seed(cfg["seed"] + 1 + step)
+        # Optimiser states carry their own learning rate: the run's holds.
+        for opt, scale in ((optG, 1.0), (optD, c)):
+            for group in opt.param_groups:
+                group["lr"] = lr * scale
     print(
         f"G {parameter_count(G):,} params, D {parameter_count(D):,} params, {len(data)} patches, "
         f"batch {cfg['batch']}, R1 γ {cfg['r1_gamma']:.4g}, device {device}, {args.threads} threads",
