@@ -33,7 +33,7 @@ use crate::terrain::hydrology::spill_cells;
 pub struct Refine {
     /// Adam steps (0: the encoder's latent as it is).
     pub steps: usize,
-    /// Adam's learning rate, in units of w.
+    /// Adam's peak learning rate, in units of w (see `rampup`, `rampdown`).
     pub lr: f32,
     /// Weight of the slope-distribution term: the Wasserstein-1 distance
     /// between the per-cell gradient magnitudes of the reconstruction and of
@@ -53,8 +53,8 @@ pub struct Refine {
     /// Fraction of the steps at the start over which the learning rate
     /// rises linearly from 0 (StyleGAN2's projector: 0.05).
     pub rampup: f32,
-    /// Fraction of the steps at the end over which it falls to 0 along a
-    /// half cosine (StyleGAN2's projector: 0.25), so that the last steps
+    /// Fraction of the steps at the end over which it falls towards 0 along
+    /// a half cosine (StyleGAN2's projector: 0.25), so that the last steps
     /// settle instead of jittering at the full rate.
     pub rampdown: f32,
 }
