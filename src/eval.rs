@@ -63,6 +63,11 @@ impl Default for EvalOptions {
 pub struct SetStats {
     pub patches: usize,
     pub breach_volume_m3_per_km2: f64,
+    /// Volume added by filling every closed depression to its spill level.
+    /// Beside the breaching volume it tells where excess breaching comes
+    /// from: filling counts a depression's area times its depth, breaching
+    /// the rim its outlet is carved through.
+    pub fill_volume_m3_per_km2: f64,
     pub slope_mean_deg: f64,
     /// Earth mover's distance between this set's pooled slope histogram and
     /// the real one, in degrees (0 for the real set).
@@ -188,6 +193,7 @@ fn stats(set: &[Heightfield], real: Option<&Distributions>) -> Result<(SetStats,
         SetStats {
             patches: set.len(),
             breach_volume_m3_per_km2: mean(&|m| m.breach_volume_m3_per_km2),
+            fill_volume_m3_per_km2: mean(&|m| m.fill_volume_m3_per_km2),
             slope_mean_deg: mean(&|m| m.slope_mean_deg),
             slope_emd_deg: real.map_or(0.0, |r| emd(&dist.slope_hist, &r.slope_hist)),
             curvature_emd_per_km: real

@@ -532,11 +532,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 r.reference_tiles.len()
             );
             println!(
-                "{:<10} {:>8} {:>16} {:>8} {:>12} {:>10} {:>9} {:>10} {:>10}",
+                "{:<10} {:>8} {:>16} {:>8} {:>14} {:>12} {:>10} {:>9} {:>10} {:>10}",
                 "set",
                 "patches",
                 "breach m³/km²",
                 "ratio",
+                "fill m³/km²",
                 "slope mean°",
                 "slope EMD°",
                 "spectrum",
@@ -545,11 +546,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             );
             let row = |name: &str, s: &styledem::eval::SetStats, ratio: Option<f64>| {
                 println!(
-                    "{:<10} {:>8} {:>16.0} {:>8} {:>12.2} {:>10.2} {:>9.2} {:>10.2} {:>10.2}",
+                    "{:<10} {:>8} {:>16.0} {:>8} {:>14.0} {:>12.2} {:>10.2} {:>9.2} {:>10.2} {:>10.2}",
                     name,
                     s.patches,
                     s.breach_volume_m3_per_km2,
                     ratio.map_or("-".into(), |v| format!("{v:.2}")),
+                    s.fill_volume_m3_per_km2,
                     s.slope_mean_deg,
                     s.slope_emd_deg,
                     s.spectrum_slope,

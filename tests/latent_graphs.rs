@@ -292,6 +292,14 @@ fn eval_compares_generated_and_encoded_terrains_with_real_patches() {
     let ratio = r["breach_ratio_generated"].as_f64().unwrap();
     assert!(real > 0.0 && (ratio - gen_ / real).abs() < 1e-9 * ratio.max(1.0));
     assert_eq!(r["real"]["slope_emd_deg"], 0.0);
+    // The filling volume beside it: real patches have closed depressions;
+    // every set reports one, in the table too.
+    assert!(r["real"]["fill_volume_m3_per_km2"].as_f64().unwrap() > 0.0);
+    for set in ["generated", "encoded"] {
+        let v = r[set]["fill_volume_m3_per_km2"].as_f64().unwrap();
+        assert!(v.is_finite() && v >= 0.0, "{set}: {v}");
+    }
+    assert!(table.contains("fill m³/km²"), "{table}");
     // The curvature distribution: real against itself is 0; the untrained
     // model's samples are some distance from it.
     assert_eq!(r["real"]["curvature_emd_per_km"], 0.0);
