@@ -21,6 +21,7 @@ fn models() -> Vec<PathBuf> {
     let mut v = vec![
         fixture(),
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-90m"),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-cond"),
     ];
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     if let Ok(rd) = std::fs::read_dir(shipped) {
@@ -60,7 +61,9 @@ fn outputs_match_the_trainer_within_1e_4() {
             let gen_ = &model.generator;
             let z = &g["z"];
             let n = z.dims()[0];
-            let w = gen_.mapping(z, 1.0).unwrap();
+            let c = g.get("c").map(vec);
+            assert_eq!(c.is_some(), gen_.conditioned(), "{}", dir.display());
+            let w = gen_.mapping(z, c.as_deref(), 1.0).unwrap();
             let d = max_abs_diff(&vec(&w), &vec(&g["w"]));
             assert!(
                 d < 1e-4,
@@ -78,7 +81,7 @@ fn outputs_match_the_trainer_within_1e_4() {
                     dir.display()
                 );
             }
-            let wt = gen_.mapping(z, 0.7).unwrap();
+            let wt = gen_.mapping(z, c.as_deref(), 0.7).unwrap();
             let wst = wt
                 .unsqueeze(1)
                 .unwrap()
@@ -146,6 +149,57 @@ fn batched_results_equal_single_results_and_are_deterministic() {
     let a = model.synthesize(&ws, 4, Noise::Seeded(1)).unwrap();
     assert_eq!(a, model.synthesize(&ws, 4, Noise::Seeded(1)).unwrap());
     assert_ne!(a, model.synthesize(&ws, 4, Noise::Seeded(2)).unwrap());
+}
+
+/// A model conditioned on relief maps the same seed to a different w for
+/// a different relief (and the same relief to the same w, whatever the
+/// base elevation); an unconditioned one ignores the range.
+#[test]
+fn sample_follows_the_relief_only_in_a_conditioned_model() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-cond");
+    let cond = Model::load(&dir).unwrap();
+    assert!(cond.generator.conditioned());
+    let (c, m) = (&cond.card, cond.card.log_relief_mean.unwrap());
+    let at_mean = m.exp() as f32;
+    assert!(c.relief_condition((0.0, at_mean)).unwrap().abs() < 1e-5);
+    assert!(c.relief_condition((0.0, 10.0)).unwrap() < -1.0);
+    let low = cond.sample(7, 1.0, (100.0, 130.0)).unwrap();
+    let low_shifted = cond.sample(7, 1.0, (2100.0, 2130.0)).unwrap();
+    let high = cond.sample(7, 1.0, (100.0, 3100.0)).unwrap();
+    assert_eq!(low.ws, low_shifted.ws);
+    assert!(max_abs_diff(&low.ws, &high.ws) > 1e-3);
+    let plain = Model::load(&fixture()).unwrap();
+    assert!(!plain.generator.conditioned() && plain.card.relief_condition((0.0, 1.0)).is_none());
+    assert_eq!(
+        plain.sample(7, 1.0, (100.0, 130.0)).unwrap().ws,
+        plain.sample(7, 1.0, (100.0, 3100.0)).unwrap().ws
+    );
+    // The card's conditioning fields come together, and the weights with them.
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("m");
+    std::fs::create_dir(&bad).unwrap();
+    for f in ["card.ron", "generator.safetensors"] {
+        std::fs::copy(dir.join(f), bad.join(f)).unwrap();
+    }
+    let card = std::fs::read_to_string(dir.join("card.ron")).unwrap();
+    let no_std: String = card
+        .lines()
+        .filter(|l| !l.contains("log_relief_std"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(bad.join("card.ron"), no_std).unwrap();
+    let e = Model::load(&bad).err().unwrap().to_string();
+    assert!(
+        e.contains("card.ron") && e.contains("given together"),
+        "{e}"
+    );
+    std::fs::write(bad.join("card.ron"), &card).unwrap();
+    let mut tensors =
+        candle_core::safetensors::load(dir.join("generator.safetensors"), &Device::Cpu).unwrap();
+    tensors.remove("mapping.cond.weight");
+    candle_core::safetensors::save(&tensors, bad.join("generator.safetensors")).unwrap();
+    let e = Model::load(&bad).err().unwrap().to_string();
+    assert!(e.contains("mapping.cond.weight is missing"), "{e}");
 }
 
 #[test]

@@ -35,9 +35,24 @@ pub struct ModelCard {
     /// Training provenance and measurements, as the trainer wrote them.
     #[serde(default)]
     pub training: BTreeMap<String, ron::Value>,
+    /// For a generator conditioned on relief: the mean and standard
+    /// deviation of ln(relief in metres) over the training patches, which
+    /// standardise a latent's range into the mapping's conditioning input.
+    #[serde(default)]
+    pub log_relief_mean: Option<f64>,
+    #[serde(default)]
+    pub log_relief_std: Option<f64>,
 }
 
 impl ModelCard {
+    /// The mapping's conditioning input for an elevation range: the
+    /// standardised log relief, or `None` for an unconditioned model.
+    pub fn relief_condition(&self, range: (f32, f32)) -> Option<f32> {
+        let (m, s) = (self.log_relief_mean?, self.log_relief_std?);
+        let relief = f64::from(range.1 - range.0).max(1e-3);
+        Some(((relief.ln() - m) / s) as f32)
+    }
+
     /// Checks the card's internal consistency; returns why it is inconsistent.
     pub fn check(&self) -> Result<(), String> {
         if self.format != CARD_FORMAT {
@@ -84,6 +99,16 @@ impl ModelCard {
                 "cell_size_m {} must be a positive number",
                 self.cell_size_m
             ));
+        }
+        match (self.log_relief_mean, self.log_relief_std) {
+            (None, None) => {}
+            (Some(m), Some(s)) if m.is_finite() && s.is_finite() && s > 0.0 => {}
+            (Some(_), Some(_)) => {
+                return Err("log_relief_mean must be finite and log_relief_std positive".into());
+            }
+            _ => {
+                return Err("log_relief_mean and log_relief_std are given together".into());
+            }
         }
         if self.z_dim == 0 || self.w_dim == 0 || self.mapping_depth == 0 {
             return Err("z_dim, w_dim and mapping_depth must be positive".into());

@@ -49,8 +49,11 @@ pub struct Generator {
     pub num_ws: usize,
     pub z_dim: usize,
     pub w_dim: usize,
+    /// The mapping's layers; a conditioned model's first layer takes the
+    /// conditioning input as one more column after z.
     mapping: Vec<(Tensor, Tensor)>,
     mapping_flat: Vec<(Vec<f32>, Vec<f32>)>,
+    conditioned: bool,
     w_avg: Tensor,
     blocks: Vec<Block>,
     backend: Backend,
@@ -63,9 +66,18 @@ impl Generator {
         let (z, wd) = (card.z_dim, card.w_dim);
         let mut mapping = Vec::new();
         let mut mapping_flat = Vec::new();
+        let conditioned = card.log_relief_mean.is_some();
         for i in 0..card.mapping_depth {
             let cin = if i == 0 { z } else { wd };
-            let w = weights.get(&format!("mapping.fc{i}.weight"), &[wd, cin])?;
+            let mut w = weights.get(&format!("mapping.fc{i}.weight"), &[wd, cin])?;
+            if i == 0 && conditioned {
+                let v = weights.get("mapping.cond.weight", &[wd])?;
+                w = Tensor::cat(
+                    &[w, v.unsqueeze(1).map_err(|e| weights.error(e.to_string()))?],
+                    1,
+                )
+                .map_err(|e| weights.error(format!("mapping.cond.weight: {e}")))?;
+            }
             let b = weights.get(&format!("mapping.fc{i}.bias"), &[wd])?;
             mapping_flat.push((weights.flat(&w)?, weights.flat(&b)?));
             mapping.push((w, b));
@@ -124,6 +136,7 @@ impl Generator {
             w_dim: wd,
             mapping,
             mapping_flat,
+            conditioned,
             w_avg,
             blocks,
             backend: Backend::Fast,
@@ -140,14 +153,35 @@ impl Generator {
         &self.w_avg
     }
 
+    /// Whether the mapping is conditioned on relief (it then takes one
+    /// conditioning value per z, [`crate::nets::ModelCard::relief_condition`]).
+    pub fn conditioned(&self) -> bool {
+        self.conditioned
+    }
+
     /// z `[n, z_dim]` → w `[n, w_dim]`; truncated towards `w_avg` by `psi`
-    /// (1 = none).
-    pub fn mapping(&self, z: &Tensor, psi: f32) -> candle_core::Result<Tensor> {
+    /// (1 = none). `c` holds a conditioned model's conditioning value per z
+    /// (missing: 0, the training patches' mean log relief); an unconditioned
+    /// model ignores it.
+    pub fn mapping(&self, z: &Tensor, c: Option<&[f32]>, psi: f32) -> candle_core::Result<Tensor> {
         let (n, _) = z.dims2()?;
+        let cond: Option<Vec<f32>> = self.conditioned.then(|| match c {
+            Some(c) => c.to_vec(),
+            None => vec![0.0; n],
+        });
+        if let Some(c) = &cond
+            && c.len() != n
+        {
+            candle_core::bail!("{} conditioning values for {n} latents", c.len());
+        }
         let w = match self.backend {
             Backend::Candle | Backend::Differentiable => {
                 let ms = (z.sqr()?.mean_keepdim(1)? + 1e-8)?.sqrt()?.recip()?;
                 let mut x = z.broadcast_mul(&ms)?;
+                if let Some(c) = cond {
+                    let c = Tensor::from_vec(c, (n, 1), z.device())?.to_dtype(x.dtype())?;
+                    x = Tensor::cat(&[x, c], 1)?;
+                }
                 for (w, b) in &self.mapping {
                     x = lrelu(
                         &x.matmul(&w.t()?)?.broadcast_add(b)?,
@@ -163,6 +197,13 @@ impl Generator {
                     let ms = row.iter().map(|v| v * v).sum::<f32>() / d as f32;
                     let s = 1.0 / (ms + 1e-8).sqrt();
                     row.iter_mut().for_each(|v| *v *= s);
+                }
+                if let Some(c) = cond {
+                    x = x
+                        .chunks(d)
+                        .zip(c)
+                        .flat_map(|(row, c)| row.iter().copied().chain(std::iter::once(c)))
+                        .collect();
                 }
                 let act = Act::LeakyRelu {
                     gain: kernels::LRELU_GAIN,

@@ -104,14 +104,18 @@ impl Model {
         net_error(&self.dir, what, e)
     }
 
-    /// The latent of `seed`: z drawn from the seed, mapped to w, truncated by
+    /// The latent of `seed`: z drawn from the seed, mapped to w (by a
+    /// model conditioned on relief, for the relief of `range`), truncated by
     /// `psi` towards w_avg, repeated over every W+ layer.
     pub fn sample(&self, seed: u64, psi: f32, range: (f32, f32)) -> Result<Latent> {
         let g = &self.generator;
         let z = normal_vec(seed, 0, g.z_dim);
+        let c = self.card.relief_condition(range);
         let run = || -> candle_core::Result<Vec<f32>> {
             let z = Tensor::from_vec(z, (1, g.z_dim), &Device::Cpu)?;
-            g.mapping(&z, psi)?.flatten_all()?.to_vec1::<f32>()
+            g.mapping(&z, c.as_ref().map(std::slice::from_ref), psi)?
+                .flatten_all()?
+                .to_vec1::<f32>()
         };
         let w = run().map_err(|e| self.err("mapping", e))?;
         let ws = (0..g.num_ws).flat_map(|_| w.iter().copied()).collect();

@@ -61,6 +61,12 @@ def main():
         "batch's, over the real mean (0 = off): pulls the samples' finest texture to real terrain's; kept in the "
         "run's cfg, may be changed on resume",
     )
+    t.add_argument(
+        "--relief-conditioning",
+        action="store_true",
+        help="condition the generator and discriminator on each patch's log relief (the conditioning's "
+        "weights start at zero, so a run trained without it goes on as it was; kept in the run's cfg)",
+    )
     t.add_argument("--init", default=None, help="start from a compact checkpoint when the run has none")
     e = sub.add_parser("export", help="export a run as a model directory")
     e.add_argument("--run", required=True)
@@ -100,6 +106,7 @@ def main():
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--cell-size", type=float, default=540.0, help="metres per cell written in the card")
     r.add_argument("--name", default=None, help="the card's name (default random-PRESET)")
+    r.add_argument("--relief-conditioning", action="store_true", help="a mapping conditioned on log relief")
     bi = sub.add_parser("bench-infer", help="inference time of a random model (JSON), for the Rust benches")
     bi.add_argument("--preset", default="coarse")
     bi.add_argument("--seed", type=int, default=0)
@@ -148,7 +155,7 @@ def main():
     elif a.cmd == "export-random":
         from .export import export_random
 
-        export_random(a.preset, a.out, a.seed, a.cell_size, a.name)
+        export_random(a.preset, a.out, a.seed, a.cell_size, a.name, a.relief_conditioning)
     else:
         bench(a)
 

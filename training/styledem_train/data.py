@@ -24,11 +24,19 @@ class PatchDataset:
         # Each present class gets the same share of samples.
         w = 1.0 / np.maximum(counts[self.relief_class], 1.0)
         self.weights = torch.from_numpy(w / w.sum())
+        # Each patch's log relief (ln of max − min in metres) and the
+        # dataset's statistics of it, for relief conditioning.
+        self.log_relief = torch.from_numpy(
+            np.log(np.maximum(self.range_m[:, 1] - self.range_m[:, 0], 1e-3)).astype(np.float32))
+        self.log_relief_mean = float(self.log_relief.mean())
+        self.log_relief_std = max(float(self.log_relief.std()), 1e-3) if len(self.log_relief) > 1 else 1.0
 
     def __len__(self):
         return self.patches.shape[0]
 
-    def sample(self, n, generator):
+    def sample(self, n, generator, with_log_relief=False):
+        """n patches, relief-balanced and dihedrally augmented; with
+        `with_log_relief` also their log reliefs."""
         idx = torch.multinomial(self.weights, n, replacement=True, generator=generator)
         x = self.patches[idx]
         k = torch.randint(0, 8, (n,), generator=generator)
@@ -40,4 +48,9 @@ class PatchDataset:
                 if d >= 4:
                     y = torch.flip(y, dims=[3])
                 out[sel] = y
-        return out
+        return (out, self.log_relief[idx]) if with_log_relief else out
+
+    def sample_log_relief(self, n, generator):
+        """Log reliefs of n patches drawn as `sample` draws them."""
+        idx = torch.multinomial(self.weights, n, replacement=True, generator=generator)
+        return self.log_relief[idx]

@@ -308,10 +308,14 @@ def train_encoder(args):
     while kimg < args.kimg and not stop["now"]:
         with torch.no_grad():
             z = torch.randn(n, cfg["z_dim"], generator=gen)
-            ws = G.mapping(z)[:, None].repeat(1, num_ws, 1)
+            # A generator conditioned on relief makes pairs at the reliefs of
+            # real patches (drawn as its training drew them).
+            rc = cfg.get("relief_cond")
+            c = (data.sample_log_relief(n, gen) - rc["mean"]) / rc["std"] if rc else None
+            ws = G.mapping(z, c)[:, None].repeat(1, num_ws, 1)
             if torch.rand([], generator=gen) < 0.5:
                 cut = int(torch.randint(1, num_ws, (), generator=gen))
-                ws[:, cut:] = G.mapping(torch.randn(n, cfg["z_dim"], generator=gen))[:, None]
+                ws[:, cut:] = G.mapping(torch.randn(n, cfg["z_dim"], generator=gen), c)[:, None]
             target = normalise(G.synthesis(ws, noise_mode="random"))
             synthetic = torch.ones(n, dtype=torch.bool)
             if kimg >= args.real_from_kimg:

@@ -68,15 +68,16 @@ def export(run, out, name, encoder_run=None):
     print(f"exported {name} at {ck['kimg']:.1f} kimg to {out}")
 
 
-def export_random(preset, out, seed=0, cell_size_m=540.0, name=None):
+def export_random(preset, out, seed=0, cell_size_m=540.0, name=None, relief_conditioning=False):
     """A randomly initialised model (generator and encoder) with non-trivial
-    biases, noise strengths and w_avg, for parity tests of the Rust networks."""
-    G, E, cfg = random_modules(preset, seed)
+    biases, noise strengths and w_avg, for parity tests of the Rust networks;
+    with `relief_conditioning` its mapping is conditioned on log relief."""
+    G, E, cfg = random_modules(preset, seed, relief_conditioning)
     write_model(G, E, cfg, out, name or f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed})
     print(f"exported a random {preset} model to {out}")
 
 
-def random_modules(preset, seed):
+def random_modules(preset, seed, relief_conditioning=False):
     """The generator and encoder that `export_random` writes (the same seed
     gives the same weights)."""
     from .encoder import Encoder
@@ -84,6 +85,8 @@ def random_modules(preset, seed):
 
     torch.manual_seed(seed)
     cfg = dict(PRESETS[preset])
+    if relief_conditioning:
+        cfg["relief_cond"] = {"mean": 5.5, "std": 1.25}
     G, E = Generator(cfg), Encoder(cfg)
     with torch.no_grad():
         for name, p in G.named_parameters():
@@ -92,6 +95,8 @@ def random_modules(preset, seed):
             if name.endswith("noise_strength"):
                 p.normal_(0.0, 0.2)
         G.mapping.w_avg.normal_(0.0, 0.3)
+        if G.mapping.cond_weight is not None:
+            G.mapping.cond_weight.normal_(0.0, 0.5)
         for name, p in E.named_parameters():
             if name.endswith("bias"):
                 p.normal_(0.0, 0.05)
@@ -201,6 +206,10 @@ def round_to_half(G, E=None):
     golden outputs below are computed with exactly the weights that ship."""
     from .nets import ModConv
 
+    if G.mapping.cond_weight is not None:
+        from .nets import COND_LR_MUL
+
+        G.mapping.cond_weight.copy_(_half(G.mapping.cond_effective()) / COND_LR_MUL)
     fcs = list(G.mapping.fcs)
     convs = [m for m in G.modules() if isinstance(m, ModConv)]
     fcs += [m.affine for m in convs]
@@ -246,16 +255,21 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
     # Golden data: z → w (mapping), a style-mixed W+, and images with const noise.
     g = torch.Generator().manual_seed(2024)
     z = torch.randn(4, cfg["z_dim"], generator=g)
+    cond = cfg.get("relief_cond")
+    # The conditioning input of each z: standardised log reliefs spread
+    # over the dataset's range (none for an unconditioned model).
+    c = torch.tensor([-1.5, -0.5, 0.5, 1.5]) if cond else None
     with torch.no_grad():
-        w = G.mapping(z)
+        w = G.mapping(z, c)
         ws = w[:, None].repeat(1, G.num_ws, 1)
         mixed = ws.clone()
         mixed[:, G.num_ws // 2 :] = ws.roll(1, 0)[:, G.num_ws // 2 :]
         img = G.synthesis(ws, noise_mode="const")
         img_mixed = G.synthesis(mixed, noise_mode="const")
-        img_trunc = G(z, psi=0.7, noise_mode="const")
+        img_trunc = G(z, c, psi=0.7, noise_mode="const")
         golden = {
             "z": z,
+            **({"c": c} if cond else {}),
             "w": w.contiguous(),
             "ws_mixed": mixed.contiguous(),
             "img": img.contiguous(),
@@ -287,5 +301,9 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
     text = "// styledem model card, written by training/styledem_train/export.py\nModelCard(\n"
     for k, v in card.items():
         text += f"    {k}: {ron_value(v, 2)},\n"
+    if cond:
+        # Optional fields (absent for an unconditioned model).
+        text += f"    log_relief_mean: Some({float(cond['mean'])!r}),\n"
+        text += f"    log_relief_std: Some({float(cond['std'])!r}),\n"
     text += ")\n"
     _write(os.path.join(out, "card.ron"), text=text)

@@ -44,19 +44,42 @@ class FC(nn.Module):
         return lrelu(x) if self.act else x
 
 
+# Learning-rate multiplier of the relief conditioning's weights (the
+# mapping's own layers use 0.01; the conditioning starts at zero and must be
+# learnt by a model trained on without it).
+COND_LR_MUL = 1.0
+
+
 class Mapping(nn.Module):
-    def __init__(self, z_dim, w_dim, depth, lr_mul=0.01):
+    """z → w. With relief conditioning, the first layer's pre-activation
+    also gets c·v, where c is the patch's standardised log relief
+    ((ln(max − min in metres) − mean) / std, the dataset's statistics, kept
+    in the cfg and the card) and v a learnt vector (zero at the start, so a
+    model trained on with conditioning starts out as it was)."""
+
+    def __init__(self, z_dim, w_dim, depth, lr_mul=0.01, cond=False):
         super().__init__()
         dims = [z_dim] + [w_dim] * depth
         self.fcs = nn.ModuleList(
             FC(dims[i], dims[i + 1], lr_mul=lr_mul, act=True) for i in range(depth)
         )
         self.register_buffer("w_avg", torch.zeros(w_dim))
+        self.cond_weight = nn.Parameter(torch.zeros(w_dim)) if cond else None
 
-    def forward(self, z, update_avg=False, beta=0.995):
+    def cond_effective(self):
+        return self.cond_weight * COND_LR_MUL
+
+    def forward(self, z, c=None, update_avg=False, beta=0.995):
         x = z * torch.rsqrt(z.square().mean(dim=1, keepdim=True) + 1e-8)
-        for fc in self.fcs:
-            x = fc(x)
+        for i, fc in enumerate(self.fcs):
+            if i == 0 and self.cond_weight is not None:
+                w, b = fc.effective()
+                x = torch.addmm(b[None], x, w.t())
+                if c is not None:
+                    x = x + c.reshape(-1, 1).to(x.dtype) * self.cond_effective()[None]
+                x = lrelu(x)
+            else:
+                x = fc(x)
         if update_avg:
             self.w_avg.copy_(x.detach().mean(0).lerp(self.w_avg, beta))
         return x
@@ -135,7 +158,7 @@ class Generator(nn.Module):
         self.cfg = cfg
         self.res = cfg["resolution"]
         self.z_dim, self.w_dim = cfg["z_dim"], cfg["w_dim"]
-        self.mapping = Mapping(self.z_dim, self.w_dim, cfg["mapping_depth"])
+        self.mapping = Mapping(self.z_dim, self.w_dim, cfg["mapping_depth"], cond=bool(cfg.get("relief_cond")))
         ch = {int(k): v for k, v in cfg["channels"].items()}
         self.blocks = nn.ModuleList()
         r, cin = 4, ch[4]
@@ -172,8 +195,8 @@ class Generator(nn.Module):
             x, img = blk(x, img, bws, noise_mode)
         return img
 
-    def forward(self, z, psi=1.0, noise_mode="random", update_avg=False):
-        w = self.mapping(z, update_avg=update_avg)
+    def forward(self, z, c=None, psi=1.0, noise_mode="random", update_avg=False):
+        w = self.mapping(z, c, update_avg=update_avg)
         if psi != 1.0:
             w = self.mapping.w_avg.lerp(w, psi)
         ws = w[:, None].repeat(1, self.num_ws, 1)
@@ -187,6 +210,8 @@ class Generator(nn.Module):
             out[f"mapping.fc{i}.weight"] = w
             out[f"mapping.fc{i}.bias"] = b
         out["mapping.w_avg"] = self.mapping.w_avg
+        if self.mapping.cond_weight is not None:
+            out["mapping.cond.weight"] = self.mapping.cond_effective()
         for blk in self.blocks:
             p = f"synthesis.b{blk.res}."
             if blk.res == 4:
@@ -251,8 +276,11 @@ class Discriminator(nn.Module):
         self.conv = Conv(c + 1, c, 3)
         self.fc = FC(c * 16, c, act=True)
         self.out = FC(c, 1)
+        # Relief conditioning (projection discriminator): the logit also gets
+        # c·(features · u)/√C, u learnt from zero.
+        self.cond_proj = nn.Parameter(torch.zeros(c)) if cfg.get("relief_cond") else None
 
-    def forward(self, img):
+    def forward(self, img, cond=None):
         if self.gradient_gain:
             img = torch.cat([img, height_gradients(img) * self.gradient_gain], 1)
         # Channels-last is ~10 % faster on CPU for the narrow full-resolution
@@ -270,7 +298,11 @@ class Discriminator(nn.Module):
         x = torch.cat([x, y], 1)
         x = self.conv(x)
         x = self.fc(x.flatten(1))
-        return self.out(x)
+        out = self.out(x)
+        if self.cond_proj is not None and cond is not None:
+            proj = (x * self.cond_proj[None]).sum(1, keepdim=True) / math.sqrt(x.shape[1])
+            out = out + cond.reshape(-1, 1).to(x.dtype) * proj
+        return out
 
 
 def height_gradients(x):

@@ -116,6 +116,14 @@ def train(args):
         cfg = dict(cfg)
         cfg["noise"] = False
         print("noise inputs off from here on (strengths held at zero)", flush=True)
+    cond_new = False
+    if getattr(args, "relief_conditioning", False) and not cfg.get("relief_cond"):
+        # One way, like --no-noise; the statistics are this dataset's.
+        cfg = dict(cfg)
+        cfg["relief_cond"] = {"mean": data.log_relief_mean, "std": data.log_relief_std}
+        cond_new = ck is not None
+        print(f"relief conditioning from here on (ln relief mean {data.log_relief_mean:.3f}, "
+              f"std {data.log_relief_std:.3f})", flush=True)
     widen_d = False
     d_gradients = getattr(args, "d_gradients", None)
     if d_gradients is not None and float(cfg.get("d_gradients", 0.0)) != d_gradients:
@@ -156,16 +164,21 @@ def train(args):
     gen = torch.Generator().manual_seed(cfg["seed"] + 1)
     step, kimg, elapsed_base = 0, 0.0, 0.0
     if ck is not None:
-        G.load_state_dict(ck["G"])
-        D.load_state_dict(widen_fromrgb(ck["D"], D) if widen_d else ck["D"])
-        G_ema.load_state_dict(ck["G_ema"])
+        # Conditioning switched on: its new weights keep their zero start.
+        strict = not cond_new
+        for module, key in ((G, "G"), (D, "D"), (G_ema, "G_ema")):
+            state = widen_fromrgb(ck["D"], D) if key == "D" and widen_d else ck[key]
+            missing, unexpected = module.load_state_dict(state, strict=strict)
+            if set(missing) - {"mapping.cond_weight", "cond_proj"} or unexpected:
+                raise SystemExit(f"checkpoint does not fit the {key} network: {missing} {unexpected}")
         if not cfg.get("noise", True):
             G.disable_noise()
             G_ema.disable_noise()
         step, kimg, elapsed_base = ck["step"], ck["kimg"], ck.get("elapsed_s", 0.0)
         if "optG" in ck:
-            optG.load_state_dict(ck["optG"])
-            if not widen_d:  # a widened D starts with fresh moments
+            if not cond_new:  # new parameters: both start with fresh moments
+                optG.load_state_dict(ck["optG"])
+            if not (widen_d or cond_new):  # a widened D starts with fresh moments
                 optD.load_state_dict(ck["optD"])
             gen.set_state(ck["gen"])
             torch.set_rng_state(ck["torch_rng"])
@@ -219,23 +232,47 @@ def train(args):
     # Real terrain's mean depression depth (normalised heights), for the log.
     with torch.no_grad():
         dep_real = float(depression_depth(data.sample(32, torch.Generator().manual_seed(98))).mean())
+    cond = cfg.get("relief_cond")
+
+    def standardise(log_relief):
+        # The conditioning input c, or None for an unconditioned model.
+        return (log_relief - cond["mean"]) / cond["std"] if cond else None
+
+    median_relief = float(np.median(np.exp(data.log_relief.numpy())))
+    sheet_reals, sheet_log_relief = data.sample(32, torch.Generator().manual_seed(99), with_log_relief=True)
+    with torch.no_grad():
+        # The sheet's real patches' mean depression depth in metres: the
+        # samples beside them take their reliefs (conditioned or not).
+        sheet_half_relief = torch.exp(sheet_log_relief) / 2
+        dep_m_real = float((depression_depth(sheet_reals).mean(dim=[1, 2, 3]) * sheet_half_relief).mean())
 
     while kimg < args.kimg and not stop["now"]:
-        real = data.sample(batch, gen).to(device)
+        real, real_log_relief = data.sample(batch, gen, with_log_relief=True)
+        real, c_real = real.to(device), standardise(real_log_relief.to(device))
 
-        # Generator step, with style-mixing regularisation.
+        # Generator step, with style-mixing regularisation (both latents of a
+        # mixed sample take the same relief).
+        fake_log_relief = data.sample_log_relief(batch, gen).to(device) if cond else None
+        c_fake = standardise(fake_log_relief) if cond else None
         z = torch.randn(batch, cfg["z_dim"], generator=gen).to(device)
-        w = G.mapping(z, update_avg=True)
+        w = G.mapping(z, c_fake, update_avg=True)
         ws = w[:, None].repeat(1, num_ws, 1)
         if torch.rand([], generator=gen) < 0.9:
             cut = int(torch.randint(1, num_ws, (), generator=gen))
             z2 = torch.randn(batch, cfg["z_dim"], generator=gen).to(device)
-            ws[:, cut:] = G.mapping(z2)[:, None]
+            ws[:, cut:] = G.mapping(z2, c_fake)[:, None]
         fake = G.synthesis(ws)
-        loss_g = F.softplus(-D(diff_augment(fake, gen))).mean()
+        loss_g = F.softplus(-D(diff_augment(fake, gen), c_fake)).mean()
         if dep_weight > 0 and step % DEPRESSION_EVERY == 0:
             # Lazy, like R1: every few steps, on part of the batch, scaled up.
-            dep = depression_depth(fake[: max(1, batch // 2)], spread=dep_spread).mean()
+            half = max(1, batch // 2)
+            dep = depression_depth(fake[:half], spread=dep_spread).mean(dim=[1, 2, 3])
+            if cond:
+                # Conditioned, each sample's depth counts in metres (over the
+                # median relief): a sample of low relief may keep the shallow
+                # pits real terrain of low relief has.
+                dep = dep * torch.exp(fake_log_relief[:half]) / median_relief
+            dep = dep.mean()
             loss_g = loss_g + dep * (dep_weight * DEPRESSION_EVERY)
             losses["dep"].append(float(dep.detach()))
         if curv_weight > 0:
@@ -248,12 +285,13 @@ def train(args):
 
         # Discriminator step, with lazy R1 on reals.
         with torch.no_grad():
+            c_fake = standardise(data.sample_log_relief(batch, gen).to(device)) if cond else None
             z = torch.randn(batch, cfg["z_dim"], generator=gen).to(device)
-            fake = G(z)
+            fake = G(z, c_fake)
         do_r1 = step % 16 == 0
         real_in = real.detach().requires_grad_(do_r1)
-        logits_real = D(diff_augment(real_in, gen))
-        loss_d = F.softplus(D(diff_augment(fake, gen))).mean() + F.softplus(-logits_real).mean()
+        logits_real = D(diff_augment(real_in, gen), c_real)
+        loss_d = F.softplus(D(diff_augment(fake, gen), c_fake)).mean() + F.softplus(-logits_real).mean()
         if do_r1:
             (grad,) = torch.autograd.grad(logits_real.sum(), real_in, create_graph=True)
             r1 = grad.square().sum(dim=[1, 2, 3]).mean()
@@ -291,8 +329,9 @@ def train(args):
             t_last_print = now
         if kimg >= next_sheet:
             with torch.no_grad():
-                samples = G_ema(z_fixed, noise_mode="const").cpu().numpy()
-            reals = data.sample(32, torch.Generator().manual_seed(99)).numpy()
+                # Each sample takes the relief of the real patch beside it.
+                samples = G_ema(z_fixed, standardise(sheet_log_relief), noise_mode="const").cpu().numpy()
+            reals = sheet_reals.numpy()
             sheets.write_png_rgb(
                 os.path.join(args.run, f"samples-{int(round(kimg)):06d}kimg.png"),
                 sheets.sheet(samples, data.cell_size_m, half_relief),
@@ -314,6 +353,9 @@ def train(args):
                 "grad_p95_real": r95,
                 "depression_depth_fake": float(depression_depth(torch.from_numpy(samples)).mean()),
                 "depression_depth_real": dep_real,
+                "depression_m_fake": float((depression_depth(torch.from_numpy(samples)).mean(dim=[1, 2, 3])
+                                            * sheet_half_relief).mean()),
+                "depression_m_real": dep_m_real,
                 "curvature_p99_fake": float(laplacian(torch.from_numpy(samples)).abs().quantile(0.99)),
                 "curvature_p99_real": float(laplacian(torch.from_numpy(reals)).abs().quantile(0.99)),
                 "fake_min": float(samples.min()),

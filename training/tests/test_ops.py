@@ -112,6 +112,35 @@ def test_generator_shapes_and_export_names():
     assert t["synthesis.b8.torgb.weight"].shape == (1, cfg["channels"]["8"], 1, 1)
 
 
+def test_relief_conditioning_starts_as_the_unconditioned_model_and_then_depends_on_relief():
+    from styledem_train.nets import Discriminator
+
+    cfg = PRESETS["tiny"]
+    ccfg = dict(cfg, relief_cond={"mean": 5.0, "std": 1.0})
+    torch.manual_seed(0)
+    g, d = Generator(cfg), Discriminator(cfg)
+    gc, dc = Generator(ccfg), Discriminator(ccfg)
+    # The unconditioned weights load into the conditioned nets; the
+    # conditioning's own weights start at zero.
+    missing, _ = gc.load_state_dict(g.state_dict(), strict=False)
+    assert missing == ["mapping.cond_weight"]
+    missing, _ = dc.load_state_dict(d.state_dict(), strict=False)
+    assert missing == ["cond_proj"]
+    z, c = torch.randn(3, cfg["z_dim"]), torch.tensor([-2.0, 0.0, 2.0])
+    x = torch.randn(3, 1, 16, 16)
+    with torch.no_grad():
+        assert torch.equal(gc(z, c, noise_mode="const"), g(z, noise_mode="const"))
+        assert torch.equal(dc(x, c), d(x))
+        gc.mapping.cond_weight.normal_()
+        dc.cond_proj.normal_()
+        w_low, w_high = gc.mapping(z, c - 1), gc.mapping(z, c + 1)
+        assert not torch.allclose(w_low, w_high)
+        assert not torch.allclose(dc(x, c - 1), dc(x, c + 1))
+        # No conditioning value: the mean relief (c = 0).
+        assert torch.equal(gc.mapping(z), gc.mapping(z, torch.zeros(3)))
+    assert "mapping.cond.weight" in gc.export() and "mapping.cond.weight" not in g.export()
+
+
 def test_encoder_shapes_and_degradations():
     from styledem_train.encoder import Encoder, degrade
     for preset, res in (("coarse", 64), ("fine", 128)):
@@ -195,7 +224,7 @@ def test_tiny_training_runs_resumes_and_exports():
         save_file(
             {
                 "patches": patches,
-                "range_m": np.tile(np.array([[0, 100]], np.float32), (n, 1)),
+                "range_m": np.stack([np.zeros(n), 20.0 + 10.0 * np.arange(n)], 1).astype(np.float32),
                 "relief_class": (np.arange(n) % 3).astype(np.uint8),
             },
             data,
@@ -243,6 +272,29 @@ def test_tiny_training_runs_resumes_and_exports():
         assert strengths and all(float(t.abs().max()) == 0.0 for t in strengths)
         z = torch.randn(2, ck["cfg"]["z_dim"])
         assert torch.equal(g(z, noise_mode="random"), g(z, noise_mode="const"))
+        # Relief conditioning switched on when resuming: said once, kept in
+        # the cfg (the dataset's log-relief statistics), exported in the card.
+        run4 = os.path.join(d, "run4")
+        shutil.copytree(run, run4)
+        base4 = [a if a != run else run4 for a in base]
+        out = subprocess.run(base4 + ["--kimg", "0.12", "--relief-conditioning", "--depression-weight", "10"],
+                             check=True, env=env, capture_output=True, text=True)
+        assert "relief conditioning from here on" in out.stdout and "  depth " in out.stdout
+        out = subprocess.run(base4 + ["--kimg", "0.14", "--relief-conditioning"], check=True, env=env,
+                             capture_output=True, text=True)
+        assert "relief conditioning from here on" not in out.stdout
+        ck4 = torch.load(os.path.join(run4, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        assert ck4["cfg"]["relief_cond"]["std"] > 0 and "mapping.cond_weight" in ck4["G_ema"]
+        with open(os.path.join(run4, "metrics.jsonl")) as f:
+            assert "depression_m_fake" in f.readlines()[-1]
+        model4 = os.path.join(d, "model4")
+        subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run4, "--out", model4,
+                        "--name", "tiny-cond"], check=True, env=env)
+        card4 = open(os.path.join(model4, "card.ron")).read()
+        assert "log_relief_mean: Some(" in card4 and "log_relief_std: Some(" in card4
+        from safetensors.numpy import load_file
+        assert "mapping.cond.weight" in load_file(os.path.join(model4, "generator.safetensors"))
+        assert "c" in load_file(os.path.join(model4, "golden.safetensors"))
         run2 = os.path.join(d, "run2")
         base2 = [a if a != run else run2 for a in base]
         out = subprocess.run(base2 + ["--kimg", "0.1", "--init", small], check=True, env=env,
