@@ -72,11 +72,10 @@ impl Generator {
             let mut w = weights.get(&format!("mapping.fc{i}.weight"), &[wd, cin])?;
             if i == 0 && conditioned {
                 let v = weights.get("mapping.cond.weight", &[wd])?;
-                w = Tensor::cat(
-                    &[w, v.unsqueeze(1).map_err(|e| weights.error(e.to_string()))?],
-                    1,
-                )
-                .map_err(|e| weights.error(format!("mapping.cond.weight: {e}")))?;
+                w = v
+                    .unsqueeze(1)
+                    .and_then(|v| Tensor::cat(&[w, v], 1))
+                    .map_err(|e| weights.error(format!("mapping.cond.weight: {e}")))?;
             }
             let b = weights.get(&format!("mapping.fc{i}.bias"), &[wd])?;
             mapping_flat.push((weights.flat(&w)?, weights.flat(&b)?));

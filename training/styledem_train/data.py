@@ -37,7 +37,7 @@ class PatchDataset:
     def sample(self, n, generator, with_log_relief=False):
         """n patches, relief-balanced and dihedrally augmented; with
         `with_log_relief` also their log reliefs."""
-        idx = torch.multinomial(self.weights, n, replacement=True, generator=generator)
+        idx = self._draw(n, generator)
         x = self.patches[idx]
         k = torch.randint(0, 8, (n,), generator=generator)
         out = torch.empty_like(x)
@@ -52,5 +52,8 @@ class PatchDataset:
 
     def sample_log_relief(self, n, generator):
         """Log reliefs of n patches drawn as `sample` draws them."""
-        idx = torch.multinomial(self.weights, n, replacement=True, generator=generator)
-        return self.log_relief[idx]
+        return self.log_relief[self._draw(n, generator)]
+
+    def _draw(self, n, generator):
+        # n patch indices, relief-balanced.
+        return torch.multinomial(self.weights, n, replacement=True, generator=generator)

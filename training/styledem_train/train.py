@@ -253,7 +253,7 @@ def train(args):
         # Generator step, with style-mixing regularisation (both latents of a
         # mixed sample take the same relief).
         fake_log_relief = data.sample_log_relief(batch, gen).to(device) if cond else None
-        c_fake = standardise(fake_log_relief) if cond else None
+        c_fake = standardise(fake_log_relief)
         z = torch.randn(batch, cfg["z_dim"], generator=gen).to(device)
         w = G.mapping(z, c_fake, update_avg=True)
         ws = w[:, None].repeat(1, num_ws, 1)
@@ -337,6 +337,7 @@ def train(args):
                 sheets.sheet(samples, data.cell_size_m, half_relief),
             )
             g_mean, g95 = sheets.gradient_stats(samples)
+            sample_depths = depression_depth(torch.from_numpy(samples)).mean(dim=[1, 2, 3])
             r_mean, r95 = sheets.gradient_stats(reals)
             line = {
                 "kimg": round(kimg, 2),
@@ -351,10 +352,9 @@ def train(args):
                 "grad_mean_real": r_mean,
                 "grad_p95_fake": g95,
                 "grad_p95_real": r95,
-                "depression_depth_fake": float(depression_depth(torch.from_numpy(samples)).mean()),
+                "depression_depth_fake": float(sample_depths.mean()),
                 "depression_depth_real": dep_real,
-                "depression_m_fake": float((depression_depth(torch.from_numpy(samples)).mean(dim=[1, 2, 3])
-                                            * sheet_half_relief).mean()),
+                "depression_m_fake": float((sample_depths * sheet_half_relief).mean()),
                 "depression_m_real": dep_m_real,
                 "curvature_p99_fake": float(laplacian(torch.from_numpy(samples)).abs().quantile(0.99)),
                 "curvature_p99_real": float(laplacian(torch.from_numpy(reals)).abs().quantile(0.99)),
