@@ -307,3 +307,12 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
         text += f"    log_relief_std: Some({float(cond['std'])!r}),\n"
     text += ")\n"
     _write(os.path.join(out, "card.ron"), text=text)
+    # A directory exported into before keeps nothing of the model it held:
+    # its recorded figures (measured on other weights) and, for a model
+    # without an encoder, the old encoder (trained against another generator).
+    stale = ["evaluation.json"] + ([] if E is not None else ["encoder.safetensors"])
+    for f in stale:
+        path = os.path.join(out, f)
+        if os.path.exists(path):
+            os.remove(path)
+            print(f"removed {path}: it belonged to the model this export replaces")

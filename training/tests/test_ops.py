@@ -295,6 +295,15 @@ def test_tiny_training_runs_resumes_and_exports():
         from safetensors.numpy import load_file
         assert "mapping.cond.weight" in load_file(os.path.join(model4, "generator.safetensors"))
         assert "c" in load_file(os.path.join(model4, "golden.safetensors"))
+        # Exporting over a model directory leaves nothing of the model it
+        # held: not its recorded figures, nor (for a generator alone) its encoder.
+        for f in ("evaluation.json", "encoder.safetensors"):
+            with open(os.path.join(model4, f), "w") as stale:
+                stale.write("{}")
+        out = subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run4, "--out", model4,
+                              "--name", "tiny-cond"], check=True, env=env, capture_output=True, text=True)
+        assert out.stdout.count("removed ") == 2
+        assert not any(os.path.exists(os.path.join(model4, f)) for f in ("evaluation.json", "encoder.safetensors"))
         run2 = os.path.join(d, "run2")
         base2 = [a if a != run else run2 for a in base]
         out = subprocess.run(base2 + ["--kimg", "0.1", "--init", small], check=True, env=env,
