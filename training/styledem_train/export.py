@@ -250,6 +250,17 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
     G.eval()
     round_to_half(G, E)
     os.makedirs(out, exist_ok=True)
+    # A directory exported into before keeps nothing of the model it held:
+    # its recorded figures (measured on other weights) and, for a model
+    # without an encoder, the old encoder (trained against another
+    # generator). They go first, so that an export cut short leaves no
+    # figures beside weights they were not measured on.
+    stale = ["evaluation.json"] + ([] if E is not None else ["encoder.safetensors"])
+    for f in stale:
+        path = os.path.join(out, f)
+        if os.path.exists(path):
+            os.remove(path)
+            print(f"removed {path}: it belonged to the model this export replaces")
     _write(os.path.join(out, "generator.safetensors"), {k: v.half() for k, v in G.export().items()})
 
     # Golden data: z → w (mapping), a style-mixed W+, and images with const noise.
@@ -307,12 +318,3 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
         text += f"    log_relief_std: Some({float(cond['std'])!r}),\n"
     text += ")\n"
     _write(os.path.join(out, "card.ron"), text=text)
-    # A directory exported into before keeps nothing of the model it held:
-    # its recorded figures (measured on other weights) and, for a model
-    # without an encoder, the old encoder (trained against another generator).
-    stale = ["evaluation.json"] + ([] if E is not None else ["encoder.safetensors"])
-    for f in stale:
-        path = os.path.join(out, f)
-        if os.path.exists(path):
-            os.remove(path)
-            print(f"removed {path}: it belonged to the model this export replaces")
