@@ -256,7 +256,7 @@ fn refine_steps(torch_runs: &[(&str, Option<serde_json::Value>)]) {
         let steps = 10;
         let per_step = |backend: Backend, opts: Refine| {
             time(2, || {
-                refine_on(g, &ws, &x, 1, Noise::Const, opts, backend).expect("refine");
+                refine_on(g, &ws, &x, 1, None, Noise::Const, opts, backend).expect("refine");
             }) / steps as f64
         };
         let mse = Refine::steps(steps).mse_only();

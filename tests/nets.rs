@@ -22,6 +22,7 @@ fn models() -> Vec<PathBuf> {
         fixture(),
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-90m"),
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-cond"),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-feature"),
     ];
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     if let Ok(rd) = std::fs::read_dir(shipped) {
@@ -96,13 +97,46 @@ fn outputs_match_the_trainer_within_1e_4() {
             );
 
             if let Some(x) = g.get("encoder_in") {
-                let out = model.encode_normalised(&vec(x), x.dims()[0]).unwrap();
+                let n = x.dims()[0];
+                let (out, features) = model.encode_normalised_full(&vec(x), n).unwrap();
                 let d = max_abs_diff(&out, &vec(&g["encoder_out"]));
                 assert!(
                     d < 1e-4,
                     "{}: encoder differs by {d} ({backend:?})",
                     dir.display()
                 );
+                // An encoder with a feature head: its correction, and the
+                // generator's output with it.
+                assert_eq!(
+                    features.is_some(),
+                    g.contains_key("encoder_feature_x"),
+                    "{}",
+                    dir.display()
+                );
+                if let Some(features) = features {
+                    let xs: Vec<f32> = features.iter().flat_map(|f| f.x.clone()).collect();
+                    let imgs: Vec<f32> = features.iter().flat_map(|f| f.img.clone()).collect();
+                    for (have, want) in [(&xs, "encoder_feature_x"), (&imgs, "encoder_feature_img")]
+                    {
+                        let d = max_abs_diff(have, &vec(&g[want]));
+                        assert!(
+                            d < 1e-4,
+                            "{}: {want} differs by {d} ({backend:?})",
+                            dir.display()
+                        );
+                    }
+                    let refs: Vec<_> = features.iter().map(Some).collect();
+                    let img = model.synthesize_with(&out, &refs, Noise::Const).unwrap();
+                    let d = max_abs_diff(&img, &vec(&g["encoder_img"]));
+                    assert!(
+                        d < 1e-4,
+                        "{}: the generator with the feature correction differs by {d} ({backend:?})",
+                        dir.display()
+                    );
+                    // The correction matters: without it the output differs.
+                    let plain = model.synthesize(&out, n, Noise::Const).unwrap();
+                    assert!(max_abs_diff(&plain, &img) > 1e-3, "{}", dir.display());
+                }
             }
         }
     }
@@ -467,4 +501,83 @@ fn refine_lowers_the_reconstruction_error_deterministically() {
         .unwrap()
         .remove(0);
     assert_eq!(again.ws, refined.ws);
+}
+
+/// A model whose encoder has a feature head: encoded latents carry the
+/// correction, Generate applies it, refinement keeps it, and the latent
+/// operations follow their rules for it.
+#[test]
+fn feature_corrections_travel_with_latents() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-feature");
+    let model = Model::load(&dir).unwrap();
+    let (fr, fc) = model.card.feature_shape().unwrap();
+    let r = model.card.resolution;
+    let data: Vec<f32> = (0..r * r)
+        .map(|i| 300.0 + 200.0 * ((i % r) as f32 * 0.5).sin() + (i / r) as f32 * 7.0)
+        .collect();
+    let hf = Heightfield::new(r, r, data, model.card.cell_size_m).unwrap();
+    let enc = model.encode(&[&hf], Refine::NONE).unwrap().remove(0);
+    let f = enc
+        .feature
+        .as_ref()
+        .expect("an encoded latent carries its correction");
+    assert_eq!(
+        (f.res, f.channels, f.x.len(), f.img.len()),
+        (fr, fc, fc * fr * fr, fr * fr)
+    );
+    // Generate applies it: dropping it changes the terrain.
+    let with = model.generate(&[&enc], Noise::Const).unwrap().remove(0);
+    let mut bare = enc.clone();
+    bare.feature = None;
+    let without = model.generate(&[&bare], Noise::Const).unwrap().remove(0);
+    assert!(max_abs_diff(with.data(), without.data()) > 1e-3);
+    // A batch mixing latents with and without a correction gives each its own.
+    let sampled = model.sample(3, 1.0, (0.0, 500.0)).unwrap();
+    // (Batches match single runs to rounding, as without corrections.)
+    let batch = model.generate(&[&enc, &sampled], Noise::Const).unwrap();
+    assert!(max_abs_diff(batch[0].data(), with.data()) < 5e-3);
+    let alone = model.generate(&[&sampled], Noise::Const).unwrap().remove(0);
+    assert!(max_abs_diff(batch[1].data(), alone.data()) < 5e-3);
+    // Refinement changes W+ only.
+    let refined = model.encode(&[&hf], Refine::steps(3)).unwrap().remove(0);
+    assert_eq!(refined.feature, enc.feature);
+    assert_ne!(refined.ws, enc.ws);
+    // StyleMix: the correction goes with the latent that gives the layers
+    // through its block.
+    let through = styledem::nets::ModelCard::layers_through(fr);
+    let n = model.card.num_ws;
+    assert_eq!(
+        Latent::style_mix(&enc, &sampled, through).unwrap().feature,
+        enc.feature
+    );
+    assert_eq!(
+        Latent::style_mix(&enc, &sampled, n).unwrap().feature,
+        enc.feature
+    );
+    assert_eq!(
+        Latent::style_mix(&enc, &sampled, through - 1)
+            .unwrap()
+            .feature,
+        None
+    );
+    assert_eq!(
+        Latent::style_mix(&sampled, &enc, 0).unwrap().feature,
+        enc.feature
+    );
+    // Lerp: exact ends; between them the correction scales (none counts as zeros).
+    assert_eq!(Latent::lerp(&enc, &sampled, 0.0).unwrap(), enc);
+    assert_eq!(Latent::lerp(&enc, &sampled, 1.0).unwrap().feature, None);
+    let half = Latent::lerp(&enc, &sampled, 0.5).unwrap();
+    let hfeat = half.feature.unwrap();
+    for (h, e) in hfeat.x.iter().zip(&f.x) {
+        assert!((h - 0.5 * e).abs() < 1e-6);
+    }
+    // A correction of the wrong shape is refused.
+    let mut wrong = enc.clone();
+    wrong.feature.as_mut().unwrap().channels += 1;
+    let e = model
+        .generate(&[&wrong], Noise::Const)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("feature correction"), "{e}");
 }

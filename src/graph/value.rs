@@ -5,7 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::heightfield::{Crs, GeoRef, Heightfield, check_size};
-use crate::nets::Latent;
+use crate::nets::{Feature, Latent};
 use crate::terrain::tiling::{Layout, Tiles};
 
 /// A blake3 digest.
@@ -13,7 +13,7 @@ pub type Digest = [u8; 32];
 
 /// Bumped whenever the serialisation (and so every digest) changes, so old
 /// cache entries can never be mistaken for new ones.
-pub const VALUE_FORMAT_VERSION: u32 = 2;
+pub const VALUE_FORMAT_VERSION: u32 = 3;
 
 const MAGIC: &[u8; 6] = b"SDVAL\0";
 
@@ -95,7 +95,13 @@ impl Value {
     pub fn size_bytes(&self) -> usize {
         match self {
             Value::Heightfield(h) => h.len() * 5 + 128,
-            Value::Latent(l) => l.ws.len() * 4 + 160,
+            Value::Latent(l) => {
+                let f = l
+                    .feature
+                    .as_ref()
+                    .map_or(0, |f| (f.x.len() + f.img.len()) * 4 + 16);
+                l.ws.len() * 4 + f + 160
+            }
             Value::Tiles(t) => t.patches.iter().map(|p| p.len() * 5 + 128).sum::<usize>() + 160,
         }
     }
@@ -132,6 +138,17 @@ impl Value {
                 write_georef(&mut b, l.georef.as_ref());
                 for v in &l.ws {
                     b.extend_from_slice(&v.to_bits().to_le_bytes());
+                }
+                match &l.feature {
+                    None => b.push(0),
+                    Some(f) => {
+                        b.push(1);
+                        b.extend_from_slice(&(f.res as u64).to_le_bytes());
+                        b.extend_from_slice(&(f.channels as u64).to_le_bytes());
+                        for v in f.x.iter().chain(&f.img) {
+                            b.extend_from_slice(&v.to_bits().to_le_bytes());
+                        }
+                    }
                 }
             }
         }
@@ -201,11 +218,38 @@ impl Value {
                     .checked_mul(w_dim)
                     .filter(|&n| n <= 1 << 24)
                     .ok_or_else(|| bad("latent too large"))?;
-                let raw = r.take(n * 4).ok_or_else(short)?;
-                let ws = raw
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect();
+                let floats = |r: &mut Reader, n: usize| -> Result<Vec<f32>> {
+                    let raw = r.take(n * 4).ok_or_else(short)?;
+                    Ok(raw
+                        .chunks_exact(4)
+                        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                        .collect())
+                };
+                let ws = floats(&mut r, n)?;
+                let feature = match r.u8() {
+                    Some(0) => None,
+                    Some(1) => {
+                        let res = r.u64().ok_or_else(short)? as usize;
+                        let channels = r.u64().ok_or_else(short)? as usize;
+                        let cells = res
+                            .checked_mul(res)
+                            .filter(|&c| c <= 1 << 20)
+                            .ok_or_else(|| bad("feature too large"))?;
+                        let nx = cells
+                            .checked_mul(channels)
+                            .filter(|&n| n <= 1 << 24)
+                            .ok_or_else(|| bad("feature too large"))?;
+                        let x = floats(&mut r, nx)?;
+                        let img = floats(&mut r, cells)?;
+                        Some(Feature {
+                            res,
+                            channels,
+                            x,
+                            img,
+                        })
+                    }
+                    _ => return Err(short()),
+                };
                 if r.at != bytes.len() {
                     return Err(bad("trailing bytes"));
                 }
@@ -216,6 +260,7 @@ impl Value {
                     ws,
                     range: (lo, hi),
                     georef,
+                    feature,
                 }))
             }
             _ => Err(bad("unknown value kind")),
@@ -378,6 +423,7 @@ mod tests {
                 transform: [1.0, 540.0, 0.0, 2.0, 0.0, -540.0],
                 pixel_is_point: true,
             }),
+            feature: None,
         };
         let v = Value::Latent(l.clone());
         assert_eq!(Value::from_bytes(&v.to_bytes()).unwrap(), v);
@@ -386,6 +432,23 @@ mod tests {
         assert_ne!(Value::Latent(other).digest(), v.digest());
         let bytes = v.to_bytes();
         assert!(Value::from_bytes(&bytes[..bytes.len() - 1]).is_err());
+
+        // With a feature correction: it round-trips, and its bits count.
+        let mut f = l.clone();
+        f.feature = Some(Feature {
+            res: 2,
+            channels: 3,
+            x: (0..12).map(|i| i as f32 * 0.25 - 1.0).collect(),
+            img: vec![0.5, -0.5, 0.0, 2.0],
+        });
+        let fv = Value::Latent(f.clone());
+        assert_eq!(Value::from_bytes(&fv.to_bytes()).unwrap(), fv);
+        assert_ne!(fv.digest(), v.digest());
+        let mut g = f.clone();
+        g.feature.as_mut().unwrap().img[2] = -0.0;
+        assert_ne!(Value::Latent(g).digest(), fv.digest());
+        let bytes = fv.to_bytes();
+        assert!(Value::from_bytes(&bytes[..bytes.len() - 4]).is_err());
     }
 
     #[test]

@@ -27,6 +27,11 @@ pub struct ModelCard {
     /// (empty for a model without an encoder).
     #[serde(default)]
     pub encoder_channels: Vec<usize>,
+    /// The resolution of the encoder's feature head (res/4, res/8 or
+    /// res/16): it also predicts a correction of the generator's features
+    /// and skip image there, which a latent carries (0: none).
+    #[serde(default)]
+    pub encoder_feature_res: usize,
     /// The up/down-sampling FIR filter (StyleGAN2's [1, 3, 3, 1]).
     pub filter: Vec<f32>,
     /// Cell size of the patches the model was trained on, in metres.
@@ -51,6 +56,19 @@ impl ModelCard {
         let (m, s) = (self.log_relief_mean?, self.log_relief_std?);
         let relief = f64::from(range.1 - range.0).max(1e-3);
         Some(((relief.ln() - m) / s) as f32)
+    }
+
+    /// The feature head's (resolution, channels), if the encoder has one.
+    pub fn feature_shape(&self) -> Option<(usize, usize)> {
+        let f = self.encoder_feature_res;
+        (f != 0).then(|| (f, self.channels.get(&f).copied().unwrap_or(0)))
+    }
+
+    /// W+ layers that the synthesis uses up to and including its block at
+    /// `res` (2·log2(res) − 3): the layers a feature correction there was
+    /// predicted with.
+    pub fn layers_through(res: usize) -> usize {
+        (2 * res.trailing_zeros() as usize).saturating_sub(3)
     }
 
     /// Checks the card's internal consistency; returns why it is inconsistent.
@@ -93,6 +111,17 @@ impl ModelCard {
         }
         if r < 16 && !self.encoder_channels.is_empty() {
             return Err("an encoder needs a resolution of at least 16".into());
+        }
+        let f = self.encoder_feature_res;
+        if f != 0 {
+            if self.encoder_channels.is_empty() {
+                return Err("encoder_feature_res is set but the card lists no encoder".into());
+            }
+            if ![r / 4, r / 8, r / 16].contains(&f) || f < 4 {
+                return Err(format!(
+                    "encoder_feature_res {f} must be res/4, res/8 or res/16 and at least 4"
+                ));
+            }
         }
         if !(self.cell_size_m.is_finite() && self.cell_size_m > 0.0) {
             return Err(format!(

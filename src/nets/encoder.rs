@@ -33,6 +33,21 @@ struct Head {
     linear_b: Tensor,
 }
 
+/// The feature head (see the trainer's `FeatureHead`): from the pyramid map
+/// at `res` and the input box-averaged to `res`², the generator's feature
+/// correction there.
+struct FeatureHead {
+    res: usize,
+    conv0: Arc<ConvWeights>,
+    conv1: Arc<ConvWeights>,
+    to_x: Arc<ConvWeights>,
+    to_img: Arc<ConvWeights>,
+}
+
+/// An encoder's output for a batch: W+ `[n, num_ws, w_dim]` and, with a
+/// feature head, the correction `(dx [n, C, R, R], dimg [n, 1, R, R])`.
+pub type Encoded = (Tensor, Option<(Tensor, Tensor)>);
+
 /// The encoder network.
 pub struct Encoder {
     pub resolution: usize,
@@ -42,6 +57,7 @@ pub struct Encoder {
     lat1: Arc<ConvWeights>,
     lat2: Arc<ConvWeights>,
     heads: Vec<Head>,
+    feature: Option<FeatureHead>,
     w_avg: Tensor,
     backend: Backend,
 }
@@ -96,8 +112,25 @@ impl Encoder {
                 linear_b: weights.get(&format!("style{k}.linear.bias"), &[card.w_dim])?,
             });
         }
+        let feature = match card.feature_shape() {
+            None => None,
+            Some((fr, fc)) => {
+                let hidden = weights
+                    .shape_of("feature.conv0.weight")
+                    .map(|s| s[0])
+                    .ok_or_else(|| weights.error("tensor feature.conv0.weight is missing"))?;
+                Some(FeatureHead {
+                    res: fr,
+                    conv0: conv("feature.conv0", c3 + 1, hidden, 3, 1, true)?,
+                    conv1: conv("feature.conv1", hidden, hidden, 3, 1, true)?,
+                    to_x: conv("feature.to_x", hidden, fc, 1, 1, true)?,
+                    to_img: conv("feature.to_img", hidden, 1, 1, 1, true)?,
+                })
+            }
+        };
         Ok(Encoder {
             resolution: res,
+            feature,
             num_ws: card.num_ws,
             input,
             stages,
@@ -113,8 +146,14 @@ impl Encoder {
         self.backend = backend;
     }
 
-    /// Heights `[n, 1, res, res]`, each normalised to −1..1 → W+ `[n, num_ws, w_dim]`.
+    /// Heights `[n, 1, res, res]`, each normalised to −1..1 → W+ `[n, num_ws,
+    /// w_dim]` (without the feature correction: see [`Self::forward_full`]).
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        Ok(self.forward_full(x)?.0)
+    }
+
+    /// W+ and, with a feature head, the feature correction.
+    pub fn forward_full(&self, x: &Tensor) -> candle_core::Result<Encoded> {
         let (_, c, h, w) = x.dims4()?;
         if c != 1 || h != self.resolution || w != self.resolution {
             candle_core::bail!(
@@ -131,14 +170,26 @@ impl Encoder {
                 .into_par_iter()
                 .map(|i| self.forward_part(&x.narrow(0, i * part, part.min(n - i * part))?))
                 .collect::<candle_core::Result<Vec<_>>>()?;
-            return Tensor::cat(&parts, 0);
+            let ws = Tensor::cat(&parts.iter().map(|p| &p.0).collect::<Vec<_>>(), 0)?;
+            let feature = match parts
+                .iter()
+                .map(|p| p.1.as_ref())
+                .collect::<Option<Vec<_>>>()
+            {
+                Some(f) if !f.is_empty() => Some((
+                    Tensor::cat(&f.iter().map(|p| &p.0).collect::<Vec<_>>(), 0)?,
+                    Tensor::cat(&f.iter().map(|p| &p.1).collect::<Vec<_>>(), 0)?,
+                )),
+                _ => None,
+            };
+            return Ok((ws, feature));
         }
         self.forward_part(x)
     }
 
-    fn forward_part(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+    fn forward_part(&self, input: &Tensor) -> candle_core::Result<Encoded> {
         let be = self.backend;
-        let mut x = self.input.forward(x, LRELU, be)?;
+        let mut x = self.input.forward(input, LRELU, be)?;
         let mut feats = Vec::with_capacity(4);
         for s in &self.stages {
             // lrelu((skip(x) + conv1(lrelu(conv0(x)))) · √½)
@@ -177,6 +228,26 @@ impl Encoder {
                     .broadcast_add(&head.linear_b)
             })
             .collect::<candle_core::Result<Vec<Tensor>>>()?;
-        Tensor::stack(&ws, 1)?.broadcast_add(&self.w_avg.reshape((1, 1, ()))?)
+        let ws = Tensor::stack(&ws, 1)?.broadcast_add(&self.w_avg.reshape((1, 1, ()))?)?;
+        let feature = match &self.feature {
+            None => None,
+            Some(f) => {
+                let src = [&p1, &p2, &p3]
+                    .into_iter()
+                    .find(|p| p.dim(3).ok() == Some(f.res))
+                    .ok_or_else(|| {
+                        candle_core::Error::Msg("no pyramid map at the feature resolution".into())
+                    })?;
+                let pooled = input.avg_pool2d(self.resolution / f.res)?;
+                let h = Tensor::cat(&[src, &pooled], 1)?;
+                let h = f.conv0.forward(&h, LRELU, be)?;
+                let h = f.conv1.forward(&h, LRELU, be)?;
+                Some((
+                    f.to_x.forward(&h, Act::None, be)?,
+                    f.to_img.forward(&h, Act::None, be)?,
+                ))
+            }
+        };
+        Ok((ws, feature))
     }
 }

@@ -147,6 +147,11 @@ impl Generator {
         self.backend = backend;
     }
 
+    /// The backend the hot layers run on.
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+
     /// The tracked mean of w, the centre of truncation.
     pub fn w_avg(&self) -> &Tensor {
         &self.w_avg
@@ -236,7 +241,34 @@ impl Generator {
         noise: Noise,
         be: Backend,
     ) -> candle_core::Result<Tensor> {
+        self.synthesis_with(ws, None, noise, be)
+    }
+
+    /// [`Self::synthesis_on`] with an encoder's feature correction: `(dx
+    /// [n, C, R, R], dimg [n, 1, R, R])` added to the features and the skip
+    /// image after the block at resolution R (see `Encoder::forward_full`).
+    pub fn synthesis_with(
+        &self,
+        ws: &Tensor,
+        feature: Option<(&Tensor, &Tensor)>,
+        noise: Noise,
+        be: Backend,
+    ) -> candle_core::Result<Tensor> {
         let (n, l, d) = ws.dims3()?;
+        if let Some((dx, dimg)) = feature {
+            let (fr, fc) = (dx.dim(3)?, dx.dim(1)?);
+            let fits = self
+                .blocks
+                .iter()
+                .any(|b| b.res == fr && b.conv1.conv.shape.cout == fc);
+            if !fits || dx.dims4()? != (n, fc, fr, fr) || dimg.dims4()? != (n, 1, fr, fr) {
+                candle_core::bail!(
+                    "a feature correction of shape {:?} (image {:?}) does not fit this generator",
+                    dx.dims(),
+                    dimg.dims()
+                );
+            }
+        }
         if l != self.num_ws || d != self.w_dim {
             candle_core::bail!(
                 "W+ of shape [{n}, {l}, {d}] does not fit a model with {} layers of {}",
@@ -287,10 +319,15 @@ impl Generator {
             let y = blk
                 .torgb
                 .forward(&h, &w(i.min(self.num_ws - 1))?, None, be)?;
-            img = Some(match img {
+            let mut out = match img {
                 None => y,
                 Some(prev) => (upsample2x(&prev, be)? + y)?,
-            });
+            };
+            if let Some((dx, dimg)) = feature.filter(|(dx, _)| dx.dim(3).ok() == Some(blk.res)) {
+                h = (h + dx)?;
+                out = (out + dimg)?;
+            }
+            img = Some(out);
             x = Some(h);
         }
         img.ok_or_else(|| candle_core::Error::Msg("the generator has no blocks".into()))

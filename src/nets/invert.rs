@@ -183,19 +183,31 @@ pub fn refine(
     ws: &[f32],
     targets: &[f32],
     n: usize,
+    feature: Option<(&Tensor, &Tensor)>,
     noise: Noise,
     opts: Refine,
 ) -> candle_core::Result<Vec<f32>> {
-    refine_on(g, ws, targets, n, noise, opts, Backend::Differentiable)
+    refine_on(
+        g,
+        ws,
+        targets,
+        n,
+        feature,
+        noise,
+        opts,
+        Backend::Differentiable,
+    )
 }
 
 /// [`refine`] with the generator on `backend` ([`Backend::Differentiable`],
 /// or [`Backend::Candle`], the much slower reference, for comparison).
+#[allow(clippy::too_many_arguments)]
 pub fn refine_on(
     g: &Generator,
     ws: &[f32],
     targets: &[f32],
     n: usize,
+    feature: Option<(&Tensor, &Tensor)>,
     noise: Noise,
     opts: Refine,
     backend: Backend,
@@ -239,7 +251,7 @@ pub fn refine_on(
         None
     };
     for t in 1..=opts.steps {
-        let y = g.synthesis_on(w.as_tensor(), noise, backend)?;
+        let y = g.synthesis_with(w.as_tensor(), feature, noise, backend)?;
         let mut loss = ((&y - &target)?.sqr()?.sum_all()? * per_sample)?;
         if let Some(want) = &slope_target {
             let have = sorted(&slope_magnitudes(&y, r)?)?;

@@ -19,6 +19,6 @@ mod weights;
 pub use card::ModelCard;
 pub use generator::Noise;
 pub use invert::Refine;
-pub use latent::Latent;
+pub use latent::{Feature, Latent};
 pub use model::Model;
 pub use ops::Backend;

@@ -11,7 +11,7 @@ use super::card::ModelCard;
 use super::encoder::Encoder;
 use super::generator::{Generator, Noise};
 use super::invert::{self, Refine};
-use super::latent::Latent;
+use super::latent::{Feature, Latent};
 use super::ops::Backend;
 use super::rng::normal_vec;
 use super::weights::Weights;
@@ -126,29 +126,76 @@ impl Model {
             ws,
             range,
             georef: None,
+            feature: None,
         })
     }
 
     /// W+ for a batch: `ws` is `[n, num_ws, w_dim]` flat; returns `[n, res, res]`
     /// normalised heights.
     pub fn synthesize(&self, ws: &[f32], n: usize, noise: Noise) -> Result<Vec<f32>> {
+        self.synthesize_with(ws, &vec![None; n], noise)
+    }
+
+    /// [`Self::synthesize`] with each sample's feature correction, if any
+    /// (`features` has one entry per sample).
+    pub fn synthesize_with(
+        &self,
+        ws: &[f32],
+        features: &[Option<&Feature>],
+        noise: Noise,
+    ) -> Result<Vec<f32>> {
         let g = &self.generator;
+        let n = features.len();
         let run = || -> candle_core::Result<Vec<f32>> {
             let t = Tensor::from_vec(ws.to_vec(), (n, g.num_ws, g.w_dim), &Device::Cpu)?;
-            g.synthesis(&t, noise)?.flatten_all()?.to_vec1::<f32>()
+            let f = feature_tensors(features)?;
+            g.synthesis_with(&t, f.as_ref().map(|(x, i)| (x, i)), noise, g.backend())?
+                .flatten_all()?
+                .to_vec1::<f32>()
         };
         run().map_err(|e| self.err("synthesis", e))
     }
 
     /// Normalised heights `[n, res, res]` → W+ `[n, num_ws, w_dim]`.
     pub fn encode_normalised(&self, x: &[f32], n: usize) -> Result<Vec<f32>> {
+        Ok(self.encode_normalised_full(x, n)?.0)
+    }
+
+    /// Normalised heights `[n, res, res]` → W+ `[n, num_ws, w_dim]` and,
+    /// from an encoder with a feature head, each sample's feature correction.
+    pub fn encode_normalised_full(
+        &self,
+        x: &[f32],
+        n: usize,
+    ) -> Result<(Vec<f32>, Option<Vec<Feature>>)> {
         let enc = self.encoder.as_ref().ok_or_else(|| {
             Error::model(&self.dir, "this model has no encoder (encoder.safetensors)")
         })?;
         let r = self.card.resolution;
-        let run = || -> candle_core::Result<Vec<f32>> {
+        let run = || -> candle_core::Result<(Vec<f32>, Option<Vec<Feature>>)> {
             let t = Tensor::from_vec(x.to_vec(), (n, 1, r, r), &Device::Cpu)?;
-            enc.forward(&t)?.flatten_all()?.to_vec1::<f32>()
+            let (ws, feature) = enc.forward_full(&t)?;
+            let ws = ws.flatten_all()?.to_vec1::<f32>()?;
+            let feature = match feature {
+                None => None,
+                Some((dx, dimg)) => {
+                    let (_, channels, res, _) = dx.dims4()?;
+                    let xs = dx.flatten_all()?.to_vec1::<f32>()?;
+                    let imgs = dimg.flatten_all()?.to_vec1::<f32>()?;
+                    Some(
+                        xs.chunks_exact(channels * res * res)
+                            .zip(imgs.chunks_exact(res * res))
+                            .map(|(x, img)| Feature {
+                                res,
+                                channels,
+                                x: x.to_vec(),
+                                img: img.to_vec(),
+                            })
+                            .collect(),
+                    )
+                }
+            };
+            Ok((ws, feature))
         };
         run().map_err(|e| self.err("encoder", e))
     }
@@ -180,21 +227,44 @@ impl Model {
             ranges.push((lo, hi));
             x.extend(normalise(hf.data(), lo, hi));
         }
-        let ws = self.encode_normalised(&x, inputs.len())?;
-        let ws = invert::refine(&self.generator, &ws, &x, inputs.len(), Noise::Const, refine)
-            .map_err(|e| self.err("refining the encoded latent", e))?;
+        let n = inputs.len();
+        let (ws, features) = self.encode_normalised_full(&x, n)?;
+        let mut features = features.map(|f| f.into_iter().map(Some).collect::<Vec<_>>());
+        let ws = {
+            // The feature correction stays as the encoder predicted it; only
+            // W+ is refined, through the generator with the correction.
+            let refs: Vec<Option<&Feature>> = match &features {
+                Some(f) => f.iter().map(Option::as_ref).collect(),
+                None => vec![None; n],
+            };
+            let run = || -> candle_core::Result<Vec<f32>> {
+                let f = feature_tensors(&refs)?;
+                invert::refine(
+                    &self.generator,
+                    &ws,
+                    &x,
+                    n,
+                    f.as_ref().map(|(x, i)| (x, i)),
+                    Noise::Const,
+                    refine,
+                )
+            };
+            run().map_err(|e| self.err("refining the encoded latent", e))?
+        };
         let per = self.card.num_ws * self.card.w_dim;
         Ok(ws
             .chunks_exact(per)
             .zip(ranges)
             .zip(inputs)
-            .map(|((w, range), hf)| Latent {
+            .enumerate()
+            .map(|(i, ((w, range), hf))| Latent {
                 model: self.digest,
                 num_ws: self.card.num_ws,
                 w_dim: self.card.w_dim,
                 ws: w.to_vec(),
                 range,
                 georef: hf.georef().copied(),
+                feature: features.as_mut().and_then(|f| f[i].take()),
             })
             .collect())
     }
@@ -209,7 +279,8 @@ impl Model {
             self.check_latent(l)?;
             ws.extend_from_slice(&l.ws);
         }
-        let img = self.synthesize(&ws, latents.len(), noise)?;
+        let features: Vec<Option<&Feature>> = latents.iter().map(|l| l.feature.as_ref()).collect();
+        let img = self.synthesize_with(&ws, &features, noise)?;
         let cell = self.card.cell_size_m;
         img.chunks_exact(r * r)
             .zip(latents)
@@ -247,8 +318,44 @@ impl Model {
                 &crate::graph::value::hex(&self.digest)[..12]
             )));
         }
+        if let Some(f) = &latent.feature {
+            let fits = self.card.feature_shape() == Some((f.res, f.channels))
+                && f.x.len() == f.channels * f.res * f.res
+                && f.img.len() == f.res * f.res;
+            if !fits {
+                return Err(Error::parameter(format!(
+                    "the latent's feature correction ({} channels at {}²) does not fit model {}",
+                    f.channels, f.res, self.card.name
+                )));
+            }
+        }
         Ok(())
     }
+}
+
+/// The feature corrections of a batch as tensors `(dx [n, C, R, R], dimg [n,
+/// 1, R, R])`: `None` when no sample has one, zeros for a sample without
+/// one in a batch with some.
+fn feature_tensors(features: &[Option<&Feature>]) -> candle_core::Result<Option<(Tensor, Tensor)>> {
+    let Some(first) = features.iter().flatten().next() else {
+        return Ok(None);
+    };
+    let (res, channels, n) = (first.res, first.channels, features.len());
+    let zeros = Feature::zeros(res, channels);
+    let mut xs = Vec::with_capacity(n * channels * res * res);
+    let mut imgs = Vec::with_capacity(n * res * res);
+    for f in features {
+        let f = f.unwrap_or(&zeros);
+        if (f.res, f.channels) != (res, channels) {
+            candle_core::bail!("the batch's feature corrections differ in shape");
+        }
+        xs.extend_from_slice(&f.x);
+        imgs.extend_from_slice(&f.img);
+    }
+    Ok(Some((
+        Tensor::from_vec(xs, (n, channels, res, res), &Device::Cpu)?,
+        Tensor::from_vec(imgs, (n, 1, res, res), &Device::Cpu)?,
+    )))
 }
 
 fn min_max(v: &[f32]) -> (f32, f32) {

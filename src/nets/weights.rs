@@ -57,6 +57,11 @@ impl Weights {
         Ok(t)
     }
 
+    /// The shape of tensor `name`, if the file has it.
+    pub(crate) fn shape_of(&self, name: &str) -> Option<Vec<usize>> {
+        self.tensors.get(name).map(|t| t.dims().to_vec())
+    }
+
     pub(crate) fn flat(&self, t: &Tensor) -> Result<Vec<f32>> {
         t.flatten_all()
             .and_then(|f| f.to_vec1::<f32>())

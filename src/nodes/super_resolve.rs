@@ -13,7 +13,11 @@
 //! is one field over the whole layout, drawn from `noise_seed` (0 unless
 //! given), of which each patch sees its own window: overlapping patches
 //! agree where they overlap, and smooth inputs do not repeat the same small
-//! features at the patch spacing.
+//! features at the patch spacing. Patches are encoded to W+ alone: an
+//! encoder's feature correction (see `nets::Feature`) would reproduce the
+//! large-scale shape that the pipeline restores from the input itself, and
+//! on an enlarged input its smoothness too (measured with the fine model's
+//! head: `eval-sr`'s slope EMD ratio 0.48 with it, 0.42 without).
 
 use std::path::Path;
 
@@ -159,6 +163,7 @@ pub(crate) fn super_resolve_stitched(
                     if let Some(s) = style {
                         lat = Latent::style_mix(&lat, s, level)?;
                     }
+                    lat.feature = None;
                     let generated = m.generate(&[&lat], noise)?.remove(0);
                     let mut out = match_histogram(&generated, &patch)?;
                     if let Some(r) = shape_radius {

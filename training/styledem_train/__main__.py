@@ -81,6 +81,14 @@ def main():
     en.add_argument("--real-from-kimg", type=float, default=100.0)
     en.add_argument("--batch", type=int, default=16)
     en.add_argument("--lr", type=float, default=2e-4)
+    en.add_argument("--feature-res", type=int, default=0,
+                    help="give a new encoder (or one started with --init) a feature head at this "
+                         "resolution (res/4, res/8 or res/16): a correction of the generator's "
+                         "features there, placing large-scale relief directly (0: none)")
+    en.add_argument("--feature-lr", type=float, default=None,
+                    help="the feature head's learning rate (default: --lr)")
+    en.add_argument("--feature-only", action="store_true",
+                    help="train only the feature head, keeping the W+ path as it is")
     en.add_argument("--w-weight", type=float, default=1.0)
     en.add_argument("--grad-weight", type=float, default=1.0)
     en.add_argument("--slope-weight", type=float, default=0.0,
@@ -107,6 +115,7 @@ def main():
     r.add_argument("--cell-size", type=float, default=540.0, help="metres per cell written in the card")
     r.add_argument("--name", default=None, help="the card's name (default random-PRESET)")
     r.add_argument("--relief-conditioning", action="store_true", help="a mapping conditioned on log relief")
+    r.add_argument("--feature-res", type=int, default=0, help="an encoder with a feature head at this resolution")
     bi = sub.add_parser("bench-infer", help="inference time of a random model (JSON), for the Rust benches")
     bi.add_argument("--preset", default="coarse")
     bi.add_argument("--seed", type=int, default=0)
@@ -155,7 +164,7 @@ def main():
     elif a.cmd == "export-random":
         from .export import export_random
 
-        export_random(a.preset, a.out, a.seed, a.cell_size, a.name, a.relief_conditioning)
+        export_random(a.preset, a.out, a.seed, a.cell_size, a.name, a.relief_conditioning, a.feature_res)
     else:
         bench(a)
 

@@ -68,6 +68,34 @@ class StyleHead(nn.Module):
         return self.linear(x.flatten(1))
 
 
+class FeatureHead(nn.Module):
+    """The feature-style encoder's spatial path (Yao et al. 2022): from the
+    pyramid map at resolution R and the input box-averaged to R², a
+    correction of the generator's features (C channels) and of its skip image
+    at R, which the synthesis adds after its block at R. The W+ heads place
+    large-scale relief only through per-channel modulation, which leaves the
+    encoder's reconstructions of real patches wrong mostly at scales of 16
+    cells and more; this path places it directly. Its last convolutions
+    start at zero, so a head added to a trained encoder starts as no
+    correction."""
+
+    def __init__(self, cin, cout, hidden=128):
+        super().__init__()
+        self.conv0 = EConv(cin + 1, hidden)
+        self.conv1 = EConv(hidden, hidden)
+        self.to_x = EConv(hidden, cout, k=1)
+        self.to_img = EConv(hidden, 1, k=1)
+        for m in (self.to_x, self.to_img):
+            nn.init.zeros_(m.weight)
+            nn.init.zeros_(m.bias)
+
+    def forward(self, x, src):
+        r = src.shape[-1]
+        f = lrelu(self.conv0(torch.cat([src, F.avg_pool2d(x, x.shape[-1] // r)], 1)))
+        f = lrelu(self.conv1(f))
+        return self.to_x(f), self.to_img(f)
+
+
 class Encoder(nn.Module):
     def __init__(self, cfg):
         super().__init__()
@@ -92,9 +120,24 @@ class Encoder(nn.Module):
             sizes.append(res // 16 if k < self.coarse_end else res // 8 if k < self.medium_end else res // 4)
         self.styles = nn.ModuleList(StyleHead(c3, s, self.w_dim) for s in sizes)
         self.register_buffer("w_avg", torch.zeros(self.w_dim))
+        # The optional feature head, at res/4, res/8 or res/16 (0: none).
+        self.feature_res = int(cfg.get("encoder_feature_res") or 0)
+        self.feature = None
+        if self.feature_res:
+            if self.feature_res not in (res // 4, res // 8, res // 16):
+                raise SystemExit(f"--feature-res {self.feature_res}: must be {res // 4}, {res // 8} or {res // 16} "
+                                 f"for a {res}² model")
+            fc = int(cfg["channels"][str(self.feature_res)] if str(self.feature_res) in cfg["channels"]
+                     else cfg["channels"][self.feature_res])
+            self.feature = FeatureHead(c3, fc)
 
     def forward(self, x):
-        x = lrelu(self.input(x))
+        return self.forward_full(x)[0]
+
+    def forward_full(self, x):
+        """W+ and, with a feature head, the synthesis' feature correction
+        (see `FeatureHead`; None without one)."""
+        inp, x = x, lrelu(self.input(x))
         feats = []
         for b in self.bodies:
             x = lrelu(b(x))
@@ -107,7 +150,11 @@ class Encoder(nn.Module):
         for k, head in enumerate(self.styles):
             src = p3 if k < self.coarse_end else p2 if k < self.medium_end else p1
             ws.append(head(src))
-        return torch.stack(ws, 1) + self.w_avg[None, None]
+        ws = torch.stack(ws, 1) + self.w_avg[None, None]
+        if self.feature is None:
+            return ws, None
+        src = {p1.shape[-1]: p1, p2.shape[-1]: p2, p3.shape[-1]: p3}[self.feature_res]
+        return ws, self.feature(inp, src)
 
     @torch.no_grad()
     def export(self):
@@ -124,6 +171,9 @@ class Encoder(nn.Module):
                 c.export(f"style{k}.conv{j}.", out)
             out[f"style{k}.linear.weight"] = s.linear.weight
             out[f"style{k}.linear.bias"] = s.linear.bias
+        if self.feature is not None:
+            for part in ("conv0", "conv1", "to_x", "to_img"):
+                getattr(self.feature, part).export(f"feature.{part}.", out)
         out["w_avg"] = self.w_avg
         return {k: v.detach().float().contiguous().clone() for k, v in out.items()}
 
@@ -256,9 +306,28 @@ def train_encoder(args):
     data = PatchDataset(args.data)
     os.makedirs(args.run, exist_ok=True)
     ckpt_path = os.path.join(args.run, "checkpoint.pt")
+    # The feature head's resolution: a resumed run's own, else --feature-res.
+    if os.path.exists(ckpt_path):
+        cfg["encoder_feature_res"] = int(torch.load(ckpt_path, map_location="cpu", weights_only=False)["cfg"]
+                                         .get("encoder_feature_res") or 0)
+    else:
+        cfg["encoder_feature_res"] = int(getattr(args, "feature_res", 0) or 0)
     E = Encoder(cfg)
     E.w_avg.copy_(G.mapping.w_avg)
-    opt = torch.optim.Adam(E.parameters(), lr=args.lr, betas=(0.9, 0.999))
+    feature_params = list(E.feature.parameters()) if E.feature is not None else []
+    feature_ids = {id(p) for p in feature_params}
+    groups = [{"params": [p for p in E.parameters() if id(p) not in feature_ids], "lr": args.lr}]
+    if getattr(args, "feature_only", False):
+        # Only the feature head trains: the W+ path stays as it was (and
+        # runs without gradients, about three times faster).
+        if not feature_params:
+            raise SystemExit("--feature-only needs a feature head (--feature-res)")
+        for p in groups[0]["params"]:
+            p.requires_grad_(False)
+        groups = []
+    if feature_params:
+        groups.append({"params": feature_params, "lr": getattr(args, "feature_lr", None) or args.lr})
+    opt = torch.optim.Adam(groups, betas=(0.9, 0.999))
     gen = torch.Generator().manual_seed(args.seed)
     # Images the encoder saw before this run (in the runs it was started
     # from with --init), so that a model card counts them all.
@@ -288,7 +357,14 @@ def train_encoder(args):
         else:
             raise SystemExit(f"{args.init}: neither an encoder run (checkpoint.pt) nor a model (encoder.safetensors)")
         state["w_avg"] = G.mapping.w_avg.clone()
-        E.load_state_dict(state)
+        # An encoder without a feature head starts this one's head at zero
+        # (no correction); one with a head needs this run to have one.
+        missing, unexpected = E.load_state_dict(state, strict=False)
+        if unexpected or any(not k.startswith("feature.") for k in missing):
+            raise SystemExit(f"{args.init}: the encoder does not fit this run's "
+                             f"(missing {missing}, unexpected {unexpected}; --feature-res?)")
+        if missing:
+            what += ", a new feature head"
         print(f"starting {args.run} from the encoder in {args.init} ({what}, fresh optimiser state)",
               flush=True)
 
@@ -323,8 +399,8 @@ def train_encoder(args):
                 target[:half] = data.sample(half, gen)
                 synthetic[:half] = False
             x = degrade(target, gen)
-        pred = E(x)
-        rec = normalise(G.synthesis(pred, noise_mode="const"))
+        pred, feature = E.forward_full(x)
+        rec = normalise(G.synthesis(pred, noise_mode="const", feature=feature))
         loss = F.mse_loss(rec, target) + args.grad_weight * gradient_loss(rec, target)
         slope_weight = getattr(args, "slope_weight", 0.0)
         if slope_weight > 0:

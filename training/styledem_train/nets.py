@@ -189,10 +189,15 @@ class Generator(nn.Module):
             i += blk.num_conv
         return out
 
-    def synthesis(self, ws, noise_mode="random"):
+    def synthesis(self, ws, noise_mode="random", feature=None):
+        """W+ → heights. `feature`, from an encoder with a feature head: a
+        pair (dx [N, C, R, R], dimg [N, 1, R, R]) added to the features and to
+        the skip image of the block at resolution R, after it runs."""
         x = img = None
         for blk, bws in zip(self.blocks, self.block_ws(ws)):
             x, img = blk(x, img, bws, noise_mode)
+            if feature is not None and blk.res == feature[0].shape[-1]:
+                x, img = x + feature[0], img + feature[1]
         return img
 
     def forward(self, z, c=None, psi=1.0, noise_mode="random", update_avg=False):

@@ -353,3 +353,36 @@ def test_tiny_training_runs_resumes_and_exports():
         k1, _ = seen(erun)
         assert seen(erun3)[1] == k1 and abs(seen(erun4)[1] - k1) < 1e-3
         assert f'"encoder_images_shown": {int(round(k1 * 1000))}' in open(os.path.join(model, "card.ron")).read()
+        # A feature head added to the exported encoder: it starts as no
+        # correction, only it trains with --feature-only, and the export
+        # carries it (card, tensors, golden outputs through the generator).
+        erun5 = os.path.join(d, "enc5")
+        out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
+                              "--data", data, "--run", erun5, "--kimg", "0.008", "--init", model,
+                              "--feature-res", "4", "--feature-lr", "1e-3", "--feature-only",
+                              "--batch", "4", "--print-seconds", "0"], check=True, env=env,
+                             capture_output=True, text=True)
+        assert "a new feature head" in out.stdout
+        e5 = torch.load(os.path.join(erun5, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        assert e5["cfg"]["encoder_feature_res"] == 4
+        assert all(torch.equal(e5["E"][k], state[k]) for k in state if k != "w_avg")  # W+ path kept
+        assert float(e5["E"]["feature.to_x.weight"].abs().max()) > 0  # the head trained from zero
+        model5 = os.path.join(d, "model5")
+        subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model5,
+                        "--name", "tiny-feature", "--encoder-run", erun5], check=True, env=env)
+        assert "encoder_feature_res: 4," in open(os.path.join(model5, "card.ron")).read()
+        assert "feature.to_img.weight" in load_file(os.path.join(model5, "encoder.safetensors"))
+        golden5 = load_file(os.path.join(model5, "golden.safetensors"))
+        assert golden5["encoder_feature_x"].shape[1:] == (16, 4, 4) and "encoder_img" in golden5
+
+
+def test_feature_head_starts_as_no_correction():
+    from styledem_train.encoder import Encoder
+    cfg = {**PRESETS["fine"], "encoder_feature_res": 16}
+    g, e = Generator(cfg).eval(), Encoder(cfg).eval()
+    x = torch.rand(2, 1, 128, 128) * 2 - 1
+    with torch.no_grad():
+        ws, feature = e.forward_full(x)
+        assert feature[0].shape == (2, cfg["channels"]["16"], 16, 16) and feature[1].shape == (2, 1, 16, 16)
+        assert torch.equal(g.synthesis(ws, "const", feature=feature), g.synthesis(ws, "const"))
+        assert torch.equal(ws, e(x))
