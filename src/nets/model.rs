@@ -229,14 +229,16 @@ impl Model {
         }
         let n = inputs.len();
         let (ws, features) = self.encode_normalised_full(&x, n)?;
-        let mut features = features.map(|f| f.into_iter().map(Some).collect::<Vec<_>>());
-        let ws = {
-            // The feature correction stays as the encoder predicted it; only
-            // W+ is refined, through the generator with the correction.
-            let refs: Vec<Option<&Feature>> = match &features {
-                Some(f) => f.iter().map(Option::as_ref).collect(),
-                None => vec![None; n],
-            };
+        let features: Vec<Option<Feature>> = match features {
+            Some(f) => f.into_iter().map(Some).collect(),
+            None => vec![None; n],
+        };
+        // The feature correction stays as the encoder predicted it; only W+
+        // is refined, through the generator with the correction.
+        let ws = if refine.steps == 0 {
+            ws
+        } else {
+            let refs: Vec<Option<&Feature>> = features.iter().map(Option::as_ref).collect();
             let run = || -> candle_core::Result<Vec<f32>> {
                 let f = feature_tensors(&refs)?;
                 invert::refine(
@@ -256,15 +258,15 @@ impl Model {
             .chunks_exact(per)
             .zip(ranges)
             .zip(inputs)
-            .enumerate()
-            .map(|(i, ((w, range), hf))| Latent {
+            .zip(features)
+            .map(|(((w, range), hf), feature)| Latent {
                 model: self.digest,
                 num_ws: self.card.num_ws,
                 w_dim: self.card.w_dim,
                 ws: w.to_vec(),
                 range,
                 georef: hf.georef().copied(),
-                feature: features.as_mut().and_then(|f| f[i].take()),
+                feature,
             })
             .collect())
     }

@@ -127,9 +127,8 @@ class Encoder(nn.Module):
             if self.feature_res not in (res // 4, res // 8, res // 16):
                 raise SystemExit(f"--feature-res {self.feature_res}: must be {res // 4}, {res // 8} or {res // 16} "
                                  f"for a {res}² model")
-            fc = int(cfg["channels"][str(self.feature_res)] if str(self.feature_res) in cfg["channels"]
-                     else cfg["channels"][self.feature_res])
-            self.feature = FeatureHead(c3, fc)
+            channels = {int(k): v for k, v in cfg["channels"].items()}
+            self.feature = FeatureHead(c3, channels[self.feature_res])
 
     def forward(self, x):
         return self.forward_full(x)[0]
@@ -307,9 +306,9 @@ def train_encoder(args):
     os.makedirs(args.run, exist_ok=True)
     ckpt_path = os.path.join(args.run, "checkpoint.pt")
     # The feature head's resolution: a resumed run's own, else --feature-res.
-    if os.path.exists(ckpt_path):
-        cfg["encoder_feature_res"] = int(torch.load(ckpt_path, map_location="cpu", weights_only=False)["cfg"]
-                                         .get("encoder_feature_res") or 0)
+    ck = torch.load(ckpt_path, map_location="cpu", weights_only=False) if os.path.exists(ckpt_path) else None
+    if ck is not None:
+        cfg["encoder_feature_res"] = int(ck["cfg"].get("encoder_feature_res") or 0)
     else:
         cfg["encoder_feature_res"] = int(getattr(args, "feature_res", 0) or 0)
     E = Encoder(cfg)
@@ -332,8 +331,7 @@ def train_encoder(args):
     # Images the encoder saw before this run (in the runs it was started
     # from with --init), so that a model card counts them all.
     kimg, step, kimg_before = 0.0, 0, 0.0
-    if os.path.exists(ckpt_path):
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    if ck is not None:
         E.load_state_dict(ck["E"])
         opt.load_state_dict(ck["opt"])
         kimg, step = ck["kimg"], ck["step"]
