@@ -80,13 +80,15 @@ def main():
     en.add_argument("--kimg", type=float, default=200.0)
     en.add_argument("--real-from-kimg", type=float, default=100.0)
     en.add_argument("--batch", type=int, default=16)
-    en.add_argument("--lr", type=float, default=2e-4)
+    en.add_argument("--lr", type=float, default=None,
+                    help="Adam's learning rate (default 2e-4); on resume, given, it replaces the run's")
     en.add_argument("--feature-res", type=int, default=0,
                     help="give a new encoder (or one started with --init) a feature head at this "
                          "resolution (res/4, res/8 or res/16): a correction of the generator's "
                          "features there, placing large-scale relief directly (0: none)")
     en.add_argument("--feature-lr", type=float, default=None,
-                    help="the feature head's learning rate (default: --lr)")
+                    help="the feature head's learning rate (default: --lr); on resume, given, "
+                         "it replaces the run's")
     en.add_argument("--feature-only", action="store_true",
                     help="train only the feature head, keeping the W+ path as it is")
     en.add_argument("--w-weight", type=float, default=1.0)

@@ -315,7 +315,12 @@ def train_encoder(args):
     E.w_avg.copy_(G.mapping.w_avg)
     feature_params = list(E.feature.parameters()) if E.feature is not None else []
     feature_ids = {id(p) for p in feature_params}
-    groups = [{"params": [p for p in E.parameters() if id(p) not in feature_ids], "lr": args.lr}]
+    lr = args.lr if args.lr is not None else 2e-4
+    feature_lr = getattr(args, "feature_lr", None) or lr
+    # Each group's rate, where this command gives one (a resumed run keeps
+    # its own otherwise).
+    groups = [{"params": [p for p in E.parameters() if id(p) not in feature_ids], "lr": lr}]
+    given = [args.lr is not None]
     if getattr(args, "feature_only", False):
         # Only the feature head trains: the W+ path stays as it was (and
         # runs without gradients, about three times faster).
@@ -323,9 +328,10 @@ def train_encoder(args):
             raise SystemExit("--feature-only needs a feature head (--feature-res)")
         for p in groups[0]["params"]:
             p.requires_grad_(False)
-        groups = []
+        groups, given = [], []
     if feature_params:
-        groups.append({"params": feature_params, "lr": getattr(args, "feature_lr", None) or args.lr})
+        groups.append({"params": feature_params, "lr": feature_lr})
+        given.append(getattr(args, "feature_lr", None) is not None or args.lr is not None)
     opt = torch.optim.Adam(groups, betas=(0.9, 0.999))
     gen = torch.Generator().manual_seed(args.seed)
     # Images the encoder saw before this run (in the runs it was started
@@ -333,7 +339,17 @@ def train_encoder(args):
     kimg, step, kimg_before = 0.0, 0, 0.0
     if ck is not None:
         E.load_state_dict(ck["E"])
+        # The moments carry over; a learning rate this command gives
+        # (--lr, --feature-lr) replaces the run's, so a run can be slowed down.
+        wanted = [g["lr"] for g in opt.param_groups]
+        if len(ck["opt"]["param_groups"]) != len(wanted):
+            raise SystemExit(f"{args.run}: the run was trained "
+                             f"{'without' if len(wanted) == 1 else 'with'} --feature-only; resume it the same way")
         opt.load_state_dict(ck["opt"])
+        for g, rate, replace in zip(opt.param_groups, wanted, given):
+            if replace and g["lr"] != rate:
+                print(f"learning rate {g['lr']:g} -> {rate:g}", flush=True)
+                g["lr"] = rate
         kimg, step = ck["kimg"], ck["step"]
         kimg_before = ck.get("kimg_before", 0.0)
         gen.set_state(ck["gen"])

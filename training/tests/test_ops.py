@@ -367,6 +367,15 @@ def test_tiny_training_runs_resumes_and_exports():
         assert e5["cfg"]["encoder_feature_res"] == 4
         assert all(torch.equal(e5["E"][k], state[k]) for k in state if k != "w_avg")  # W+ path kept
         assert float(e5["E"]["feature.to_x.weight"].abs().max()) > 0  # the head trained from zero
+        # Resumed with a lower --feature-lr, the run takes it (the moments
+        # carry over from the checkpoint, the rate is the command's).
+        out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
+                              "--data", data, "--run", erun5, "--kimg", "0.012", "--feature-lr", "3e-4",
+                              "--feature-only", "--batch", "4", "--print-seconds", "0"], check=True, env=env,
+                             capture_output=True, text=True)
+        assert "learning rate 0.001 -> 0.0003" in out.stdout and "resuming" in out.stdout
+        e5 = torch.load(os.path.join(erun5, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        assert [g["lr"] for g in e5["opt"]["param_groups"]] == [3e-4] and e5["kimg"] >= 0.012
         model5 = os.path.join(d, "model5")
         subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model5,
                         "--name", "tiny-feature", "--encoder-run", erun5], check=True, env=env)
