@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use styledem::Heightfield;
-use styledem::nets::{Backend, Latent, Model, Noise, Refine};
+use styledem::nets::{Backend, Feature, Latent, Model, Noise, Refine};
 
 fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny")
@@ -125,16 +125,38 @@ fn outputs_match_the_trainer_within_1e_4() {
                             dir.display()
                         );
                     }
-                    let refs: Vec<_> = features.iter().map(Some).collect();
-                    let img = model.synthesize_with(&out, &refs, Noise::Const).unwrap();
-                    let d = max_abs_diff(&img, &vec(&g["encoder_img"]));
+                    // The generator with the trainer's own W+ and correction,
+                    // so that the encoder's differences do not add to its.
+                    let (fx, fimg) = (vec(&g["encoder_feature_x"]), vec(&g["encoder_feature_img"]));
+                    let (res, channels) = (features[0].res, features[0].channels);
+                    let golden: Vec<Feature> = (0..n)
+                        .map(|i| Feature {
+                            res,
+                            channels,
+                            x: fx[i * channels * res * res..(i + 1) * channels * res * res]
+                                .to_vec(),
+                            img: fimg[i * res * res..(i + 1) * res * res].to_vec(),
+                        })
+                        .collect();
+                    let refs: Vec<_> = golden.iter().map(Some).collect();
+                    let ws_golden = vec(&g["encoder_out"]);
+                    let img = model
+                        .synthesize_with(&ws_golden, &refs, Noise::Const)
+                        .unwrap();
+                    let want = vec(&g["encoder_img"]);
+                    let d = max_abs_diff(&img, &want);
+                    // Encoded latents drive the generator to raw outputs far
+                    // outside [-1, 1] (up to ±16 for the shipped coarse
+                    // model; the reconstruction is normalised afterwards),
+                    // so the bound is relative to the output's magnitude.
+                    let scale = want.iter().fold(1.0f32, |m, v| m.max(v.abs()));
                     assert!(
-                        d < 1e-4,
+                        d < 1e-4 * scale,
                         "{}: the generator with the feature correction differs by {d} ({backend:?})",
                         dir.display()
                     );
                     // The correction matters: without it the output differs.
-                    let plain = model.synthesize(&out, n, Noise::Const).unwrap();
+                    let plain = model.synthesize(&ws_golden, n, Noise::Const).unwrap();
                     assert!(max_abs_diff(&plain, &img) > 1e-3, "{}", dir.display());
                 }
             }
