@@ -547,6 +547,14 @@ fn feature_corrections_travel_with_latents() {
         (f.res, f.channels, f.x.len(), f.img.len()),
         (fr, fc, fc * fr * fr, fr * fr)
     );
+    // Encoding to W+ alone (as SuperResolve does) gives the same W+ bit for
+    // bit and no correction.
+    let plain = model.encode_w_plus(&[&hf], Refine::NONE).unwrap().remove(0);
+    assert_eq!(
+        (plain.ws.as_slice(), plain.feature.as_ref()),
+        (enc.ws.as_slice(), None)
+    );
+    assert_eq!(plain.range, enc.range);
     // Generate applies it: dropping it changes the terrain.
     let with = model.generate(&[&enc], Noise::Const).unwrap().remove(0);
     let mut bare = enc.clone();

@@ -147,13 +147,20 @@ impl Encoder {
     }
 
     /// Heights `[n, 1, res, res]`, each normalised to −1..1 → W+ `[n, num_ws,
-    /// w_dim]` (without the feature correction: see [`Self::forward_full`]).
+    /// w_dim]`, without the feature correction (the head is not run: see
+    /// [`Self::forward_full`]).
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        Ok(self.forward_full(x)?.0)
+        Ok(self.forward_with(x, false)?.0)
     }
 
     /// W+ and, with a feature head, the feature correction.
     pub fn forward_full(&self, x: &Tensor) -> candle_core::Result<Encoded> {
+        self.forward_with(x, true)
+    }
+
+    /// W+ and, where `head` is set and the encoder has a feature head, the
+    /// feature correction.
+    fn forward_with(&self, x: &Tensor, head: bool) -> candle_core::Result<Encoded> {
         let (_, c, h, w) = x.dims4()?;
         if c != 1 || h != self.resolution || w != self.resolution {
             candle_core::bail!(
@@ -168,7 +175,7 @@ impl Encoder {
             let part = n.div_ceil(threads);
             let parts = (0..n.div_ceil(part))
                 .into_par_iter()
-                .map(|i| self.forward_part(&x.narrow(0, i * part, part.min(n - i * part))?))
+                .map(|i| self.forward_part(&x.narrow(0, i * part, part.min(n - i * part))?, head))
                 .collect::<candle_core::Result<Vec<_>>>()?;
             let ws = Tensor::cat(&parts.iter().map(|p| &p.0).collect::<Vec<_>>(), 0)?;
             let feature = match parts
@@ -184,10 +191,10 @@ impl Encoder {
             };
             return Ok((ws, feature));
         }
-        self.forward_part(x)
+        self.forward_part(x, head)
     }
 
-    fn forward_part(&self, input: &Tensor) -> candle_core::Result<Encoded> {
+    fn forward_part(&self, input: &Tensor, head: bool) -> candle_core::Result<Encoded> {
         let be = self.backend;
         let mut x = self.input.forward(input, LRELU, be)?;
         let mut feats = Vec::with_capacity(4);
@@ -229,7 +236,7 @@ impl Encoder {
             })
             .collect::<candle_core::Result<Vec<Tensor>>>()?;
         let ws = Tensor::stack(&ws, 1)?.broadcast_add(&self.w_avg.reshape((1, 1, ()))?)?;
-        let feature = match &self.feature {
+        let feature = match self.feature.as_ref().filter(|_| head) {
             None => None,
             Some(f) => {
                 let src = [&p1, &p2, &p3]

@@ -156,9 +156,10 @@ impl Model {
         run().map_err(|e| self.err("synthesis", e))
     }
 
-    /// Normalised heights `[n, res, res]` → W+ `[n, num_ws, w_dim]`.
+    /// Normalised heights `[n, res, res]` → W+ `[n, num_ws, w_dim]` (the
+    /// feature head, if any, is not run).
     pub fn encode_normalised(&self, x: &[f32], n: usize) -> Result<Vec<f32>> {
-        Ok(self.encode_normalised_full(x, n)?.0)
+        Ok(self.encode_normalised_with(x, n, false)?.0)
     }
 
     /// Normalised heights `[n, res, res]` → W+ `[n, num_ws, w_dim]` and,
@@ -168,13 +169,26 @@ impl Model {
         x: &[f32],
         n: usize,
     ) -> Result<(Vec<f32>, Option<Vec<Feature>>)> {
+        self.encode_normalised_with(x, n, true)
+    }
+
+    fn encode_normalised_with(
+        &self,
+        x: &[f32],
+        n: usize,
+        head: bool,
+    ) -> Result<(Vec<f32>, Option<Vec<Feature>>)> {
         let enc = self.encoder.as_ref().ok_or_else(|| {
             Error::model(&self.dir, "this model has no encoder (encoder.safetensors)")
         })?;
         let r = self.card.resolution;
         let run = || -> candle_core::Result<(Vec<f32>, Option<Vec<Feature>>)> {
             let t = Tensor::from_vec(x.to_vec(), (n, 1, r, r), &Device::Cpu)?;
-            let (ws, feature) = enc.forward_full(&t)?;
+            let (ws, feature) = if head {
+                enc.forward_full(&t)?
+            } else {
+                (enc.forward(&t)?, None)
+            };
             let ws = ws.flatten_all()?.to_vec1::<f32>()?;
             let feature = match feature {
                 None => None,
@@ -204,7 +218,25 @@ impl Model {
     /// its own range (kept in its latent, so Generate can restore metres),
     /// then, with `refine.steps` > 0, refines each latent by gradient descent
     /// through the generator (with its stored noise, as Generate uses).
+    /// From an encoder with a feature head, each latent carries the head's
+    /// correction (see [`Feature`]).
     pub fn encode(&self, inputs: &[&Heightfield], refine: Refine) -> Result<Vec<Latent>> {
+        self.encode_with(inputs, refine, true)
+    }
+
+    /// As [`Self::encode`], to W+ alone: the feature head, if any, is not
+    /// run and the latents carry no correction (SuperResolve restores each
+    /// patch's large-scale shape from its input instead).
+    pub fn encode_w_plus(&self, inputs: &[&Heightfield], refine: Refine) -> Result<Vec<Latent>> {
+        self.encode_with(inputs, refine, false)
+    }
+
+    fn encode_with(
+        &self,
+        inputs: &[&Heightfield],
+        refine: Refine,
+        head: bool,
+    ) -> Result<Vec<Latent>> {
         let r = self.card.resolution;
         let mut x = Vec::with_capacity(inputs.len() * r * r);
         let mut ranges = Vec::with_capacity(inputs.len());
@@ -228,7 +260,7 @@ impl Model {
             x.extend(normalise(hf.data(), lo, hi));
         }
         let n = inputs.len();
-        let (ws, features) = self.encode_normalised_full(&x, n)?;
+        let (ws, features) = self.encode_normalised_with(&x, n, head)?;
         let features: Vec<Option<Feature>> = match features {
             Some(f) => f.into_iter().map(Some).collect(),
             None => vec![None; n],

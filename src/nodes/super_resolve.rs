@@ -159,11 +159,15 @@ pub(crate) fn super_resolve_stitched(
                 let mut shared = shared.clone();
                 shared.extend(place);
                 ctx.per_tile(&[&patch], &shared, || {
-                    let mut lat = m.encode(&[&patch], crate::nets::Refine::NONE)?.remove(0);
+                    let mut lat = m
+                        .encode_w_plus(&[&patch], crate::nets::Refine::NONE)?
+                        .remove(0);
                     if let Some(s) = style {
                         lat = Latent::style_mix(&lat, s, level)?;
+                        // Nor the style's correction: it would place the
+                        // style terrain's large-scale shape in every patch.
+                        lat.feature = None;
                     }
-                    lat.feature = None;
                     let generated = m.generate(&[&lat], noise)?.remove(0);
                     let mut out = match_histogram(&generated, &patch)?;
                     if let Some(r) = shape_radius {
