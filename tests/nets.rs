@@ -11,6 +11,9 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use styledem::Heightfield;
 use styledem::nets::{Backend, Feature, Latent, Model, Noise, Refine};
+use styledem::terrain::retarget::match_histogram;
+
+mod common;
 
 fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny")
@@ -23,6 +26,7 @@ fn models() -> Vec<PathBuf> {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-90m"),
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-cond"),
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-feature"),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-residual"),
     ];
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     if let Ok(rd) = std::fs::read_dir(shipped) {
@@ -610,4 +614,59 @@ fn feature_corrections_travel_with_latents() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("feature correction"), "{e}");
+}
+
+/// The shipped fine model's feature correction brings its reconstructions of
+/// real terrain it was not trained on (a held-out tile) much closer than its
+/// W+ alone: RMSE after retargeting, as a share of each patch's relief.
+#[test]
+fn the_feature_correction_brings_held_out_terrain_closer() {
+    let Some(tile) = common::srtm_tile("N28E083.tif") else {
+        return;
+    };
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/srtm-90m");
+    let model = Model::load(&dir).unwrap();
+    assert!(
+        model.card.encoder_feature_res > 0,
+        "the fine model has a feature head"
+    );
+    let mut hf = styledem::io::read(&tile).unwrap();
+    styledem::terrain::fill::fill_voids(&mut hf).unwrap();
+    let hf =
+        styledem::terrain::resample::to_square_cells(&hf, Some(model.card.cell_size_m)).unwrap();
+    let r = model.card.resolution;
+    let patches: Vec<Heightfield> = [(0, 0), (1, 2), (2, 1), (3, 3)]
+        .iter()
+        .map(|&(i, j)| hf.crop(i * r * 3 / 4, j * r * 3 / 4, r, r).unwrap())
+        .collect();
+    let refs: Vec<&Heightfield> = patches.iter().collect();
+    let error = |latents: Vec<Latent>| -> f64 {
+        let lrefs: Vec<&Latent> = latents.iter().collect();
+        let out = model.generate(&lrefs, Noise::Const).unwrap();
+        out.iter()
+            .zip(&patches)
+            .map(|(o, p)| {
+                let m = match_histogram(o, p).unwrap();
+                let (lo, hi) = p
+                    .data()
+                    .iter()
+                    .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+                let mse = m
+                    .data()
+                    .iter()
+                    .zip(p.data())
+                    .map(|(a, b)| f64::from(a - b).powi(2))
+                    .sum::<f64>()
+                    / (r * r) as f64;
+                mse.sqrt() / f64::from(hi - lo)
+            })
+            .sum::<f64>()
+            / patches.len() as f64
+    };
+    let with = error(model.encode(&refs, Refine::NONE).unwrap());
+    let without = error(model.encode_w_plus(&refs, Refine::NONE).unwrap());
+    assert!(
+        with < 0.8 * without,
+        "with the correction {with:.4}, W+ alone {without:.4}"
+    );
 }

@@ -32,6 +32,11 @@ pub struct ModelCard {
     /// and skip image there, which a latent carries (0: none).
     #[serde(default)]
     pub encoder_feature_res: usize,
+    /// Whether the feature head also reads what the W+ path alone
+    /// reconstructs (the input minus the generator's output for the
+    /// encoded W+), so that encoding runs the generator once.
+    #[serde(default)]
+    pub encoder_feature_residual: bool,
     /// The up/down-sampling FIR filter (StyleGAN2's [1, 3, 3, 1]).
     pub filter: Vec<f32>,
     /// Cell size of the patches the model was trained on, in metres.
@@ -113,6 +118,9 @@ impl ModelCard {
             return Err("an encoder needs a resolution of at least 16".into());
         }
         let f = self.encoder_feature_res;
+        if self.encoder_feature_residual && f == 0 {
+            return Err("encoder_feature_residual is set but encoder_feature_res is 0".into());
+        }
         if f != 0 {
             if self.encoder_channels.is_empty() {
                 return Err("encoder_feature_res is set but the card lists no encoder".into());

@@ -35,9 +35,15 @@ struct Head {
 
 /// The feature head (see the trainer's `FeatureHead`): from the pyramid map
 /// at `res` and the input box-averaged to `res`², the generator's feature
-/// correction there.
+/// correction there. A `residual` head also reads the input minus the
+/// generator's normalised output for the predicted W+, box-averaged alike,
+/// and adds that residual, in the generator's raw units, to its skip-image
+/// correction: the skip path is linear, so this puts the input's shape at
+/// scales of res/`res` cells and more into the output, and the learnt part
+/// changes it where the input's own shape is not the terrain's (sketches).
 struct FeatureHead {
     res: usize,
+    residual: bool,
     conv0: Arc<ConvWeights>,
     conv1: Arc<ConvWeights>,
     to_x: Arc<ConvWeights>,
@@ -47,6 +53,18 @@ struct FeatureHead {
 /// An encoder's output for a batch: W+ `[n, num_ws, w_dim]` and, with a
 /// feature head, the correction `(dx [n, C, R, R], dimg [n, 1, R, R])`.
 pub type Encoded = (Tensor, Option<(Tensor, Tensor)>);
+
+/// W+ `[n, num_ws, w_dim]` → the generator's raw output `[n, 1, res, res]`
+/// (const noise): what a residual feature head compares the input with.
+pub type Synthesize<'a> = dyn Fn(&Tensor) -> candle_core::Result<Tensor> + Sync + 'a;
+
+/// Whether and how a forward pass runs the feature head.
+#[derive(Clone, Copy)]
+enum HeadMode<'a> {
+    Skip,
+    Plain,
+    Residual(&'a Synthesize<'a>),
+}
 
 /// The encoder network.
 pub struct Encoder {
@@ -119,9 +137,18 @@ impl Encoder {
                     .shape_of("feature.conv0.weight")
                     .map(|s| s[0])
                     .ok_or_else(|| weights.error("tensor feature.conv0.weight is missing"))?;
+                let residual = card.encoder_feature_residual;
                 Some(FeatureHead {
                     res: fr,
-                    conv0: conv("feature.conv0", c3 + 1, hidden, 3, 1, true)?,
+                    residual,
+                    conv0: conv(
+                        "feature.conv0",
+                        c3 + 1 + usize::from(residual),
+                        hidden,
+                        3,
+                        1,
+                        true,
+                    )?,
                     conv1: conv("feature.conv1", hidden, hidden, 3, 1, true)?,
                     to_x: conv("feature.to_x", hidden, fc, 1, 1, true)?,
                     to_img: conv("feature.to_img", hidden, 1, 1, 1, true)?,
@@ -150,17 +177,32 @@ impl Encoder {
     /// w_dim]`, without the feature correction (the head is not run: see
     /// [`Self::forward_full`]).
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        Ok(self.forward_with(x, false)?.0)
+        Ok(self.forward_with(x, HeadMode::Skip)?.0)
     }
 
-    /// W+ and, with a feature head, the feature correction.
+    /// W+ and, with a feature head, the feature correction. A residual head
+    /// needs the generator: see [`Self::forward_full_with`].
     pub fn forward_full(&self, x: &Tensor) -> candle_core::Result<Encoded> {
-        self.forward_with(x, true)
+        self.forward_with(x, HeadMode::Plain)
     }
 
-    /// W+ and, where `head` is set and the encoder has a feature head, the
-    /// feature correction.
-    fn forward_with(&self, x: &Tensor, head: bool) -> candle_core::Result<Encoded> {
+    /// As [`Self::forward_full`], with `synthesize` (W+ → the generator's raw
+    /// output `[n, 1, res, res]`, const noise) for a residual head, which
+    /// reads the input minus what the W+ path alone gives.
+    pub fn forward_full_with(
+        &self,
+        x: &Tensor,
+        synthesize: &Synthesize<'_>,
+    ) -> candle_core::Result<Encoded> {
+        self.forward_with(x, HeadMode::Residual(synthesize))
+    }
+
+    /// Whether the feature head reads the W+ path's residual.
+    pub fn residual_head(&self) -> bool {
+        self.feature.as_ref().is_some_and(|f| f.residual)
+    }
+
+    fn forward_with(&self, x: &Tensor, mode: HeadMode<'_>) -> candle_core::Result<Encoded> {
         let (_, c, h, w) = x.dims4()?;
         if c != 1 || h != self.resolution || w != self.resolution {
             candle_core::bail!(
@@ -168,33 +210,106 @@ impl Encoder {
                 r = self.resolution
             );
         }
+        let head = match (&self.feature, mode) {
+            (None, _) | (_, HeadMode::Skip) => None,
+            (Some(f), HeadMode::Plain) if f.residual => candle_core::bail!(
+                "this encoder's feature head reads the generator's output (forward_full_with)"
+            ),
+            (Some(f), mode) => Some((f, mode)),
+        };
         let (n, threads) = (x.dim(0)?, rayon::current_num_threads());
-        if self.backend == Backend::Fast && threads > 1 && n >= 2 * threads {
-            // A large batch runs as one part per thread: the layers' own
-            // parallel splits cost more than they gain at this size.
-            let part = n.div_ceil(threads);
-            let parts = (0..n.div_ceil(part))
-                .into_par_iter()
-                .map(|i| self.forward_part(&x.narrow(0, i * part, part.min(n - i * part))?, head))
-                .collect::<candle_core::Result<Vec<_>>>()?;
-            let ws = Tensor::cat(&parts.iter().map(|p| &p.0).collect::<Vec<_>>(), 0)?;
-            let feature = match parts
-                .iter()
-                .map(|p| p.1.as_ref())
-                .collect::<Option<Vec<_>>>()
-            {
-                Some(f) if !f.is_empty() => Some((
-                    Tensor::cat(&f.iter().map(|p| &p.0).collect::<Vec<_>>(), 0)?,
-                    Tensor::cat(&f.iter().map(|p| &p.1).collect::<Vec<_>>(), 0)?,
-                )),
-                _ => None,
-            };
-            return Ok((ws, feature));
-        }
-        self.forward_part(x, head)
+        // A large batch runs as one part per thread: the layers' own
+        // parallel splits cost more than they gain at this size.
+        let part = if self.backend == Backend::Fast && threads > 1 && n >= 2 * threads {
+            n.div_ceil(threads)
+        } else {
+            n
+        };
+        let slices: Vec<(usize, usize)> = (0..n.div_ceil(part))
+            .map(|i| (i * part, part.min(n - i * part)))
+            .collect();
+        let parts = slices
+            .par_iter()
+            .map(|&(at, len)| self.pyramid(&x.narrow(0, at, len)?, head.map(|h| h.0.res)))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let ws = if parts.len() == 1 {
+            parts[0].0.clone()
+        } else {
+            Tensor::cat(&parts.iter().map(|p| &p.0).collect::<Vec<_>>(), 0)?
+        };
+        let Some((f, mode)) = head else {
+            return Ok((ws, None));
+        };
+        // The residual of the whole batch (the generator runs on the batch
+        // the caller gave, whatever the thread count), then the head part by
+        // part, as the pyramid ran.
+        let raw = match mode {
+            HeadMode::Residual(synthesize) if f.residual => Some(synthesize(&ws)?),
+            _ => None,
+        };
+        let outs = slices
+            .par_iter()
+            .zip(&parts)
+            .map(|(&(at, len), p)| {
+                let src = p.1.as_ref().ok_or_else(|| {
+                    candle_core::Error::Msg("no pyramid map at the feature resolution".into())
+                })?;
+                let r = raw.as_ref().map(|r| r.narrow(0, at, len)).transpose()?;
+                self.feature_head(f, &x.narrow(0, at, len)?, src, r.as_ref())
+            })
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let feature = if outs.len() == 1 {
+            outs.into_iter().next()
+        } else {
+            Some((
+                Tensor::cat(&outs.iter().map(|p| &p.0).collect::<Vec<_>>(), 0)?,
+                Tensor::cat(&outs.iter().map(|p| &p.1).collect::<Vec<_>>(), 0)?,
+            ))
+        };
+        Ok((ws, feature))
     }
 
-    fn forward_part(&self, input: &Tensor, head: bool) -> candle_core::Result<Encoded> {
+    fn feature_head(
+        &self,
+        f: &FeatureHead,
+        input: &Tensor,
+        src: &Tensor,
+        raw: Option<&Tensor>,
+    ) -> candle_core::Result<(Tensor, Tensor)> {
+        let be = self.backend;
+        let k = self.resolution / f.res;
+        let mut parts = vec![src.clone(), input.avg_pool2d(k)?];
+        // The residual, normalised as the input is, and its half-span (the
+        // factor to the generator's raw units), per sample.
+        let residual = match raw {
+            None => None,
+            Some(raw) => {
+                let flat = raw.flatten_from(1)?;
+                let lo = flat.min_keepdim(1)?;
+                let span = (flat.max_keepdim(1)? - &lo)?.maximum(1e-6)?;
+                let norm = ((flat.broadcast_sub(&lo)?.broadcast_div(&span)? * 2.0)? - 1.0)?;
+                let e = (input - norm.reshape(raw.shape())?)?.avg_pool2d(k)?;
+                parts.push(e.clone());
+                Some((e, (span * 0.5)?.reshape(((), 1, 1, 1))?))
+            }
+        };
+        let h = Tensor::cat(&parts, 1)?;
+        let h = f.conv0.forward(&h, LRELU, be)?;
+        let h = f.conv1.forward(&h, LRELU, be)?;
+        let mut dimg = f.to_img.forward(&h, Act::None, be)?;
+        if let Some((e, half_span)) = residual {
+            dimg = (dimg + e.broadcast_mul(&half_span)?)?;
+        }
+        Ok((f.to_x.forward(&h, Act::None, be)?, dimg))
+    }
+
+    /// W+ of a part of the batch and, for `feature_res`, the pyramid map
+    /// at that resolution (the feature head's input).
+    fn pyramid(
+        &self,
+        input: &Tensor,
+        feature_res: Option<usize>,
+    ) -> candle_core::Result<(Tensor, Option<Tensor>)> {
         let be = self.backend;
         let mut x = self.input.forward(input, LRELU, be)?;
         let mut feats = Vec::with_capacity(4);
@@ -236,25 +351,17 @@ impl Encoder {
             })
             .collect::<candle_core::Result<Vec<Tensor>>>()?;
         let ws = Tensor::stack(&ws, 1)?.broadcast_add(&self.w_avg.reshape((1, 1, ()))?)?;
-        let feature = match self.feature.as_ref().filter(|_| head) {
+        let src = match feature_res {
             None => None,
-            Some(f) => {
-                let src = [&p1, &p2, &p3]
+            Some(res) => Some(
+                [p1, p2, p3]
                     .into_iter()
-                    .find(|p| p.dim(3).ok() == Some(f.res))
+                    .find(|p| p.dim(3).ok() == Some(res))
                     .ok_or_else(|| {
                         candle_core::Error::Msg("no pyramid map at the feature resolution".into())
-                    })?;
-                let pooled = input.avg_pool2d(self.resolution / f.res)?;
-                let h = Tensor::cat(&[src, &pooled], 1)?;
-                let h = f.conv0.forward(&h, LRELU, be)?;
-                let h = f.conv1.forward(&h, LRELU, be)?;
-                Some((
-                    f.to_x.forward(&h, Act::None, be)?,
-                    f.to_img.forward(&h, Act::None, be)?,
-                ))
-            }
+                    })?,
+            ),
         };
-        Ok((ws, feature))
+        Ok((ws, src))
     }
 }

@@ -7,7 +7,9 @@ use crate::graph::Digest;
 use crate::heightfield::GeoRef;
 
 /// The feature correction that an encoder with a feature head predicts: added
-/// to the generator's features and skip image after its block at `res`.
+/// to the generator's features and skip image after its block at `res` (a
+/// residual head's skip-image part holds the input's pooled residual against
+/// the W+ path's output, in the generator's raw units, plus what it learnt).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Feature {
     pub res: usize,

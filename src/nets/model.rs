@@ -184,10 +184,15 @@ impl Model {
         let r = self.card.resolution;
         let run = || -> candle_core::Result<(Vec<f32>, Option<Vec<Feature>>)> {
             let t = Tensor::from_vec(x.to_vec(), (n, 1, r, r), &Device::Cpu)?;
-            let (ws, feature) = if head {
-                enc.forward_full(&t)?
-            } else {
+            let (ws, feature) = if !head {
                 (enc.forward(&t)?, None)
+            } else if enc.residual_head() {
+                let g = &self.generator;
+                enc.forward_full_with(&t, &|ws: &Tensor| {
+                    g.synthesis_with(ws, None, Noise::Const, g.backend())
+                })?
+            } else {
+                enc.forward_full(&t)?
             };
             let ws = ws.flatten_all()?.to_vec1::<f32>()?;
             let feature = match feature {

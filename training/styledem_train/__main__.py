@@ -89,6 +89,11 @@ def main():
     en.add_argument("--feature-lr", type=float, default=None,
                     help="the feature head's learning rate (default: --lr); on resume, given, "
                          "it replaces the run's")
+    en.add_argument("--feature-residual", action="store_true",
+                    help="the new feature head also reads the W+ path's residual: the input minus "
+                         "the generator's output for the predicted W+, box-averaged to its resolution")
+    en.add_argument("--feature-hidden", type=int, default=None,
+                    help="the new feature head's width (default 128)")
     en.add_argument("--feature-only", action="store_true",
                     help="train only the feature head, keeping the W+ path as it is")
     en.add_argument("--w-weight", type=float, default=1.0)
@@ -118,6 +123,8 @@ def main():
     r.add_argument("--name", default=None, help="the card's name (default random-PRESET)")
     r.add_argument("--relief-conditioning", action="store_true", help="a mapping conditioned on log relief")
     r.add_argument("--feature-res", type=int, default=0, help="an encoder with a feature head at this resolution")
+    r.add_argument("--feature-residual", action="store_true", help="a feature head that reads the W+ path's residual")
+    r.add_argument("--feature-hidden", type=int, default=None, help="the feature head's width (default 128)")
     bi = sub.add_parser("bench-infer", help="inference time of a random model (JSON), for the Rust benches")
     bi.add_argument("--preset", default="coarse")
     bi.add_argument("--seed", type=int, default=0)
@@ -166,7 +173,8 @@ def main():
     elif a.cmd == "export-random":
         from .export import export_random
 
-        export_random(a.preset, a.out, a.seed, a.cell_size, a.name, a.relief_conditioning, a.feature_res)
+        export_random(a.preset, a.out, a.seed, a.cell_size, a.name, a.relief_conditioning, a.feature_res,
+                      a.feature_residual, a.feature_hidden)
     else:
         bench(a)
 

@@ -72,16 +72,27 @@ class FeatureHead(nn.Module):
     """The feature-style encoder's spatial path (Yao et al. 2022): from the
     pyramid map at resolution R and the input box-averaged to R², a
     correction of the generator's features (C channels) and of its skip image
-    at R, which the synthesis adds after its block at R. The W+ heads place
+    at R, which the synthesis adds after its block at R. A residual head
+    (`residual`) also reads what the W+ path alone gets wrong: the input
+    minus the generator's normalised output for the predicted W+ (const
+    noise), box-averaged to R², as HFGI's distortion map (Wang et al.
+    2022). That residual, in the generator's raw units, is also added to
+    the skip-image correction as it is: the skip path is linear, so this
+    alone puts the input's shape at scales of res/R cells and more into the
+    output (the analytic projection), and the head, whose output
+    convolutions start at zero, learns what to change in it (for sketches
+    and low-resolution inputs, whose own shape is not the target's). The
+    W+ heads place
     large-scale relief only through per-channel modulation, which leaves the
     encoder's reconstructions of real patches wrong mostly at scales of 16
     cells and more; this path places it directly. Its last convolutions
     start at zero, so a head added to a trained encoder starts as no
     correction."""
 
-    def __init__(self, cin, cout, hidden=128):
+    def __init__(self, cin, cout, hidden=128, residual=False):
         super().__init__()
-        self.conv0 = EConv(cin + 1, hidden)
+        self.residual = residual
+        self.conv0 = EConv(cin + 1 + int(residual), hidden)
         self.conv1 = EConv(hidden, hidden)
         self.to_x = EConv(hidden, cout, k=1)
         self.to_img = EConv(hidden, 1, k=1)
@@ -89,11 +100,22 @@ class FeatureHead(nn.Module):
             nn.init.zeros_(m.weight)
             nn.init.zeros_(m.bias)
 
-    def forward(self, x, src):
-        r = src.shape[-1]
-        f = lrelu(self.conv0(torch.cat([src, F.avg_pool2d(x, x.shape[-1] // r)], 1)))
+    def forward(self, x, src, raw=None):
+        """`raw`: for a residual head, the generator's raw output for the
+        predicted W+ (const noise)."""
+        k = x.shape[-1] // src.shape[-1]
+        parts = [src, F.avg_pool2d(x, k)]
+        if self.residual:
+            lo = raw.amin(dim=[1, 2, 3], keepdim=True)
+            span = (raw.amax(dim=[1, 2, 3], keepdim=True) - lo).clamp_min(1e-6)
+            e = F.avg_pool2d(x - ((raw - lo) / span * 2 - 1), k)
+            parts.append(e)
+        f = lrelu(self.conv0(torch.cat(parts, 1)))
         f = lrelu(self.conv1(f))
-        return self.to_x(f), self.to_img(f)
+        dimg = self.to_img(f)
+        if self.residual:
+            dimg = dimg + e * span / 2
+        return self.to_x(f), dimg
 
 
 class Encoder(nn.Module):
@@ -128,14 +150,23 @@ class Encoder(nn.Module):
                 raise SystemExit(f"--feature-res {self.feature_res}: must be {res // 4}, {res // 8} or {res // 16} "
                                  f"for a {res}² model")
             channels = {int(k): v for k, v in cfg["channels"].items()}
-            self.feature = FeatureHead(c3, channels[self.feature_res])
+            self.feature = FeatureHead(c3, channels[self.feature_res], int(cfg.get("encoder_feature_hidden") or 128),
+                                       bool(cfg.get("encoder_feature_residual")))
+
+    @property
+    def residual(self):
+        """Whether the feature head reads the W+ path's residual (its
+        `forward_full` then needs `synthesize`)."""
+        return self.feature is not None and self.feature.residual
 
     def forward(self, x):
-        return self.forward_full(x)[0]
+        return self.forward_full(x, head=False)[0]
 
-    def forward_full(self, x):
+    def forward_full(self, x, synthesize=None, head=True):
         """W+ and, with a feature head, the synthesis' feature correction
-        (see `FeatureHead`; None without one)."""
+        (see `FeatureHead`; None without one). A residual head needs
+        `synthesize`, W+ → the generator's raw output (const noise); it is
+        run without gradients."""
         inp, x = x, lrelu(self.input(x))
         feats = []
         for b in self.bodies:
@@ -150,10 +181,16 @@ class Encoder(nn.Module):
             src = p3 if k < self.coarse_end else p2 if k < self.medium_end else p1
             ws.append(head(src))
         ws = torch.stack(ws, 1) + self.w_avg[None, None]
-        if self.feature is None:
+        if self.feature is None or not head:
             return ws, None
         src = {p1.shape[-1]: p1, p2.shape[-1]: p2, p3.shape[-1]: p3}[self.feature_res]
-        return ws, self.feature(inp, src)
+        raw = None
+        if self.feature.residual:
+            if synthesize is None:
+                raise ValueError("a residual feature head needs the generator (synthesize)")
+            with torch.no_grad():
+                raw = synthesize(ws.detach())
+        return ws, self.feature(inp, src, raw)
 
     @torch.no_grad()
     def export(self):
@@ -309,8 +346,14 @@ def train_encoder(args):
     ck = torch.load(ckpt_path, map_location="cpu", weights_only=False) if os.path.exists(ckpt_path) else None
     if ck is not None:
         cfg["encoder_feature_res"] = int(ck["cfg"].get("encoder_feature_res") or 0)
+        cfg["encoder_feature_residual"] = bool(ck["cfg"].get("encoder_feature_residual"))
+        cfg["encoder_feature_hidden"] = ck["cfg"].get("encoder_feature_hidden")
     else:
+        cfg["encoder_feature_hidden"] = getattr(args, "feature_hidden", None)
         cfg["encoder_feature_res"] = int(getattr(args, "feature_res", 0) or 0)
+        cfg["encoder_feature_residual"] = bool(getattr(args, "feature_residual", False))
+        if cfg["encoder_feature_residual"] and not cfg["encoder_feature_res"]:
+            raise SystemExit("--feature-residual needs a feature head (--feature-res)")
     E = Encoder(cfg)
     E.w_avg.copy_(G.mapping.w_avg)
     feature_params = list(E.feature.parameters()) if E.feature is not None else []
@@ -372,7 +415,11 @@ def train_encoder(args):
             raise SystemExit(f"{args.init}: neither an encoder run (checkpoint.pt) nor a model (encoder.safetensors)")
         state["w_avg"] = G.mapping.w_avg.clone()
         # An encoder without a feature head starts this one's head at zero
-        # (no correction); one with a head needs this run to have one.
+        # (no correction), as does one whose head is of another kind (its
+        # resolution or inputs); one with a head needs this run to have one.
+        own = E.state_dict()
+        if any(k.startswith("feature.") and k in own and own[k].shape != v.shape for k, v in state.items()):
+            state = {k: v for k, v in state.items() if not k.startswith("feature.")}
         missing, unexpected = E.load_state_dict(state, strict=False)
         if unexpected or any(not k.startswith("feature.") for k in missing):
             raise SystemExit(f"{args.init}: the encoder does not fit this run's "
@@ -388,6 +435,9 @@ def train_encoder(args):
              "gen": gen.get_state(), "generator_kimg": gck["kimg"], "kimg_before": kimg_before},
             ckpt_path,
         )
+
+    def synthesize(w):
+        return G.synthesis(w, noise_mode="const")
 
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
@@ -413,7 +463,7 @@ def train_encoder(args):
                 target[:half] = data.sample(half, gen)
                 synthetic[:half] = False
             x = degrade(target, gen)
-        pred, feature = E.forward_full(x)
+        pred, feature = E.forward_full(x, synthesize)
         rec = normalise(G.synthesis(pred, noise_mode="const", feature=feature))
         loss = F.mse_loss(rec, target) + args.grad_weight * gradient_loss(rec, target)
         slope_weight = getattr(args, "slope_weight", 0.0)

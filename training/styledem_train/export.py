@@ -45,7 +45,9 @@ def export(run, out, name, encoder_run=None):
         from .encoder import Encoder
 
         eck = torch.load(os.path.join(encoder_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
-        E = Encoder({**cfg, "encoder_feature_res": eck["cfg"].get("encoder_feature_res", 0)})
+        E = Encoder({**cfg, "encoder_feature_res": eck["cfg"].get("encoder_feature_res", 0),
+                     "encoder_feature_residual": eck["cfg"].get("encoder_feature_residual", False),
+                     "encoder_feature_hidden": eck["cfg"].get("encoder_feature_hidden")})
         E.load_state_dict(eck["E"])
         # Every image the encoder saw, in this run and those it was started
         # from (--init).
@@ -68,17 +70,20 @@ def export(run, out, name, encoder_run=None):
     print(f"exported {name} at {ck['kimg']:.1f} kimg to {out}")
 
 
-def export_random(preset, out, seed=0, cell_size_m=540.0, name=None, relief_conditioning=False, feature_res=0):
+def export_random(preset, out, seed=0, cell_size_m=540.0, name=None, relief_conditioning=False, feature_res=0,
+                  feature_residual=False, feature_hidden=None):
     """A randomly initialised model (generator and encoder) with non-trivial
     biases, noise strengths and w_avg, for parity tests of the Rust networks;
     with `relief_conditioning` its mapping is conditioned on log relief, with
-    `feature_res` its encoder has a feature head there."""
-    G, E, cfg = random_modules(preset, seed, relief_conditioning, feature_res)
+    `feature_res` its encoder has a feature head there (reading the W+
+    path's residual with `feature_residual`; `feature_hidden` channels wide,
+    128 by default)."""
+    G, E, cfg = random_modules(preset, seed, relief_conditioning, feature_res, feature_residual, feature_hidden)
     write_model(G, E, cfg, out, name or f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed})
     print(f"exported a random {preset} model to {out}")
 
 
-def random_modules(preset, seed, relief_conditioning=False, feature_res=0):
+def random_modules(preset, seed, relief_conditioning=False, feature_res=0, feature_residual=False, feature_hidden=None):
     """The generator and encoder that `export_random` writes (the same seed
     gives the same weights)."""
     from .encoder import Encoder
@@ -88,7 +93,9 @@ def random_modules(preset, seed, relief_conditioning=False, feature_res=0):
     cfg = dict(PRESETS[preset])
     if relief_conditioning:
         cfg["relief_cond"] = {"mean": 5.5, "std": 1.25}
-    G, E = Generator(cfg), Encoder({**cfg, "encoder_feature_res": feature_res})
+    G, E = Generator(cfg), Encoder({**cfg, "encoder_feature_res": feature_res,
+                                    "encoder_feature_residual": feature_residual,
+                                    "encoder_feature_hidden": feature_hidden})
     with torch.no_grad():
         if E.feature is not None:
             # Not the trained head's zero start: outputs that test something.
@@ -297,7 +304,7 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
             _write(os.path.join(out, "encoder.safetensors"), {k: v.half() for k, v in E.export().items()})
             x = torch.tanh(torch.randn(4, 1, cfg["resolution"], cfg["resolution"], generator=g))
             golden["encoder_in"] = x.contiguous()
-            ws_e, feature = E.forward_full(x)
+            ws_e, feature = E.forward_full(x, lambda w: G.synthesis(w, noise_mode="const"))
             golden["encoder_out"] = ws_e.contiguous()
             if feature is not None:
                 golden["encoder_feature_x"] = feature[0].contiguous()
@@ -315,6 +322,7 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
         "channels": {int(k): v for k, v in cfg["channels"].items()},
         "encoder_channels": list(cfg.get("encoder_channels", [32, 64, 128, 128, 128])) if E is not None else [],
         "encoder_feature_res": E.feature_res if E is not None else 0,
+        **({"encoder_feature_residual": True} if E is not None and E.residual else {}),
         "filter": [1.0, 3.0, 3.0, 1.0],
         "cell_size_m": float(cell_size_m),
         "normalisation": "each patch min..max mapped to -1..1",

@@ -8,6 +8,7 @@ import tempfile
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from styledem_train.nets import Generator  # noqa: E402
@@ -383,6 +384,20 @@ def test_tiny_training_runs_resumes_and_exports():
         assert "feature.to_img.weight" in load_file(os.path.join(model5, "encoder.safetensors"))
         golden5 = load_file(os.path.join(model5, "golden.safetensors"))
         assert golden5["encoder_feature_x"].shape[1:] == (16, 4, 4) and "encoder_img" in golden5
+        # A residual head from the same encoder (its 4² head, of another
+        # kind, is left behind), narrower: trained and exported with the card's flag.
+        erun6, model6 = os.path.join(d, "enc6"), os.path.join(d, "model6")
+        out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
+                              "--data", data, "--run", erun6, "--kimg", "0.008", "--init", model5,
+                              "--feature-res", "4", "--feature-residual", "--feature-hidden", "8",
+                              "--feature-lr", "1e-3", "--feature-only", "--batch", "4", "--print-seconds", "0"],
+                             check=True, env=env, capture_output=True, text=True)
+        assert "a new feature head" in out.stdout
+        e6 = torch.load(os.path.join(erun6, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        assert e6["cfg"]["encoder_feature_residual"] and e6["E"]["feature.conv0.weight"].shape[:2] == (8, 18)
+        subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model6,
+                        "--name", "tiny-residual", "--encoder-run", erun6], check=True, env=env)
+        assert "encoder_feature_residual: true," in open(os.path.join(model6, "card.ron")).read()
 
 
 def test_feature_head_starts_as_no_correction():
@@ -395,3 +410,30 @@ def test_feature_head_starts_as_no_correction():
         assert feature[0].shape == (2, cfg["channels"]["16"], 16, 16) and feature[1].shape == (2, 1, 16, 16)
         assert torch.equal(g.synthesis(ws, "const", feature=feature), g.synthesis(ws, "const"))
         assert torch.equal(ws, e(x))
+
+
+def test_residual_head_starts_as_the_analytic_projection():
+    """Untrained (output convolutions at zero), a residual head corrects the
+    skip image by the input's residual against the W+ path's output, pooled
+    to its resolution and scaled to the generator's raw units; that alone
+    brings the output closer at scales the head resolves."""
+    from styledem_train.encoder import Encoder, normalise
+    cfg = {**PRESETS["fine"], "encoder_feature_res": 32, "encoder_feature_residual": True}
+    g, e = Generator(cfg).eval(), Encoder(cfg).eval()
+    torch.manual_seed(0)
+    smooth = F.interpolate(torch.randn(2, 1, 8, 8), size=(128, 128), mode="bicubic", align_corners=False)
+    x = normalise(smooth)
+    with torch.no_grad():
+        ws, (dx, dimg) = e.forward_full(x, lambda w: g.synthesis(w, noise_mode="const"))
+        raw = g.synthesis(ws, noise_mode="const")
+        lo, hi = raw.amin(dim=[1, 2, 3], keepdim=True), raw.amax(dim=[1, 2, 3], keepdim=True)
+        want = F.avg_pool2d(x - normalise(raw), 4) * (hi - lo) / 2
+        assert torch.equal(dx, torch.zeros_like(dx)) and torch.allclose(dimg, want, atol=1e-6)
+        before = (normalise(raw) - x).square().mean()
+        after = (normalise(g.synthesis(ws, noise_mode="const", feature=(dx, dimg))) - x).square().mean()
+        assert after < 0.5 * before, (float(after), float(before))
+        try:
+            e.forward_full(x)
+            raise AssertionError("a residual head without the generator must be refused")
+        except ValueError:
+            pass
