@@ -92,6 +92,9 @@ def main():
     en.add_argument("--feature-residual", action="store_true",
                     help="the new feature head also reads the W+ path's residual: the input minus "
                          "the generator's output for the predicted W+, box-averaged to its resolution")
+    en.add_argument("--fixed-projection", action="store_true",
+                    help="a residual head's skip-image correction stays the analytic projection (its "
+                         "to_img is not trained): only its feature correction learns")
     en.add_argument("--feature-hidden", type=int, default=None,
                     help="the new feature head's width (default 128)")
     en.add_argument("--feature-only", action="store_true",

@@ -357,7 +357,17 @@ def train_encoder(args):
     E = Encoder(cfg)
     E.w_avg.copy_(G.mapping.w_avg)
     feature_params = list(E.feature.parameters()) if E.feature is not None else []
-    feature_ids = {id(p) for p in feature_params}
+    if getattr(args, "fixed_projection", False):
+        # A residual head whose skip-image correction stays the analytic
+        # projection: its to_img is not trained (it stays at zero), so only
+        # the feature correction learns, re-rendering the generator's detail.
+        if not E.residual:
+            raise SystemExit("--fixed-projection needs a residual feature head (--feature-residual)")
+        for p in E.feature.to_img.parameters():
+            p.requires_grad_(False)
+        fixed = {id(p) for p in E.feature.to_img.parameters()}
+        feature_params = [p for p in feature_params if id(p) not in fixed]
+    feature_ids = {id(p) for p in E.feature.parameters()} if E.feature is not None else set()
     lr = args.lr if args.lr is not None else 2e-4
     feature_lr = getattr(args, "feature_lr", None) or lr
     # Each group's rate, where this command gives one (a resumed run keeps

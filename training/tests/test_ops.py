@@ -385,16 +385,20 @@ def test_tiny_training_runs_resumes_and_exports():
         golden5 = load_file(os.path.join(model5, "golden.safetensors"))
         assert golden5["encoder_feature_x"].shape[1:] == (16, 4, 4) and "encoder_img" in golden5
         # A residual head from the same encoder (its 4² head, of another
-        # kind, is left behind), narrower: trained and exported with the card's flag.
+        # kind, is left behind), narrower, its skip-image correction kept as
+        # the projection (--fixed-projection: to_img stays at zero while the
+        # feature correction trains); exported with the card's flag.
         erun6, model6 = os.path.join(d, "enc6"), os.path.join(d, "model6")
         out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
                               "--data", data, "--run", erun6, "--kimg", "0.008", "--init", model5,
                               "--feature-res", "4", "--feature-residual", "--feature-hidden", "8",
-                              "--feature-lr", "1e-3", "--feature-only", "--batch", "4", "--print-seconds", "0"],
-                             check=True, env=env, capture_output=True, text=True)
+                              "--fixed-projection", "--feature-lr", "1e-3", "--feature-only", "--batch", "4",
+                              "--print-seconds", "0"], check=True, env=env, capture_output=True, text=True)
         assert "a new feature head" in out.stdout
         e6 = torch.load(os.path.join(erun6, "checkpoint.pt"), map_location="cpu", weights_only=False)
         assert e6["cfg"]["encoder_feature_residual"] and e6["E"]["feature.conv0.weight"].shape[:2] == (8, 18)
+        assert float(e6["E"]["feature.to_img.weight"].abs().max()) == 0
+        assert float(e6["E"]["feature.to_x.weight"].abs().max()) > 0
         subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model6,
                         "--name", "tiny-residual", "--encoder-run", erun6], check=True, env=env)
         assert "encoder_feature_residual: true," in open(os.path.join(model6, "card.ron")).read()
