@@ -94,7 +94,7 @@ def main():
                          "the generator's output for the predicted W+, box-averaged to its resolution")
     en.add_argument("--fixed-projection", action="store_true",
                     help="a residual head's skip-image correction stays the analytic projection (its "
-                         "to_img is not trained): only its feature correction learns")
+                         "to_img is not trained): only its feature correction learns; kept in the run's cfg")
     en.add_argument("--feature-hidden", type=int, default=None,
                     help="the new feature head's width (default 128)")
     en.add_argument("--feature-only", action="store_true",

@@ -348,8 +348,10 @@ def train_encoder(args):
         cfg["encoder_feature_res"] = int(ck["cfg"].get("encoder_feature_res") or 0)
         cfg["encoder_feature_residual"] = bool(ck["cfg"].get("encoder_feature_residual"))
         cfg["encoder_feature_hidden"] = ck["cfg"].get("encoder_feature_hidden")
+        cfg["encoder_fixed_projection"] = bool(ck["cfg"].get("encoder_fixed_projection"))
     else:
         cfg["encoder_feature_hidden"] = getattr(args, "feature_hidden", None)
+        cfg["encoder_fixed_projection"] = bool(getattr(args, "fixed_projection", False))
         cfg["encoder_feature_res"] = int(getattr(args, "feature_res", 0) or 0)
         cfg["encoder_feature_residual"] = bool(getattr(args, "feature_residual", False))
         if cfg["encoder_feature_residual"] and not cfg["encoder_feature_res"]:
@@ -357,10 +359,11 @@ def train_encoder(args):
     E = Encoder(cfg)
     E.w_avg.copy_(G.mapping.w_avg)
     feature_params = list(E.feature.parameters()) if E.feature is not None else []
-    if getattr(args, "fixed_projection", False):
+    if cfg["encoder_fixed_projection"]:
         # A residual head whose skip-image correction stays the analytic
         # projection: its to_img is not trained (it stays at zero), so only
         # the feature correction learns, re-rendering the generator's detail.
+        # A resumed run keeps its own choice.
         if not E.residual:
             raise SystemExit("--fixed-projection needs a residual feature head (--feature-residual)")
         for p in E.feature.to_img.parameters():

@@ -399,6 +399,12 @@ def test_tiny_training_runs_resumes_and_exports():
         assert e6["cfg"]["encoder_feature_residual"] and e6["E"]["feature.conv0.weight"].shape[:2] == (8, 18)
         assert float(e6["E"]["feature.to_img.weight"].abs().max()) == 0
         assert float(e6["E"]["feature.to_x.weight"].abs().max()) > 0
+        # Resumed without the flag, the run keeps its own choice.
+        subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
+                        "--data", data, "--run", erun6, "--kimg", "0.012", "--feature-only", "--batch", "4",
+                        "--print-seconds", "0"], check=True, env=env, capture_output=True, text=True)
+        e6 = torch.load(os.path.join(erun6, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        assert e6["kimg"] >= 0.012 and float(e6["E"]["feature.to_img.weight"].abs().max()) == 0
         subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model6,
                         "--name", "tiny-residual", "--encoder-run", erun6], check=True, env=env)
         assert "encoder_feature_residual: true," in open(os.path.join(model6, "card.ron")).read()
