@@ -647,10 +647,7 @@ fn the_feature_correction_brings_held_out_terrain_closer() {
             .zip(&patches)
             .map(|(o, p)| {
                 let m = match_histogram(o, p).unwrap();
-                let (lo, hi) = p
-                    .data()
-                    .iter()
-                    .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+                let s = p.stats();
                 let mse = m
                     .data()
                     .iter()
@@ -658,7 +655,7 @@ fn the_feature_correction_brings_held_out_terrain_closer() {
                     .map(|(a, b)| f64::from(a - b).powi(2))
                     .sum::<f64>()
                     / (r * r) as f64;
-                mse.sqrt() / f64::from(hi - lo)
+                mse.sqrt() / f64::from(s.max - s.min)
             })
             .sum::<f64>()
             / patches.len() as f64
