@@ -97,6 +97,10 @@ def main():
                          "to_img is not trained): only its feature correction learns; kept in the run's cfg")
     en.add_argument("--feature-hidden", type=int, default=None,
                     help="the new feature head's width (default 128)")
+    en.add_argument("--plain-weight", type=float, default=0.0,
+                    help="with a residual head and the W+ path training: also apply the loss, times W, "
+                         "to the generator's output for W+ alone (without the head's correction), so "
+                         "that W+ alone stays a good encoding (SuperResolve, StyleMix and Lerp use it)")
     en.add_argument("--feature-only", action="store_true",
                     help="train only the feature head, keeping the W+ path as it is")
     en.add_argument("--w-weight", type=float, default=1.0)

@@ -162,11 +162,16 @@ class Encoder(nn.Module):
     def forward(self, x):
         return self.forward_full(x, head=False)[0]
 
-    def forward_full(self, x, synthesize=None, head=True):
+    def forward_full(self, x, synthesize=None, head=True, through_residual=False):
         """W+ and, with a feature head, the synthesis' feature correction
         (see `FeatureHead`; None without one). A residual head needs
-        `synthesize`, W+ → the generator's raw output (const noise); it is
-        run without gradients."""
+        `synthesize`, W+ → the generator's raw output (const noise). It runs
+        without gradients unless `through_residual`: then the gradient that
+        reaches W+ also flows through the residual, so that the W+ path is
+        not pushed to change what the projection places anyway (the scales
+        of res/R cells and more, which the residual cancels) but learns the
+        finer relief that the projection leaves to it, and a depression
+        penalty on the output moves the generator's own valleys."""
         inp, x = x, lrelu(self.input(x))
         feats = []
         for b in self.bodies:
@@ -177,9 +182,9 @@ class Encoder(nn.Module):
         p2 = F.interpolate(p3, scale_factor=2, mode="nearest") + self.lat2(f2)
         p1 = F.interpolate(p2, scale_factor=2, mode="nearest") + self.lat1(f1)
         ws = []
-        for k, head in enumerate(self.styles):
+        for k, style in enumerate(self.styles):
             src = p3 if k < self.coarse_end else p2 if k < self.medium_end else p1
-            ws.append(head(src))
+            ws.append(style(src))
         ws = torch.stack(ws, 1) + self.w_avg[None, None]
         if self.feature is None or not head:
             return ws, None
@@ -188,8 +193,11 @@ class Encoder(nn.Module):
         if self.feature.residual:
             if synthesize is None:
                 raise ValueError("a residual feature head needs the generator (synthesize)")
-            with torch.no_grad():
-                raw = synthesize(ws.detach())
+            if through_residual:
+                raw = synthesize(ws)
+            else:
+                with torch.no_grad():
+                    raw = synthesize(ws.detach())
         return ws, self.feature(inp, src, raw)
 
     @torch.no_grad()
@@ -388,6 +396,7 @@ def train_encoder(args):
     if feature_params:
         groups.append({"params": feature_params, "lr": feature_lr})
         given.append(getattr(args, "feature_lr", None) is not None or args.lr is not None)
+    joint = E.residual and not getattr(args, "feature_only", False)
     opt = torch.optim.Adam(groups, betas=(0.9, 0.999))
     gen = torch.Generator().manual_seed(args.seed)
     # Images the encoder saw before this run (in the runs it was started
@@ -449,8 +458,47 @@ def train_encoder(args):
             ckpt_path,
         )
 
+    # The generator's output for W+ alone, as the residual head last saw it
+    # (with gradients in a joint run).
+    plain = {}
+
     def synthesize(w):
-        return G.synthesis(w, noise_mode="const")
+        plain["raw"] = G.synthesis(w, noise_mode="const")
+        return plain["raw"]
+
+    plain_weight = getattr(args, "plain_weight", 0.0) or 0.0
+    if plain_weight > 0 and not joint:
+        raise SystemExit("--plain-weight needs a residual feature head and the W+ path training "
+                         "(--feature-residual, without --feature-only)")
+
+    def reconstruction_loss(rec, target, step, logs=False):
+        """L2 and gradient terms, then the distribution and (lazy) depression
+        terms the command asks for; `logs`: the terms go to the log."""
+        loss = F.mse_loss(rec, target) + args.grad_weight * gradient_loss(rec, target)
+        slope_weight = getattr(args, "slope_weight", 0.0)
+        if slope_weight > 0:
+            slope_term = slope_distribution_loss(rec, target)
+            loss = loss + slope_weight * slope_term
+            if logs:
+                slope_terms.append(float(slope_term.detach()))
+        curv_weight = getattr(args, "curvature_weight", 0.0)
+        if curv_weight > 0:
+            curv_term = curvature_match_loss(rec, target)
+            loss = loss + curv_weight * curv_term
+            if logs:
+                curv_terms.append(float(curv_term.detach()))
+        dep_weight = getattr(args, "depression_weight", 0.0)
+        if dep_weight > 0 and step % DEPRESSION_EVERY == 0:
+            # Lazy, as in the generator's training: every few steps, on half
+            # the batch, scaled up. Only closed depressions beyond the
+            # target's own are penalised (real patches have some).
+            k = max(1, n // 2)
+            excess = (depression_depth(rec[:k]).mean(dim=[1, 2, 3])
+                      - depression_depth(target[:k]).mean(dim=[1, 2, 3])).clamp_min(0).mean()
+            loss = loss + excess * (dep_weight * DEPRESSION_EVERY)
+            if logs:
+                dep_terms.append(float(excess.detach()))
+        return loss
 
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
@@ -476,29 +524,15 @@ def train_encoder(args):
                 target[:half] = data.sample(half, gen)
                 synthetic[:half] = False
             x = degrade(target, gen)
-        pred, feature = E.forward_full(x, synthesize)
+        # With the W+ path training, a residual head's residual is
+        # differentiated through (see `Encoder.forward_full`).
+        pred, feature = E.forward_full(x, synthesize, through_residual=joint)
         rec = normalise(G.synthesis(pred, noise_mode="const", feature=feature))
-        loss = F.mse_loss(rec, target) + args.grad_weight * gradient_loss(rec, target)
-        slope_weight = getattr(args, "slope_weight", 0.0)
-        if slope_weight > 0:
-            slope_term = slope_distribution_loss(rec, target)
-            loss = loss + slope_weight * slope_term
-            slope_terms.append(float(slope_term.detach()))
-        curv_weight = getattr(args, "curvature_weight", 0.0)
-        if curv_weight > 0:
-            curv_term = curvature_match_loss(rec, target)
-            loss = loss + curv_weight * curv_term
-            curv_terms.append(float(curv_term.detach()))
-        dep_weight = getattr(args, "depression_weight", 0.0)
-        if dep_weight > 0 and step % DEPRESSION_EVERY == 0:
-            # Lazy, as in the generator's training: every few steps, on half
-            # the batch, scaled up. Only closed depressions beyond the
-            # target's own are penalised (real patches have some).
-            k = max(1, n // 2)
-            excess = (depression_depth(rec[:k]).mean(dim=[1, 2, 3])
-                      - depression_depth(target[:k]).mean(dim=[1, 2, 3])).clamp_min(0).mean()
-            loss = loss + excess * (dep_weight * DEPRESSION_EVERY)
-            dep_terms.append(float(excess.detach()))
+        loss = reconstruction_loss(rec, target, step, logs=True)
+        if plain_weight > 0:
+            # W+ alone (without the head's correction) stays an encoder in
+            # its own right: SuperResolve, StyleMix and Lerp use it so.
+            loss = loss + plain_weight * reconstruction_loss(normalise(plain["raw"]), target, step)
         if synthetic.any():
             loss = loss + args.w_weight * F.mse_loss(pred[synthetic], ws[synthetic])
         opt.zero_grad(set_to_none=True)
@@ -517,6 +551,9 @@ def train_encoder(args):
                 slope_note += f"  excess depth {np.mean(dep_terms):.5f}"
             if curv_terms:
                 slope_note += f"  curvature W1 {np.mean(curv_terms):.4f}"
+            if joint:
+                plain_rmse = float(((normalise(plain["raw"]) - target) ** 2).mean().sqrt().detach()) / 2
+                slope_note += f"  W+ alone {100 * plain_rmse:.2f} %"
             print(f"kimg {kimg:8.2f}/{args.kimg:g}  {rate:6.1f} img/s  ETA {fmt_time((args.kimg - kimg) * 1000 / max(rate, 1e-9))}  "
                   f"loss {np.mean(losses):.4f}  rec RMSE {100 * rmse:.2f} % of relief{slope_note}", flush=True)
             line = {"kimg": round(kimg, 3), "loss": float(np.mean(losses)), "rmse_of_relief": rmse}

@@ -408,6 +408,21 @@ def test_tiny_training_runs_resumes_and_exports():
         subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model6,
                         "--name", "tiny-residual", "--encoder-run", erun6], check=True, env=env)
         assert "encoder_feature_residual: true," in open(os.path.join(model6, "card.ron")).read()
+        # The W+ path and the residual head trained together (gradients
+        # through the residual), W+ alone held to the loss as well
+        # (--plain-weight); that weight is refused where W+ does not train.
+        erun7 = os.path.join(d, "enc7")
+        cmd = [sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run, "--data", data,
+               "--run", erun7, "--kimg", "0.008", "--init", erun6, "--feature-res", "4", "--feature-residual",
+               "--feature-hidden", "8", "--lr", "1e-3", "--plain-weight", "1",
+               "--batch", "4", "--print-seconds", "0"]
+        refused = subprocess.run(cmd + ["--feature-only"], env=env, capture_output=True, text=True)
+        assert refused.returncode != 0 and "--plain-weight needs" in refused.stderr
+        out = subprocess.run(cmd, check=True, env=env, capture_output=True, text=True)
+        assert "W+ alone" in out.stdout
+        e7 = torch.load(os.path.join(erun7, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        assert not torch.equal(e7["E"]["input.weight"], e6["E"]["input.weight"])
+        assert e7["cfg"]["encoder_feature_residual"]
 
 
 def test_feature_head_starts_as_no_correction():
@@ -439,6 +454,8 @@ def test_residual_head_starts_as_the_analytic_projection():
         lo, hi = raw.amin(dim=[1, 2, 3], keepdim=True), raw.amax(dim=[1, 2, 3], keepdim=True)
         want = F.avg_pool2d(x - normalise(raw), 4) * (hi - lo) / 2
         assert torch.equal(dx, torch.zeros_like(dx)) and torch.allclose(dimg, want, atol=1e-6)
+        # W+ alone does not need the generator: the head is not run.
+        assert torch.equal(e(x), ws)
         before = (normalise(raw) - x).square().mean()
         after = (normalise(g.synthesis(ws, noise_mode="const", feature=(dx, dimg))) - x).square().mean()
         assert after < 0.5 * before, (float(after), float(before))
@@ -447,3 +464,39 @@ def test_residual_head_starts_as_the_analytic_projection():
             raise AssertionError("a residual head without the generator must be refused")
         except ValueError:
             pass
+
+
+def test_gradient_through_the_residual_leaves_the_coarse_scales_to_the_projection():
+    """Differentiated through the residual (as the W+ path trains with a
+    residual head), the output's coarse shape hardly depends on W+: the
+    projection cancels what W+ would change there. A probe of the coarse
+    relief sends W+ a small fraction of the gradient it gets with the
+    residual held fixed; a probe of the relief finer than the head's cells
+    keeps much more of it."""
+    from styledem_train.encoder import Encoder, normalise
+    cfg = {**PRESETS["fine"], "encoder_feature_res": 32, "encoder_feature_residual": True}
+    g, e = Generator(cfg).eval(), Encoder(cfg).eval()
+    torch.manual_seed(0)
+
+    def smooth(n):
+        return F.interpolate(torch.randn(n, 1, 8, 8), size=(128, 128), mode="bicubic", align_corners=False)
+
+    x, coarse = normalise(smooth(2)), smooth(2)
+    fine = torch.randn(2, 1, 128, 128)
+    fine = fine - F.interpolate(F.avg_pool2d(fine, 4), scale_factor=4)
+
+    def synthesize(w):
+        return g.synthesis(w, noise_mode="const")
+
+    def share(probe):
+        norms = []
+        for through in (False, True):
+            ws, feature = e.forward_full(x, synthesize, through_residual=through)
+            out = normalise(g.synthesis(ws, noise_mode="const", feature=feature))
+            grad, = torch.autograd.grad((out * probe).sum(), ws)
+            norms.append(float(grad.norm()))
+        return norms[1] / norms[0]
+
+    kept_coarse, kept_fine = share(coarse), share(fine)
+    assert kept_coarse < 0.2 and kept_fine > 0.4 and kept_coarse < 0.25 * kept_fine, (kept_coarse, kept_fine)
+
