@@ -475,18 +475,13 @@ def train_encoder(args):
         """L2 and gradient terms, then the distribution and (lazy) depression
         terms the command asks for; `logs`: the terms go to the log."""
         loss = F.mse_loss(rec, target) + args.grad_weight * gradient_loss(rec, target)
-        slope_weight = getattr(args, "slope_weight", 0.0)
-        if slope_weight > 0:
-            slope_term = slope_distribution_loss(rec, target)
-            loss = loss + slope_weight * slope_term
-            if logs:
-                slope_terms.append(float(slope_term.detach()))
-        curv_weight = getattr(args, "curvature_weight", 0.0)
-        if curv_weight > 0:
-            curv_term = curvature_match_loss(rec, target)
-            loss = loss + curv_weight * curv_term
-            if logs:
-                curv_terms.append(float(curv_term.detach()))
+        for weight, term_of, log in ((getattr(args, "slope_weight", 0.0), slope_distribution_loss, slope_terms),
+                                     (getattr(args, "curvature_weight", 0.0), curvature_match_loss, curv_terms)):
+            if weight > 0:
+                term = term_of(rec, target)
+                loss = loss + weight * term
+                if logs:
+                    log.append(float(term.detach()))
         dep_weight = getattr(args, "depression_weight", 0.0)
         if dep_weight > 0 and step % DEPRESSION_EVERY == 0:
             # Lazy, as in the generator's training: every few steps, on half
