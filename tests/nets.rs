@@ -27,6 +27,7 @@ fn models() -> Vec<PathBuf> {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-cond"),
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-feature"),
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-residual"),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-wplus"),
     ];
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     if let Ok(rd) = std::fs::read_dir(shipped) {
@@ -162,6 +163,24 @@ fn outputs_match_the_trainer_within_1e_4() {
                     // The correction matters: without it the output differs.
                     let plain = model.synthesize(&ws_golden, n, Noise::Const).unwrap();
                     assert!(max_abs_diff(&plain, &img) > 1e-3, "{}", dir.display());
+                }
+                // A model with an encoder of W+ alone: W+-only encodings
+                // are its, not the main encoder's W+ path.
+                assert_eq!(
+                    model.wplus_encoder.is_some(),
+                    g.contains_key("wplus_encoder_out"),
+                    "{}",
+                    dir.display()
+                );
+                if let Some(want) = g.get("wplus_encoder_out") {
+                    let alone = model.encode_normalised(&vec(x), n).unwrap();
+                    let d = max_abs_diff(&alone, &vec(want));
+                    assert!(
+                        d < 1e-4,
+                        "{}: the encoder of W+ alone differs by {d} ({backend:?})",
+                        dir.display()
+                    );
+                    assert!(max_abs_diff(&alone, &out) > 1e-3, "{}", dir.display());
                 }
             }
         }
@@ -383,6 +402,63 @@ fn broken_model_directories_name_the_file_and_tensor() {
     std::fs::remove_file(dir.join("generator.safetensors")).unwrap();
     let e = Model::load(&dir).err().unwrap().to_string();
     assert!(e.contains("generator.safetensors: file not found"), "{e}");
+}
+
+/// The encoder of W+ alone is there exactly when the card says so, and its
+/// bytes are part of the model's digest.
+#[test]
+fn an_encoder_of_w_plus_alone_is_declared_by_the_card_and_digested() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-wplus");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("m");
+    std::fs::create_dir(&dir).unwrap();
+    for f in [
+        "card.ron",
+        "generator.safetensors",
+        "encoder.safetensors",
+        "encoder-wplus.safetensors",
+    ] {
+        std::fs::copy(src.join(f), dir.join(f)).unwrap();
+    }
+    let with = Model::load(&dir).unwrap();
+    assert!(with.wplus_encoder.is_some());
+    // SuperResolve's encoding (W+ alone) comes from it.
+    let r = with.card.resolution;
+    let cell = with.card.cell_size_m;
+    let data: Vec<f32> = (0..r * r)
+        .map(|i| ((i % r) as f32 * 0.7).sin() * 40.0 + (i / r) as f32 * 3.0)
+        .collect();
+    let hf = Heightfield::new(r, r, data, cell).unwrap();
+    let alone = with.encode_w_plus(&[&hf], Refine::NONE).unwrap().remove(0);
+    let full = with.encode(&[&hf], Refine::NONE).unwrap().remove(0);
+    assert!(alone.feature.is_none() && full.feature.is_some());
+    assert!(max_abs_diff(&alone.ws, &full.ws) > 1e-3);
+
+    std::fs::remove_file(dir.join("encoder-wplus.safetensors")).unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(
+        e.contains("encoder-wplus.safetensors") && e.contains("wplus_encoder"),
+        "{e}"
+    );
+    let card = std::fs::read_to_string(src.join("card.ron")).unwrap();
+    std::fs::write(
+        dir.join("card.ron"),
+        card.replace("    wplus_encoder: true,\n", ""),
+    )
+    .unwrap();
+    let without = Model::load(&dir).unwrap();
+    assert!(without.wplus_encoder.is_none());
+    assert_ne!(without.digest, with.digest);
+    std::fs::copy(
+        src.join("encoder-wplus.safetensors"),
+        dir.join("encoder-wplus.safetensors"),
+    )
+    .unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(
+        e.contains("card.ron") && e.contains("does not set wplus_encoder"),
+        "{e}"
+    );
 }
 
 /// The refinement backend: the same synthesis as the fast path, and the same

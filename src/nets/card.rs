@@ -37,6 +37,14 @@ pub struct ModelCard {
     /// encoded W+), so that encoding runs the generator once.
     #[serde(default)]
     pub encoder_feature_residual: bool,
+    /// Whether the directory also has `encoder-wplus.safetensors`: an
+    /// encoder of the same architecture without a head, trained for W+
+    /// alone, which the W+-only encodings (SuperResolve's patches) use
+    /// instead of the main encoder's W+ path. A main encoder trained with a
+    /// residual head leaves the fine relief to the generator and smooths
+    /// its W+ for that; super-resolution needs W+ that carries detail itself.
+    #[serde(default)]
+    pub wplus_encoder: bool,
     /// The up/down-sampling FIR filter (StyleGAN2's [1, 3, 3, 1]).
     pub filter: Vec<f32>,
     /// Cell size of the patches the model was trained on, in metres.
@@ -116,6 +124,9 @@ impl ModelCard {
         }
         if r < 16 && !self.encoder_channels.is_empty() {
             return Err("an encoder needs a resolution of at least 16".into());
+        }
+        if self.wplus_encoder && self.encoder_channels.is_empty() {
+            return Err("wplus_encoder is set but the card lists no encoder".into());
         }
         let f = self.encoder_feature_res;
         if self.encoder_feature_residual && f == 0 {

@@ -1,7 +1,9 @@
 //! A model directory: `card.ron`, `generator.safetensors`, optionally
-//! `encoder.safetensors`, and `golden.safetensors` (the trainer's outputs for
-//! fixed inputs, read only by the parity tests). Its digest covers every
-//! file the networks read, so latents and cache keys name the exact weights.
+//! `encoder.safetensors` and, where the card says so,
+//! `encoder-wplus.safetensors` (an encoder for W+ alone), and
+//! `golden.safetensors` (the trainer's outputs for fixed inputs, read only by
+//! the parity tests). Its digest covers every file the networks read, so
+//! latents and cache keys name the exact weights.
 
 use std::path::{Path, PathBuf};
 
@@ -20,7 +22,17 @@ use crate::graph::Digest;
 use crate::heightfield::Heightfield;
 
 /// The files of a model directory that define its networks, in digest order.
-pub const MODEL_FILES: &[&str] = &["card.ron", "generator.safetensors", "encoder.safetensors"];
+pub const MODEL_FILES: &[&str] = &[
+    "card.ron",
+    "generator.safetensors",
+    "encoder.safetensors",
+    WPLUS_ENCODER_FILE,
+];
+
+/// The encoder of W+ alone (the card's `wplus_encoder`). Hashed into the
+/// digest only when present, so that the digests of models without one are
+/// those they had before it existed.
+pub const WPLUS_ENCODER_FILE: &str = "encoder-wplus.safetensors";
 
 /// A loaded model.
 pub struct Model {
@@ -30,6 +42,9 @@ pub struct Model {
     pub digest: Digest,
     pub generator: Generator,
     pub encoder: Option<Encoder>,
+    /// The encoder of W+ alone (`encoder-wplus.safetensors`), if the model
+    /// has one: W+-only encodings use it instead of `encoder`'s W+ path.
+    pub wplus_encoder: Option<Encoder>,
 }
 
 fn net_error(dir: &Path, what: &str, e: candle_core::Error) -> Error {
@@ -64,7 +79,9 @@ impl Model {
                     hasher.update(&bytes);
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                    hasher.update(&u64::MAX.to_le_bytes());
+                    if *f != WPLUS_ENCODER_FILE {
+                        hasher.update(&u64::MAX.to_le_bytes());
+                    }
                 }
                 Err(e) => return Err(Error::io(&p, e)),
             }
@@ -83,19 +100,54 @@ impl Model {
         } else {
             None
         };
+        let wplus_path = dir.join(WPLUS_ENCODER_FILE);
+        let wplus_encoder = match (card.wplus_encoder, wplus_path.exists()) {
+            (true, true) => {
+                if encoder.is_none() {
+                    return Err(Error::model(
+                        dir,
+                        "the directory has encoder-wplus.safetensors but no encoder.safetensors",
+                    ));
+                }
+                // The same architecture as the main encoder, without a head.
+                let plain = ModelCard {
+                    encoder_feature_res: 0,
+                    encoder_feature_residual: false,
+                    ..card.clone()
+                };
+                Some(Encoder::load(&plain, &Weights::load(&wplus_path)?)?)
+            }
+            (true, false) => {
+                return Err(Error::model(
+                    &wplus_path,
+                    "the card sets wplus_encoder but the file is missing",
+                ));
+            }
+            (false, true) => {
+                return Err(Error::model(
+                    &card_path,
+                    "the directory has encoder-wplus.safetensors but the card does not set wplus_encoder",
+                ));
+            }
+            (false, false) => None,
+        };
         Ok(Model {
             dir: dir.to_path_buf(),
             card,
             digest: *hasher.finalize().as_bytes(),
             generator,
             encoder,
+            wplus_encoder,
         })
     }
 
     /// Runs the hot layers of both networks on `backend`.
     pub fn set_backend(&mut self, backend: Backend) {
         self.generator.set_backend(backend);
-        if let Some(e) = &mut self.encoder {
+        for e in [&mut self.encoder, &mut self.wplus_encoder]
+            .into_iter()
+            .flatten()
+        {
             e.set_backend(backend);
         }
     }
@@ -156,8 +208,9 @@ impl Model {
         run().map_err(|e| self.err("synthesis", e))
     }
 
-    /// Normalised heights `[n, res, res]` → W+ `[n, num_ws, w_dim]` (the
-    /// feature head, if any, is not run).
+    /// Normalised heights `[n, res, res]` → W+ `[n, num_ws, w_dim]` alone:
+    /// by the encoder of W+ alone if the model has one, else by the main
+    /// encoder's W+ path (its feature head, if any, is not run).
     pub fn encode_normalised(&self, x: &[f32], n: usize) -> Result<Vec<f32>> {
         Ok(self.encode_normalised_with(x, n, false)?.0)
     }
@@ -181,6 +234,10 @@ impl Model {
         let enc = self.encoder.as_ref().ok_or_else(|| {
             Error::model(&self.dir, "this model has no encoder (encoder.safetensors)")
         })?;
+        let enc = match &self.wplus_encoder {
+            Some(w) if !head => w,
+            _ => enc,
+        };
         let r = self.card.resolution;
         let run = || -> candle_core::Result<(Vec<f32>, Option<Vec<Feature>>)> {
             let t = Tensor::from_vec(x.to_vec(), (n, 1, r, r), &Device::Cpu)?;
@@ -229,9 +286,10 @@ impl Model {
         self.encode_with(inputs, refine, true)
     }
 
-    /// As [`Self::encode`], to W+ alone: the feature head, if any, is not
-    /// run and the latents carry no correction (SuperResolve restores each
-    /// patch's large-scale shape from its input instead).
+    /// As [`Self::encode`], to W+ alone, by the encoder of W+ alone where
+    /// the model has one: no feature head runs and the latents carry no
+    /// correction (SuperResolve restores each patch's large-scale shape from
+    /// its input instead).
     pub fn encode_w_plus(&self, inputs: &[&Heightfield], refine: Refine) -> Result<Vec<Latent>> {
         self.encode_with(inputs, refine, false)
     }

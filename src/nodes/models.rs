@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use crate::error::{Error, Result};
 use crate::nets::Model;
-use crate::nets::model::MODEL_FILES;
+use crate::nets::model::{MODEL_FILES, WPLUS_ENCODER_FILE};
 
 type Store = Mutex<HashMap<PathBuf, (Stamp, Arc<Model>)>>;
 
@@ -55,11 +55,17 @@ pub fn get(dir: &Path) -> Result<Arc<Model>> {
 
 /// The files of `dir` whose bytes decide what a node using the model
 /// computes: every file of the model's digest (the latents it makes carry that
-/// digest). The card and generator must exist; the encoder only for `Encode`.
+/// digest). The card and generator must exist; the encoder only for `Encode`
+/// (`encoder`), and the encoder of W+ alone only where the card names it
+/// (loading the model checks that).
 pub fn files(dir: &Path, encoder: bool) -> Vec<PathBuf> {
     MODEL_FILES
         .iter()
         .map(|f| dir.join(f))
-        .filter(|p| encoder || !p.ends_with("encoder.safetensors") || p.exists())
+        .filter(|p| match p.file_name().and_then(|n| n.to_str()) {
+            Some("encoder.safetensors") => encoder || p.exists(),
+            Some(WPLUS_ENCODER_FILE) => p.exists(),
+            _ => true,
+        })
         .collect()
 }

@@ -13,11 +13,14 @@
 //! is one field over the whole layout, drawn from `noise_seed` (0 unless
 //! given), of which each patch sees its own window: overlapping patches
 //! agree where they overlap, and smooth inputs do not repeat the same small
-//! features at the patch spacing. Patches are encoded to W+ alone: an
-//! encoder's feature correction (see `nets::Feature`) would reproduce the
+//! features at the patch spacing. Patches are encoded to W+ alone, by the
+//! model's encoder of W+ alone where it ships one (`encoder-wplus.safetensors`):
+//! an encoder's feature correction (see `nets::Feature`) would reproduce the
 //! large-scale shape that the pipeline restores from the input itself, and
 //! on an enlarged input its smoothness too (measured with the fine model's
-//! head: `eval-sr`'s slope EMD ratio 0.48 with it, 0.42 without).
+//! plain head: `eval-sr`'s slope EMD ratio 0.48 with it, 0.42 without), and
+//! the W+ path of an encoder trained with a residual head leaves the detail
+//! to the projection and is smoother alone (0.55–0.63).
 
 use std::path::Path;
 

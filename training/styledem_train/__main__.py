@@ -73,6 +73,10 @@ def main():
     e.add_argument("--out", required=True)
     e.add_argument("--name", required=True)
     e.add_argument("--encoder-run", default=None, help="also export this encoder run")
+    e.add_argument("--wplus-encoder", default=None, metavar="ENCODER_RUN_OR_MODEL",
+                   help="also export the W+ path, without its head, of this encoder run, model directory or "
+                   "exported encoder file, as encoder-wplus.safetensors: the encoder of W+ alone, which "
+                   "SuperResolve uses (it may be in --out)")
     en = sub.add_parser("train-encoder", help="train (or resume) the pSp encoder against a trained generator")
     en.add_argument("--generator-run", required=True)
     en.add_argument("--data", required=True, help="real patches, for the fine-tuning phase")
@@ -103,6 +107,9 @@ def main():
                          "that W+ alone stays a good encoding (SuperResolve, StyleMix and Lerp use it)")
     en.add_argument("--feature-only", action="store_true",
                     help="train only the feature head, keeping the W+ path as it is")
+    en.add_argument("--ema-kimg", type=float, default=0.0,
+                    help="keep a moving average of the encoder's weights with this half-life in thousands of "
+                    "images (0 = off), which export and --init take; kept in the run's cfg")
     en.add_argument("--w-weight", type=float, default=1.0)
     en.add_argument("--grad-weight", type=float, default=1.0)
     en.add_argument("--slope-weight", type=float, default=0.0,
@@ -116,8 +123,9 @@ def main():
                     help="penalise reconstructions by W times the mean depression depth they "
                          "have beyond their target's (normalised heights; 0 = off)")
     en.add_argument("--init", default=None, metavar="ENCODER_RUN_OR_MODEL",
-                    help="start from another encoder run's weights, or a model directory's "
-                         "encoder.safetensors, when this run has none")
+                    help="start from another encoder run's weights, a model directory's "
+                         "encoder.safetensors, or one exported encoder file (a model's "
+                         "encoder-wplus.safetensors), when this run has none")
     en.add_argument("--seed", type=int, default=0)
     en.add_argument("--threads", type=int, default=2)
     en.add_argument("--ckpt-minutes", type=float, default=5.0)
@@ -132,6 +140,8 @@ def main():
     r.add_argument("--feature-res", type=int, default=0, help="an encoder with a feature head at this resolution")
     r.add_argument("--feature-residual", action="store_true", help="a feature head that reads the W+ path's residual")
     r.add_argument("--feature-hidden", type=int, default=None, help="the feature head's width (default 128)")
+    r.add_argument("--wplus-encoder", action="store_true",
+                   help="also a second encoder, without a head, for W+ alone (encoder-wplus.safetensors)")
     bi = sub.add_parser("bench-infer", help="inference time of a random model (JSON), for the Rust benches")
     bi.add_argument("--preset", default="coarse")
     bi.add_argument("--seed", type=int, default=0)
@@ -168,7 +178,7 @@ def main():
     elif a.cmd == "export":
         from .export import export
 
-        export(a.run, a.out, a.name, a.encoder_run)
+        export(a.run, a.out, a.name, a.encoder_run, a.wplus_encoder)
     elif a.cmd == "bench-infer":
         from .export import bench_inference
 
@@ -181,7 +191,7 @@ def main():
         from .export import export_random
 
         export_random(a.preset, a.out, a.seed, a.cell_size, a.name, a.relief_conditioning, a.feature_res,
-                      a.feature_residual, a.feature_hidden)
+                      a.feature_residual, a.feature_hidden, a.wplus_encoder)
     else:
         bench(a)
 

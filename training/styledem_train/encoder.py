@@ -11,6 +11,7 @@ tree, exported effective (no runtime gains):
     lat1.*, lat2.* (1×1 lateral convolutions)
     style{k}.conv{j}.* (stride-2 3×3 convs down to 1×1), style{k}.linear.*
 """
+import copy
 import math
 
 import torch
@@ -243,15 +244,33 @@ def exported_state(path):
     return state
 
 
-def card_encoder_kimg(path):
-    """The encoder images (thousands) a model card records, 0 if none."""
+def encoder_source(path):
+    """Where an encoder given as `path` lies: (the run's checkpoint.pt or
+    None, the exported encoder file, the card beside it, the card's key for
+    its images). `path` is an encoder run, a model directory (its
+    encoder.safetensors) or one exported encoder file (a model's
+    encoder-wplus.safetensors, say)."""
+    import os
+
+    one_file = os.path.isfile(path) and path.endswith(".safetensors")
+    model_dir = (os.path.dirname(path) or ".") if one_file else path
+    exported = path if one_file else os.path.join(path, "encoder.safetensors")
+    key = ("wplus_encoder_images_shown" if os.path.basename(exported) == "encoder-wplus.safetensors"
+           else "encoder_images_shown")
+    run_ckpt = None if one_file else os.path.join(path, "checkpoint.pt")
+    return run_ckpt, exported, os.path.join(model_dir, "card.ron"), key
+
+
+def card_encoder_kimg(path, key="encoder_images_shown"):
+    """The encoder images (thousands) a model card records under `key`, 0
+    if none."""
     import re
 
     try:
         text = open(path).read()
     except OSError:
         return 0.0
-    m = re.search(r'"encoder_images_shown":\s*(\d+)', text)
+    m = re.search(r'"' + key + r'":\s*(\d+)', text)
     return int(m.group(1)) / 1000 if m else 0.0
 
 
@@ -424,15 +443,17 @@ def train_encoder(args):
         # snapshot of this generator), or a model directory's exported
         # encoder: its features carry over; the optimiser starts fresh, and
         # w_avg is this generator's.
-        run_ckpt = os.path.join(args.init, "checkpoint.pt")
-        exported = os.path.join(args.init, "encoder.safetensors")
-        if os.path.exists(run_ckpt):
+        # One exported encoder file of a model directory (its
+        # encoder-wplus.safetensors, say) also does.
+        run_ckpt, exported, card, card_key = encoder_source(args.init)
+        if run_ckpt is not None and os.path.exists(run_ckpt):
             ick = torch.load(run_ckpt, map_location="cpu", weights_only=False)
-            state, what = dict(ick["E"]), f"{ick['kimg']:.1f} kimg"
+            # The run's averaged weights where it keeps them (what it exports).
+            state, what = dict(ick.get("E_ema", ick["E"])), f"{ick['kimg']:.1f} kimg"
             kimg_before = ick.get("kimg_before", 0.0) + ick["kimg"]
         elif os.path.exists(exported):
             state, what = exported_state(exported), "exported"
-            kimg_before = card_encoder_kimg(os.path.join(args.init, "card.ron"))
+            kimg_before = card_encoder_kimg(card, card_key)
         else:
             raise SystemExit(f"{args.init}: neither an encoder run (checkpoint.pt) nor a model (encoder.safetensors)")
         state["w_avg"] = G.mapping.w_avg.clone()
@@ -451,10 +472,24 @@ def train_encoder(args):
         print(f"starting {args.run} from the encoder in {args.init} ({what}, fresh optimiser state)",
               flush=True)
 
+    # An exponential moving average of the weights (--ema-kimg: its
+    # half-life in thousands of images; kept in the run's cfg), which the
+    # export and --init take, so that what ships is not one step's weights
+    # (measured on 2 k-image runs: within 0.2 points of RMSE of the last).
+    if ck is None:
+        cfg["encoder_ema_kimg"] = float(getattr(args, "ema_kimg", 0.0) or 0.0)
+    ema_kimg = float(cfg.get("encoder_ema_kimg") or 0.0)
+    E_ema = None
+    if ema_kimg > 0:
+        E_ema = copy.deepcopy(E).requires_grad_(False)
+        if ck is not None and "E_ema" in ck:
+            E_ema.load_state_dict(ck["E_ema"])
+
     def checkpoint():
         save_atomic(
             {"cfg": cfg, "E": E.state_dict(), "opt": opt.state_dict(), "kimg": kimg, "step": step,
-             "gen": gen.get_state(), "generator_kimg": gck["kimg"], "kimg_before": kimg_before},
+             "gen": gen.get_state(), "generator_kimg": gck["kimg"], "kimg_before": kimg_before,
+             **({"E_ema": E_ema.state_dict()} if E_ema is not None else {})},
             ckpt_path,
         )
 
@@ -533,6 +568,13 @@ def train_encoder(args):
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if E_ema is not None:
+            with torch.no_grad():
+                keep = 0.5 ** (n / (ema_kimg * 1000))
+                for pe, p in zip(E_ema.parameters(), E.parameters()):
+                    pe.lerp_(p, 1 - keep)
+                for be, b in zip(E_ema.buffers(), E.buffers()):
+                    be.copy_(b)
         step += 1
         kimg += n / 1000
         losses.append(float(loss.detach()))

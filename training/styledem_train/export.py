@@ -35,12 +35,40 @@ def ron_key(k):
     return json.dumps(str(k)) if not isinstance(k, int) else str(k)
 
 
-def export(run, out, name, encoder_run=None):
+def load_wplus_encoder(path, cfg):
+    """The W+ path of an encoder run (checkpoint.pt), of a model
+    directory's encoder.safetensors or of one exported encoder file (a
+    model's encoder-wplus.safetensors), as an `Encoder` without a feature
+    head, and the images (thousands) it was trained on."""
+    from .encoder import Encoder, card_encoder_kimg, encoder_source, exported_state
+
+    run_ckpt, exported, card, key = encoder_source(path)
+    if run_ckpt is not None and os.path.exists(run_ckpt):
+        eck = torch.load(run_ckpt, map_location="cpu", weights_only=False)
+        state, kimg = dict(eck.get("E_ema", eck["E"])), eck["kimg"] + eck.get("kimg_before", 0.0)
+    elif os.path.exists(exported):
+        state, kimg = exported_state(exported), card_encoder_kimg(card, key)
+    else:
+        raise SystemExit(f"{path}: neither an encoder run (checkpoint.pt) nor a model (encoder.safetensors)")
+    E = Encoder({**cfg, "encoder_feature_res": 0})
+    E.load_state_dict({k: v for k, v in state.items() if not k.startswith("feature.")})
+    return E, kimg
+
+
+def export(run, out, name, encoder_run=None, wplus_encoder=None):
+    """`wplus_encoder`: an encoder run or model directory whose W+ path is
+    exported as encoder-wplus.safetensors, the encoder of W+ alone (read
+    before anything in `out` is replaced, so it may be `out` itself)."""
     ck = torch.load(os.path.join(run, "checkpoint.pt"), map_location="cpu", weights_only=False)
     cfg = ck["cfg"]
     G = Generator(cfg)
     G.load_state_dict(ck["G_ema"])
     E, encoder_kimg = None, None
+    W, wplus_kimg = None, None
+    if wplus_encoder:
+        if not encoder_run:
+            raise SystemExit("--wplus-encoder needs --encoder-run (the encoder that Encode uses)")
+        W, wplus_kimg = load_wplus_encoder(wplus_encoder, cfg)
     if encoder_run:
         from .encoder import Encoder
 
@@ -48,7 +76,8 @@ def export(run, out, name, encoder_run=None):
         E = Encoder({**cfg, "encoder_feature_res": eck["cfg"].get("encoder_feature_res", 0),
                      "encoder_feature_residual": eck["cfg"].get("encoder_feature_residual", False),
                      "encoder_feature_hidden": eck["cfg"].get("encoder_feature_hidden")})
-        E.load_state_dict(eck["E"])
+        # The weights' moving average where the run keeps one (--ema-kimg).
+        E.load_state_dict(eck.get("E_ema", eck["E"]))
         # Every image the encoder saw, in this run and those it was started
         # from (--init).
         encoder_kimg = eck["kimg"] + eck.get("kimg_before", 0.0)
@@ -66,20 +95,35 @@ def export(run, out, name, encoder_run=None):
     }
     if encoder_kimg is not None:
         training["encoder_images_shown"] = int(round(encoder_kimg * 1000))
-    write_model(G, E, cfg, out, name, float(meta.get("cell_size_m", 0.0)), training)
+    if wplus_kimg is not None:
+        training["wplus_encoder_images_shown"] = int(round(wplus_kimg * 1000))
+    write_model(G, E, cfg, out, name, float(meta.get("cell_size_m", 0.0)), training, W)
     print(f"exported {name} at {ck['kimg']:.1f} kimg to {out}")
 
 
 def export_random(preset, out, seed=0, cell_size_m=540.0, name=None, relief_conditioning=False, feature_res=0,
-                  feature_residual=False, feature_hidden=None):
+                  feature_residual=False, feature_hidden=None, wplus_encoder=False):
     """A randomly initialised model (generator and encoder) with non-trivial
     biases, noise strengths and w_avg, for parity tests of the Rust networks;
     with `relief_conditioning` its mapping is conditioned on log relief, with
     `feature_res` its encoder has a feature head there (reading the W+
     path's residual with `feature_residual`; `feature_hidden` channels wide,
-    128 by default)."""
+    128 by default); with `wplus_encoder` it also has a second encoder,
+    without a head, for W+ alone (drawn after the rest, so the generator and
+    the first encoder are those of the same seed without it)."""
     G, E, cfg = random_modules(preset, seed, relief_conditioning, feature_res, feature_residual, feature_hidden)
-    write_model(G, E, cfg, out, name or f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed})
+    W = None
+    if wplus_encoder:
+        from .encoder import Encoder
+
+        W = Encoder({**cfg, "encoder_feature_res": 0})
+        with torch.no_grad():
+            for name_, p in W.named_parameters():
+                if name_.endswith("bias"):
+                    p.normal_(0.0, 0.05)
+            W.w_avg.copy_(G.mapping.w_avg)
+        W.eval()
+    write_model(G, E, cfg, out, name or f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed}, W)
     print(f"exported a random {preset} model to {out}")
 
 
@@ -212,7 +256,7 @@ def _half(t):
 
 
 @torch.no_grad()
-def round_to_half(G, E=None):
+def round_to_half(G, *encoders):
     """Rounds the networks so that their effective tensors (gains baked in)
     are float16 values: the model ships in float16 at half the size, and the
     golden outputs below are computed with exactly the weights that ship."""
@@ -238,9 +282,10 @@ def round_to_half(G, E=None):
         if blk.res == 4:
             blk.const.copy_(_half(blk.const))
     G.mapping.w_avg.copy_(_half(G.mapping.w_avg))
-    if E is not None:
-        for p in list(E.parameters()) + list(E.buffers()):
-            p.copy_(_half(p))
+    for E in encoders:
+        if E is not None:
+            for p in list(E.parameters()) + list(E.buffers()):
+                p.copy_(_half(p))
 
 
 def _write(path, tensors=None, text=None):
@@ -258,16 +303,20 @@ def _write(path, tensors=None, text=None):
     os.replace(tmp, path)
 
 
-def write_model(G, E, cfg, out, name, cell_size_m, training):
+def write_model(G, E, cfg, out, name, cell_size_m, training, W=None):
+    """`W`: an encoder without a feature head whose W+ alone is what the
+    model's W+-only uses (SuperResolve) take instead of E's
+    (encoder-wplus.safetensors; the card's `wplus_encoder`)."""
     G.eval()
-    round_to_half(G, E)
+    round_to_half(G, E, W)
     os.makedirs(out, exist_ok=True)
     # A directory exported into before keeps nothing of the model it held:
     # its recorded figures (measured on other weights) and, for a model
     # without an encoder, the old encoder (trained against another
     # generator). They go first, so that an export cut short leaves no
     # figures beside weights they were not measured on.
-    stale = ["evaluation.json"] + ([] if E is not None else ["encoder.safetensors"])
+    stale = (["evaluation.json"] + ([] if E is not None else ["encoder.safetensors"])
+             + ([] if W is not None else ["encoder-wplus.safetensors"]))
     for f in stale:
         path = os.path.join(out, f)
         if os.path.exists(path):
@@ -310,6 +359,10 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
                 golden["encoder_feature_x"] = feature[0].contiguous()
                 golden["encoder_feature_img"] = feature[1].contiguous()
                 golden["encoder_img"] = G.synthesis(ws_e, noise_mode="const", feature=feature).contiguous()
+        if W is not None:
+            W.eval()
+            _write(os.path.join(out, "encoder-wplus.safetensors"), {k: v.half() for k, v in W.export().items()})
+            golden["wplus_encoder_out"] = W(golden["encoder_in"]).contiguous()
     _write(os.path.join(out, "golden.safetensors"), golden)
     card = {
         "format": 1,
@@ -323,6 +376,7 @@ def write_model(G, E, cfg, out, name, cell_size_m, training):
         "encoder_channels": list(cfg.get("encoder_channels", [32, 64, 128, 128, 128])) if E is not None else [],
         "encoder_feature_res": E.feature_res if E is not None else 0,
         **({"encoder_feature_residual": True} if E is not None and E.residual else {}),
+        **({"wplus_encoder": True} if W is not None else {}),
         "filter": [1.0, 3.0, 3.0, 1.0],
         "cell_size_m": float(cell_size_m),
         "normalisation": "each patch min..max mapped to -1..1",

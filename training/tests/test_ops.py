@@ -414,7 +414,7 @@ def test_tiny_training_runs_resumes_and_exports():
         erun7 = os.path.join(d, "enc7")
         cmd = [sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run, "--data", data,
                "--run", erun7, "--kimg", "0.008", "--init", erun6, "--feature-res", "4", "--feature-residual",
-               "--feature-hidden", "8", "--lr", "1e-3", "--plain-weight", "1",
+               "--feature-hidden", "8", "--lr", "1e-3", "--plain-weight", "1", "--ema-kimg", "0.004",
                "--batch", "4", "--print-seconds", "0"]
         refused = subprocess.run(cmd + ["--feature-only"], env=env, capture_output=True, text=True)
         assert refused.returncode != 0 and "--plain-weight needs" in refused.stderr
@@ -423,6 +423,41 @@ def test_tiny_training_runs_resumes_and_exports():
         e7 = torch.load(os.path.join(erun7, "checkpoint.pt"), map_location="cpu", weights_only=False)
         assert not torch.equal(e7["E"]["input.weight"], e6["E"]["input.weight"])
         assert e7["cfg"]["encoder_feature_residual"]
+        # The weights' moving average is kept beside them, and it is what the export takes.
+        assert e7["cfg"]["encoder_ema_kimg"] == 0.004
+        w_raw, w_avg = e7["E"]["input.weight"], e7["E_ema"]["input.weight"]
+        assert not torch.equal(w_raw, w_avg) and not torch.equal(w_avg, e6["E"]["input.weight"])
+        # Exported with the encoder of W+ alone taken from the model
+        # directory it replaces (read before anything there is written): its
+        # W+ path, without the head, in encoder-wplus.safetensors.
+        from safetensors.torch import load_file
+        before = load_file(os.path.join(model6, "encoder.safetensors"))
+        subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model6,
+                        "--name", "tiny-residual", "--encoder-run", erun7, "--wplus-encoder", model6],
+                       check=True, env=env)
+        wplus = load_file(os.path.join(model6, "encoder-wplus.safetensors"))
+        assert set(wplus) == {k for k in before if not k.startswith("feature.")}
+        assert all(torch.equal(wplus[k], before[k]) for k in wplus)
+        assert torch.equal(exported_state(os.path.join(model6, "encoder.safetensors"))["input.weight"],
+                           w_avg.half().float())
+        card = open(os.path.join(model6, "card.ron")).read()
+        assert "wplus_encoder: true," in card and '"wplus_encoder_images_shown"' in card
+        golden = load_file(os.path.join(model6, "golden.safetensors"))
+        assert golden["wplus_encoder_out"].shape == golden["encoder_out"].shape
+        # One exported file starts a run too, counting the images its card gives it.
+        erun8 = os.path.join(d, "enc8")
+        out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
+                              "--data", data, "--run", erun8, "--kimg", "0.004", "--init",
+                              os.path.join(model6, "encoder-wplus.safetensors"), "--batch", "4",
+                              "--print-seconds", "0"], check=True, env=env, capture_output=True, text=True)
+        assert "(exported, fresh optimiser state)" in out.stdout
+        e8 = torch.load(os.path.join(erun8, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        shown = int(card.split('"wplus_encoder_images_shown": ')[1].split(",")[0])
+        assert round(e8["kimg_before"] * 1000) == shown > 0
+        # Exported again without one, the old file goes with the rest.
+        subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run, "--out", model6,
+                        "--name", "tiny-residual", "--encoder-run", erun7], check=True, env=env)
+        assert not os.path.exists(os.path.join(model6, "encoder-wplus.safetensors"))
 
 
 def test_feature_head_starts_as_no_correction():
