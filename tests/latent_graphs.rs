@@ -37,25 +37,13 @@ struct Fixture {
     root: PathBuf,
 }
 
-fn copy_model(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for f in [
-        "card.ron",
-        "generator.safetensors",
-        "encoder.safetensors",
-        "golden.safetensors",
-    ] {
-        std::fs::copy(from.join(f), to.join(f)).unwrap();
-    }
-}
-
 impl Fixture {
     fn new(graph: &str) -> Fixture {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path().to_path_buf();
         let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
-        copy_model(&model, &root.join("models/tiny"));
-        copy_model(&model, &root.join("models/other"));
+        common::copy_model(&model, &root.join("models/tiny"));
+        common::copy_model(&model, &root.join("models/other"));
         let data: Vec<f32> = (0..40 * 30)
             .map(|i| {
                 let (x, y) = ((i % 40) as f32, (i / 40) as f32);
@@ -257,7 +245,7 @@ fn eval_compares_generated_and_encoded_terrains_with_real_patches() {
     let tmp = tempfile::tempdir().unwrap();
     let json = tmp.path().join("eval.json");
     let model = tmp.path().join("model");
-    copy_model(
+    common::copy_model(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny"),
         &model,
     );
@@ -323,7 +311,7 @@ fn eval_sr_compares_super_resolution_and_bicubic_with_the_real_terrain() {
     let tmp = tempfile::tempdir().unwrap();
     let json = tmp.path().join("sr.json");
     let model = tmp.path().join("model");
-    copy_model(
+    common::copy_model(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny"),
         &model,
     );
@@ -387,7 +375,7 @@ fn super_resolve_keeps_the_extent_and_recomputes_only_edited_patches() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
-    copy_model(&model, &root.join("models/tiny"));
+    common::copy_model(&model, &root.join("models/tiny"));
     // 40×30 cells of 1620 m: three times the model's 540 m.
     let coarse = |edit: bool| {
         let data: Vec<f32> = (0..40 * 30)
@@ -464,8 +452,8 @@ fn cascade_runs_coarse_then_fine_and_recomputes_only_touched_patches() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
-    copy_model(&fixtures.join("random-tiny"), &root.join("models/coarse"));
-    copy_model(&fixtures.join("random-tiny-90m"), &root.join("models/fine"));
+    common::copy_model(&fixtures.join("random-tiny"), &root.join("models/coarse"));
+    common::copy_model(&fixtures.join("random-tiny-90m"), &root.join("models/fine"));
     // 12×10 cells of 3240 m: six times the coarse model's 540 m, 36 times
     // the fine model's 90 m.
     let low = |edit: bool| {
@@ -568,7 +556,7 @@ fn cascade_checks_its_models() {
     },
 )"#,
     );
-    copy_model(
+    common::copy_model(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-90m"),
         &f.root.join("models/fine"),
     );

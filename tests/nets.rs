@@ -354,10 +354,7 @@ fn encode_then_generate_runs_for_each_kind_of_input() {
 fn broken_model_directories_name_the_file_and_tensor() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("m");
-    std::fs::create_dir(&dir).unwrap();
-    for f in ["card.ron", "generator.safetensors", "encoder.safetensors"] {
-        std::fs::copy(fixture().join(f), dir.join(f)).unwrap();
-    }
+    common::copy_model(&fixture(), &dir);
     assert!(Model::load(&dir).is_ok());
     // A missing tensor: rewrite the generator without one.
     let mut tensors =
@@ -411,15 +408,7 @@ fn an_encoder_of_w_plus_alone_is_declared_by_the_card_and_digested() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-wplus");
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("m");
-    std::fs::create_dir(&dir).unwrap();
-    for f in [
-        "card.ron",
-        "generator.safetensors",
-        "encoder.safetensors",
-        "encoder-wplus.safetensors",
-    ] {
-        std::fs::copy(src.join(f), dir.join(f)).unwrap();
-    }
+    common::copy_model(&src, &dir);
     let with = Model::load(&dir).unwrap();
     assert!(with.wplus_encoder.is_some());
     // SuperResolve's encoding (W+ alone) comes from it.

@@ -113,3 +113,17 @@ pub fn computed(report: &serde_json::Value) -> Vec<String> {
     v.sort();
     v
 }
+
+/// Copies a model directory's files (those of its digest that it has, and
+/// its golden outputs) into `to`, creating it.
+pub fn copy_model(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for f in styledem::nets::model::MODEL_FILES
+        .iter()
+        .chain(&["golden.safetensors"])
+    {
+        if from.join(f).exists() {
+            std::fs::copy(from.join(f), to.join(f)).unwrap();
+        }
+    }
+}

@@ -244,21 +244,26 @@ def exported_state(path):
     return state
 
 
-def encoder_source(path):
-    """Where an encoder given as `path` lies: (the run's checkpoint.pt or
-    None, the exported encoder file, the card beside it, the card's key for
-    its images). `path` is an encoder run, a model directory (its
-    encoder.safetensors) or one exported encoder file (a model's
-    encoder-wplus.safetensors, say)."""
+def encoder_state(path):
+    """The weights of an encoder given as `path` (an encoder run, whose
+    moving average it takes where the run keeps one; a model directory's
+    encoder.safetensors; or one exported encoder file, a model's
+    encoder-wplus.safetensors say), the images (thousands) it was trained
+    on, and a word on where they came from."""
     import os
 
     one_file = os.path.isfile(path) and path.endswith(".safetensors")
-    model_dir = (os.path.dirname(path) or ".") if one_file else path
+    run_ckpt = os.path.join(path, "checkpoint.pt")
+    if not one_file and os.path.exists(run_ckpt):
+        ck = torch.load(run_ckpt, map_location="cpu", weights_only=False)
+        return dict(ck.get("E_ema", ck["E"])), ck.get("kimg_before", 0.0) + ck["kimg"], f"{ck['kimg']:.1f} kimg"
     exported = path if one_file else os.path.join(path, "encoder.safetensors")
+    if not os.path.exists(exported):
+        raise SystemExit(f"{path}: neither an encoder run (checkpoint.pt) nor a model (encoder.safetensors)")
     key = ("wplus_encoder_images_shown" if os.path.basename(exported) == "encoder-wplus.safetensors"
            else "encoder_images_shown")
-    run_ckpt = None if one_file else os.path.join(path, "checkpoint.pt")
-    return run_ckpt, exported, os.path.join(model_dir, "card.ron"), key
+    card = os.path.join((os.path.dirname(path) or ".") if one_file else path, "card.ron")
+    return exported_state(exported), card_encoder_kimg(card, key), "exported"
 
 
 def card_encoder_kimg(path, key="encoder_images_shown"):
@@ -445,17 +450,7 @@ def train_encoder(args):
         # w_avg is this generator's.
         # One exported encoder file of a model directory (its
         # encoder-wplus.safetensors, say) also does.
-        run_ckpt, exported, card, card_key = encoder_source(args.init)
-        if run_ckpt is not None and os.path.exists(run_ckpt):
-            ick = torch.load(run_ckpt, map_location="cpu", weights_only=False)
-            # The run's averaged weights where it keeps them (what it exports).
-            state, what = dict(ick.get("E_ema", ick["E"])), f"{ick['kimg']:.1f} kimg"
-            kimg_before = ick.get("kimg_before", 0.0) + ick["kimg"]
-        elif os.path.exists(exported):
-            state, what = exported_state(exported), "exported"
-            kimg_before = card_encoder_kimg(card, card_key)
-        else:
-            raise SystemExit(f"{args.init}: neither an encoder run (checkpoint.pt) nor a model (encoder.safetensors)")
+        state, kimg_before, what = encoder_state(args.init)
         state["w_avg"] = G.mapping.w_avg.clone()
         # An encoder without a feature head starts this one's head at zero
         # (no correction), as does one whose head is of another kind (its

@@ -40,25 +40,19 @@ def load_wplus_encoder(path, cfg):
     directory's encoder.safetensors or of one exported encoder file (a
     model's encoder-wplus.safetensors), as an `Encoder` without a feature
     head, and the images (thousands) it was trained on."""
-    from .encoder import Encoder, card_encoder_kimg, encoder_source, exported_state
+    from .encoder import Encoder, encoder_state
 
-    run_ckpt, exported, card, key = encoder_source(path)
-    if run_ckpt is not None and os.path.exists(run_ckpt):
-        eck = torch.load(run_ckpt, map_location="cpu", weights_only=False)
-        state, kimg = dict(eck.get("E_ema", eck["E"])), eck["kimg"] + eck.get("kimg_before", 0.0)
-    elif os.path.exists(exported):
-        state, kimg = exported_state(exported), card_encoder_kimg(card, key)
-    else:
-        raise SystemExit(f"{path}: neither an encoder run (checkpoint.pt) nor a model (encoder.safetensors)")
+    state, kimg, _ = encoder_state(path)
     E = Encoder({**cfg, "encoder_feature_res": 0})
     E.load_state_dict({k: v for k, v in state.items() if not k.startswith("feature.")})
     return E, kimg
 
 
 def export(run, out, name, encoder_run=None, wplus_encoder=None):
-    """`wplus_encoder`: an encoder run or model directory whose W+ path is
-    exported as encoder-wplus.safetensors, the encoder of W+ alone (read
-    before anything in `out` is replaced, so it may be `out` itself)."""
+    """`wplus_encoder`: an encoder run, model directory or exported encoder
+    file whose W+ path is exported as encoder-wplus.safetensors, the encoder
+    of W+ alone (read before anything in `out` is replaced, so it may be in
+    `out`)."""
     ck = torch.load(os.path.join(run, "checkpoint.pt"), map_location="cpu", weights_only=False)
     cfg = ck["cfg"]
     G = Generator(cfg)
@@ -117,11 +111,7 @@ def export_random(preset, out, seed=0, cell_size_m=540.0, name=None, relief_cond
         from .encoder import Encoder
 
         W = Encoder({**cfg, "encoder_feature_res": 0})
-        with torch.no_grad():
-            for name_, p in W.named_parameters():
-                if name_.endswith("bias"):
-                    p.normal_(0.0, 0.05)
-            W.w_avg.copy_(G.mapping.w_avg)
+        randomise_encoder(W, G.mapping.w_avg)
         W.eval()
     write_model(G, E, cfg, out, name or f"random-{preset}", cell_size_m, {"images_shown": 0, "random_seed": seed}, W)
     print(f"exported a random {preset} model to {out}")
@@ -153,11 +143,18 @@ def random_modules(preset, seed, relief_conditioning=False, feature_res=0, featu
         G.mapping.w_avg.normal_(0.0, 0.3)
         if G.mapping.cond_weight is not None:
             G.mapping.cond_weight.normal_(0.0, 0.5)
-        for name, p in E.named_parameters():
-            if name.endswith("bias"):
-                p.normal_(0.0, 0.05)
-        E.w_avg.copy_(G.mapping.w_avg)
+        randomise_encoder(E, G.mapping.w_avg)
     return G.eval(), E.eval(), cfg
+
+
+@torch.no_grad()
+def randomise_encoder(E, w_avg):
+    """Non-zero biases and the generator's w_avg, so that parity tests test
+    them."""
+    for name, p in E.named_parameters():
+        if name.endswith("bias"):
+            p.normal_(0.0, 0.05)
+    E.w_avg.copy_(w_avg)
 
 
 def bench_inference(preset, seed, batches, iters, threads):
@@ -304,9 +301,9 @@ def _write(path, tensors=None, text=None):
 
 
 def write_model(G, E, cfg, out, name, cell_size_m, training, W=None):
-    """`W`: an encoder without a feature head whose W+ alone is what the
-    model's W+-only uses (SuperResolve) take instead of E's
-    (encoder-wplus.safetensors; the card's `wplus_encoder`)."""
+    """`W`: an encoder without a feature head, written as
+    encoder-wplus.safetensors (the card's `wplus_encoder`), which the
+    model's encodings to W+ alone (SuperResolve's) use instead of E."""
     G.eval()
     round_to_half(G, E, W)
     os.makedirs(out, exist_ok=True)
