@@ -28,6 +28,7 @@ GAP = 6
 CAPTION = 22
 
 # name -> (graph to build or None, how to draw it)
+# (SOURCE paths are from the repository root, PNG paths from graphs/out)
 #   ("preview", SOURCE, MAX_SIZE): `styledem preview SOURCE --max-size MAX_SIZE`
 #   ("copy", PNG): a preview as the graph wrote it
 #   ("row", HEIGHT, [(PNG, caption or None), ...]): side by side at HEIGHT px
@@ -148,13 +149,15 @@ IMAGES = {
 }
 
 
+def resized(im, width, height):
+    """Nearest-neighbour when enlarging (one cell stays one block), Lanczos when shrinking."""
+    return im.resize((width, height), Image.NEAREST if height >= im.height else Image.LANCZOS)
+
+
 def scaled(path, height, width=None):
-    """A preview at `height` px (and `width`, or keeping its aspect): nearest-neighbour
-    when enlarging, Lanczos when shrinking."""
+    """A preview at `height` px (and `width`, or keeping its aspect)."""
     im = Image.open(os.path.join(OUT, path)).convert("RGB")
-    w = width if width is not None else round(im.width * height / im.height)
-    resample = Image.NEAREST if height >= im.height else Image.LANCZOS
-    return im.resize((w, height), resample)
+    return resized(im, width if width is not None else round(im.width * height / im.height), height)
 
 
 def font():
@@ -192,8 +195,7 @@ def split(height, path, n, size):
     for i in range(n):
         for j in range(n):
             tile = im.crop((j * step, i * step, j * step + size, i * step + size))
-            resample = Image.NEAREST if height >= size else Image.LANCZOS
-            sheet.paste(tile.resize((height, height), resample), (j * (height + GAP), i * (height + GAP)))
+            sheet.paste(resized(tile, height, height), (j * (height + GAP), i * (height + GAP)))
     return sheet
 
 
