@@ -72,7 +72,10 @@ def main():
     e.add_argument("--run", required=True)
     e.add_argument("--out", required=True)
     e.add_argument("--name", required=True)
-    e.add_argument("--encoder-run", default=None, help="also export this encoder run")
+    e.add_argument("--encoder-run", default=None, metavar="ENCODER_RUN_OR_MODEL",
+                   help="also export this encoder (the one Encode uses): an encoder run, or a model directory "
+                   "or its encoder.safetensors, to ship the encoder a model already has with a new generator "
+                   "(it may be in --out)")
     e.add_argument("--wplus-encoder", default=None, metavar="ENCODER_RUN_OR_MODEL",
                    help="also export the W+ path, without its head, of this encoder run, model directory or "
                    "exported encoder file, as encoder-wplus.safetensors: the encoder of W+ alone, which "

@@ -3,6 +3,7 @@
 trainer's outputs for them, for parity tests in Rust) and `card.ron`."""
 import json
 import os
+import re
 
 import numpy as np
 import torch
@@ -48,6 +49,38 @@ def load_wplus_encoder(path, cfg):
     return E, kimg
 
 
+def load_encoder(path, cfg):
+    """The encoder that Encode uses, as an `Encoder` with its feature head,
+    and the images (thousands) it was trained on: from an encoder run
+    (checkpoint.pt; its weights' moving average where it keeps one), or from
+    a model directory's encoder.safetensors or that one file, the head's
+    kind then read from the card beside it (so that a model can ship with a
+    new generator and the encoder it already had)."""
+    from .encoder import Encoder, encoder_state
+
+    state, kimg, _ = encoder_state(path)
+    run_ckpt = os.path.join(path, "checkpoint.pt")
+    if os.path.isdir(path) and os.path.exists(run_ckpt):
+        ecfg = torch.load(run_ckpt, map_location="cpu", weights_only=False)["cfg"]
+        head = {k: ecfg.get(k) for k in ("encoder_feature_res", "encoder_feature_residual", "encoder_feature_hidden")}
+    else:
+        card_path = os.path.join(path if os.path.isdir(path) else os.path.dirname(path) or ".", "card.ron")
+        try:
+            card = open(card_path).read()
+        except OSError as e:
+            raise SystemExit(f"{path}: no card.ron beside the encoder to say its feature head ({e})")
+        res = re.search(r"encoder_feature_res:\s*(\d+)", card)
+        conv0 = state.get("feature.conv0.weight")
+        head = {
+            "encoder_feature_res": int(res.group(1)) if res and conv0 is not None else 0,
+            "encoder_feature_residual": bool(re.search(r"encoder_feature_residual:\s*true", card)),
+            "encoder_feature_hidden": int(conv0.shape[0]) if conv0 is not None else None,
+        }
+    E = Encoder({**cfg, **head})
+    E.load_state_dict(state)
+    return E, kimg
+
+
 def export(run, out, name, encoder_run=None, wplus_encoder=None):
     """`wplus_encoder`: an encoder run, model directory or exported encoder
     file whose W+ path is exported as encoder-wplus.safetensors, the encoder
@@ -64,17 +97,7 @@ def export(run, out, name, encoder_run=None, wplus_encoder=None):
             raise SystemExit("--wplus-encoder needs --encoder-run (the encoder that Encode uses)")
         W, wplus_kimg = load_wplus_encoder(wplus_encoder, cfg)
     if encoder_run:
-        from .encoder import Encoder
-
-        eck = torch.load(os.path.join(encoder_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
-        E = Encoder({**cfg, "encoder_feature_res": eck["cfg"].get("encoder_feature_res", 0),
-                     "encoder_feature_residual": eck["cfg"].get("encoder_feature_residual", False),
-                     "encoder_feature_hidden": eck["cfg"].get("encoder_feature_hidden")})
-        # The weights' moving average where the run keeps one (--ema-kimg).
-        E.load_state_dict(eck.get("E_ema", eck["E"]))
-        # Every image the encoder saw, in this run and those it was started
-        # from (--init).
-        encoder_kimg = eck["kimg"] + eck.get("kimg_before", 0.0)
+        E, encoder_kimg = load_encoder(encoder_run, cfg)
     meta = cfg.get("dataset_meta", {})
     hours = ck.get("elapsed_s", 0.0) / 3600
     training = {

@@ -166,10 +166,10 @@ def test_slope_distribution_loss_compares_steepness_not_placement():
     # A smoothed copy is flatter; descending the term steepens it again.
     smooth = F.avg_pool2d(F.pad(x, [2, 2, 2, 2], mode="replicate"), 5, stride=1).requires_grad_(True)
     before = slope_distribution_loss(smooth, x)
-    assert float(before) > 1e-3
+    assert before.item() > 1e-3
     before.backward()
     stepped = (smooth - 20.0 * smooth.grad).detach()
-    assert float(slope_distribution_loss(stepped, x)) < float(before)
+    assert float(slope_distribution_loss(stepped, x)) < before.item()
 
 
 def test_curvature_distribution_loss_compares_sharpness_not_placement():
@@ -444,6 +444,23 @@ def test_tiny_training_runs_resumes_and_exports():
         assert "wplus_encoder: true," in card and '"wplus_encoder_images_shown"' in card
         golden = load_file(os.path.join(model6, "golden.safetensors"))
         assert golden["wplus_encoder_out"].shape == golden["encoder_out"].shape
+        # A new generator shipped with the encoders a model already has: Encode's
+        # (the residual head's kind read from the card) and the one of W+ alone
+        # (its file), taken from the model directory it replaces, unchanged.
+        before_wplus = load_file(os.path.join(model6, "encoder-wplus.safetensors"))
+        before = load_file(os.path.join(model6, "encoder.safetensors"))
+        subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run3, "--out", model6,
+                        "--name", "tiny-residual", "--encoder-run", model6, "--wplus-encoder",
+                        os.path.join(model6, "encoder-wplus.safetensors")], check=True, env=env)
+        after = load_file(os.path.join(model6, "encoder.safetensors"))
+        assert after.keys() == before.keys() and all(torch.equal(after[k], before[k]) for k in before)
+        after_wplus = load_file(os.path.join(model6, "encoder-wplus.safetensors"))
+        assert all(torch.equal(after_wplus[k], before_wplus[k]) for k in before_wplus)
+        card_again = open(os.path.join(model6, "card.ron")).read()
+        assert "encoder_feature_residual: true," in card_again and "encoder_feature_res: 4," in card_again
+        assert card_again.split('"encoder_images_shown": ')[1].split(",")[0] == \
+            card.split('"encoder_images_shown": ')[1].split(",")[0]
+        assert "encoder_feature_img" in load_file(os.path.join(model6, "golden.safetensors"))
         # One exported file starts a run too, counting the images its card gives it.
         erun8 = os.path.join(d, "enc8")
         out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run,
