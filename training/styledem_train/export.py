@@ -55,7 +55,11 @@ def load_encoder(path, cfg):
     (checkpoint.pt; its weights' moving average where it keeps one), or from
     a model directory's encoder.safetensors or that one file, the head's
     kind then read from the card beside it (so that a model can ship with a
-    new generator and the encoder it already had)."""
+    new generator and the encoder it already had). Its w_avg stays its own
+    (unlike `train-encoder --init`, which takes the new generator's), so
+    that it gives exactly the latents it was trained and measured to give.
+    A run's checkpoint is read twice (its weights, then its cfg); exports
+    are rare, and `encoder_state` stays the one reader of encoder weights."""
     from .encoder import Encoder, encoder_state
 
     state, kimg, _ = encoder_state(path)
