@@ -130,6 +130,7 @@ def main():
                          "encoder.safetensors, or one exported encoder file (a model's "
                          "encoder-wplus.safetensors), when this run has none")
     en.add_argument("--seed", type=int, default=0)
+    en.add_argument("--device", default="cpu", help="cpu or cuda")
     en.add_argument("--threads", type=int, default=2)
     en.add_argument("--ckpt-minutes", type=float, default=5.0)
     en.add_argument("--print-seconds", type=float, default=60.0)

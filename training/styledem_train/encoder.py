@@ -289,7 +289,8 @@ def normalise(x):
 def degrade(x, gen):
     """Inputs the encoder must handle: clean patches, blurred ones, 2–8×
     downsampled and re-enlarged ones (low-resolution DEMs), quantised level-set
-    sketches, and noisy ones. One kind per sample, chosen at random."""
+    sketches, and noisy ones. One kind per sample, chosen at random (by the
+    CPU generator `gen`, whatever `x`'s device)."""
     n, _, h, w = x.shape
     kinds = torch.randint(0, 5, (n,), generator=gen)
     out = x.clone()
@@ -307,7 +308,7 @@ def degrade(x, gen):
             q = torch.round((xi + 1) / 2 * levels) / levels * 2 - 1
             out[i : i + 1] = F.avg_pool2d(F.pad(q, [1, 1, 1, 1], mode="replicate"), 3, stride=1)
         elif k == 4:
-            out[i : i + 1] = xi + torch.randn(xi.shape, generator=gen) * 0.05
+            out[i : i + 1] = xi + torch.randn(xi.shape, generator=gen).to(xi.device) * 0.05
     return normalise(out)
 
 
@@ -366,10 +367,12 @@ def train_encoder(args):
     from .train import DEPRESSION_EVERY, fmt_time, save_atomic
 
     torch.set_num_threads(args.threads)
+    device = torch.device(getattr(args, "device", "cpu"))
     gck = torch.load(os.path.join(args.generator_run, "checkpoint.pt"), map_location="cpu", weights_only=False)
     cfg = dict(gck["cfg"])
     G = Generator(cfg)
     G.load_state_dict(gck["G_ema"])
+    G.to(device)
     G.eval().requires_grad_(False)
     data = PatchDataset(args.data)
     os.makedirs(args.run, exist_ok=True)
@@ -388,7 +391,7 @@ def train_encoder(args):
         cfg["encoder_feature_residual"] = bool(getattr(args, "feature_residual", False))
         if cfg["encoder_feature_residual"] and not cfg["encoder_feature_res"]:
             raise SystemExit("--feature-residual needs a feature head (--feature-res)")
-    E = Encoder(cfg)
+    E = Encoder(cfg).to(device)
     E.w_avg.copy_(G.mapping.w_avg)
     feature_params = list(E.feature.parameters()) if E.feature is not None else []
     if cfg["encoder_fixed_projection"]:
@@ -533,20 +536,22 @@ def train_encoder(args):
     losses, slope_terms, dep_terms, curv_terms = [], [], [], []
     while kimg < args.kimg and not stop["now"]:
         with torch.no_grad():
-            z = torch.randn(n, cfg["z_dim"], generator=gen)
+            # Random draws are made on the CPU (`gen`), whatever the device,
+            # so that a run draws the same pairs on either.
+            z = torch.randn(n, cfg["z_dim"], generator=gen).to(device)
             # A generator conditioned on relief makes pairs at the reliefs of
             # real patches (drawn as its training drew them).
             rc = cfg.get("relief_cond")
-            c = (data.sample_log_relief(n, gen) - rc["mean"]) / rc["std"] if rc else None
+            c = ((data.sample_log_relief(n, gen) - rc["mean"]) / rc["std"]).to(device) if rc else None
             ws = G.mapping(z, c)[:, None].repeat(1, num_ws, 1)
             if torch.rand([], generator=gen) < 0.5:
                 cut = int(torch.randint(1, num_ws, (), generator=gen))
-                ws[:, cut:] = G.mapping(torch.randn(n, cfg["z_dim"], generator=gen), c)[:, None]
+                ws[:, cut:] = G.mapping(torch.randn(n, cfg["z_dim"], generator=gen).to(device), c)[:, None]
             target = normalise(G.synthesis(ws, noise_mode="random"))
-            synthetic = torch.ones(n, dtype=torch.bool)
+            synthetic = torch.ones(n, dtype=torch.bool, device=device)
             if kimg >= args.real_from_kimg:
                 half = n // 2
-                target[:half] = data.sample(half, gen)
+                target[:half] = data.sample(half, gen).to(device)
                 synthetic[:half] = False
             x = degrade(target, gen)
         # With the W+ path training, a residual head's residual is

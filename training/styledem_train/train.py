@@ -54,7 +54,9 @@ DEPRESSION_EVERY = 4
 
 def diff_augment(x, gen):
     """DiffAugment's translation (±1/8, reflect-padded) and cutout (1/2 size),
-    differentiable and applied alike to real and generated batches."""
+    differentiable and applied alike to real and generated batches. The
+    offsets come from the CPU generator `gen`; the result stays on `x`'s
+    device."""
     n, _, h, w = x.shape
     s = max(1, h // 8)
     xp = F.pad(x, [s, s, s, s], mode="reflect")
@@ -64,7 +66,7 @@ def diff_augment(x, gen):
     ch, cw = h // 2, w // 2
     cy = torch.randint(0, h - ch + 1, (n,), generator=gen)
     cx = torch.randint(0, w - cw + 1, (n,), generator=gen)
-    mask = torch.ones(n, 1, h, w)
+    mask = torch.ones(n, 1, h, w, device=x.device)
     for i in range(n):
         mask[i, :, cy[i] : cy[i] + ch, cx[i] : cx[i] + cw] = 0
     return x * mask
@@ -330,7 +332,8 @@ def train(args):
         if kimg >= next_sheet:
             with torch.no_grad():
                 # Each sample takes the relief of the real patch beside it.
-                samples = G_ema(z_fixed, standardise(sheet_log_relief), noise_mode="const").cpu().numpy()
+                samples = G_ema(z_fixed.to(device), standardise(sheet_log_relief.to(device)),
+                                noise_mode="const").cpu().numpy()
             reals = sheet_reals.numpy()
             sheets.write_png_rgb(
                 os.path.join(args.run, f"samples-{int(round(kimg)):06d}kimg.png"),

@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from styledem_train.nets import Generator  # noqa: E402
+from styledem_train.nets import Discriminator, Generator  # noqa: E402
 from styledem_train.ops import (  # noqa: E402
     curvature_distribution_loss,
     depression_depth,
@@ -22,7 +22,7 @@ from styledem_train.ops import (  # noqa: E402
     upfirdn2d,
     upsample2x,
 )
-from styledem_train.train import PRESETS  # noqa: E402
+from styledem_train.train import PRESETS, diff_augment  # noqa: E402
 
 
 def test_resampling_matches_upfirdn2d():
@@ -111,6 +111,31 @@ def test_generator_shapes_and_export_names():
     assert "mapping.w_avg" in t and "synthesis.b4.const" in t
     assert t["synthesis.b16.conv0.noise_const"].shape == (16, 16)
     assert t["synthesis.b8.torgb.weight"].shape == (1, cfg["channels"]["8"], 1, 1)
+
+
+def test_training_step_tensors_stay_on_the_networks_device():
+    # `--device cuda` cannot run here; the meta device (shapes, no data)
+    # catches a tensor made on the CPU and mixed into a step on another
+    # device, as DiffAugment's cutout mask once was.
+    cfg = dict(PRESETS["tiny"], noise=True, relief_cond={"mean": 5.0, "std": 1.0}, d_gradients=8.0)
+    g, d = Generator(cfg).to("meta"), Discriminator(cfg).to("meta")
+    z, c = torch.empty(4, cfg["z_dim"], device="meta"), torch.empty(4, device="meta")
+    fake = g(z, c)
+    aug = diff_augment(fake, torch.Generator().manual_seed(0))
+    logits = d(aug, c)
+    assert aug.device.type == "meta" and aug.shape == fake.shape
+    assert logits.device.type == "meta" and logits.shape == (4, 1)
+    assert curvature_distribution_loss(fake, aug).device.type == "meta"
+    # The encoder's inputs and its pass through the generator, as
+    # `train-encoder --device` runs them (a residual feature head included).
+    from styledem_train.encoder import Encoder, degrade
+
+    ecfg = dict(cfg, encoder_feature_res=4, encoder_feature_residual=True)
+    e = Encoder(ecfg).to("meta")
+    x = degrade(fake, torch.Generator().manual_seed(0))
+    ws, feature = e.forward_full(x, lambda w: g.synthesis(w, noise_mode="const"), through_residual=True)
+    rec = g.synthesis(ws, noise_mode="const", feature=feature)
+    assert x.device.type == "meta" and rec.device.type == "meta" and rec.shape == fake.shape
 
 
 def test_relief_conditioning_starts_as_the_unconditioned_model_and_then_depends_on_relief():
