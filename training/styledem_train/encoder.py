@@ -536,8 +536,8 @@ def train_encoder(args):
     losses, slope_terms, dep_terms, curv_terms = [], [], [], []
     while kimg < args.kimg and not stop["now"]:
         with torch.no_grad():
-            # Random draws are made on the CPU (`gen`), whatever the device,
-            # so that a run draws the same pairs on either.
+            # Latents, reliefs and patches are drawn by the CPU generator
+            # `gen` (kept in the checkpoint), whatever the device.
             z = torch.randn(n, cfg["z_dim"], generator=gen).to(device)
             # A generator conditioned on relief makes pairs at the reliefs of
             # real patches (drawn as its training drew them).
