@@ -139,8 +139,6 @@ def test_training_step_tensors_stay_on_the_networks_device():
 
 
 def test_relief_conditioning_starts_as_the_unconditioned_model_and_then_depends_on_relief():
-    from styledem_train.nets import Discriminator
-
     cfg = PRESETS["tiny"]
     ccfg = dict(cfg, relief_cond={"mean": 5.0, "std": 1.0})
     torch.manual_seed(0)
@@ -181,7 +179,6 @@ def test_encoder_shapes_and_degradations():
 
 
 def test_slope_distribution_loss_compares_steepness_not_placement():
-    import torch.nn.functional as F
     from styledem_train.encoder import slope_distribution_loss
     g = torch.Generator().manual_seed(0)
     x = torch.randn(2, 1, 32, 32, generator=g).cumsum(-1).cumsum(-2) / 40
