@@ -161,6 +161,11 @@ def main():
     c = sub.add_parser("compact", help="write a run's weights as a small checkpoint to commit")
     c.add_argument("--run", required=True)
     c.add_argument("--out", required=True)
+    sh = sub.add_parser("sheet", help="the sample sheet of a run's checkpoint (PNG), as training writes it")
+    sh.add_argument("--run", required=True, help="a run directory, or a checkpoint file (compact or full)")
+    sh.add_argument("--data", required=True, help="the run's dataset (the sheet's reliefs come from it)")
+    sh.add_argument("--out", required=True)
+    sh.add_argument("--half", action="store_true", help="shrink the sheet 2× (2×2 box mean)")
     b = sub.add_parser("bench", help="training throughput of a preset (images per hour)")
     b.add_argument("--preset", default="coarse")
     b.add_argument("--batch", type=int, default=16)
@@ -179,6 +184,10 @@ def main():
         from .train import compact
 
         compact(a.run, a.out)
+    elif a.cmd == "sheet":
+        from .train import write_sheet
+
+        write_sheet(a.run, a.data, a.out, a.half)
     elif a.cmd == "export":
         from .export import export
 

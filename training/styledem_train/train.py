@@ -47,6 +47,33 @@ PRESETS = {
 }
 
 
+# The fixed inputs of every sample sheet: 32 latents and 32 real patches,
+# whose reliefs the samples take (the same for every sheet of a dataset).
+SHEET_Z_SEED, SHEET_REAL_SEED, SHEET_N = 1234, 99, 32
+
+
+def sheet_inputs(data, cfg):
+    """The sheet's latents, real patches, their log reliefs, and the half
+    relief in metres that draws every patch (the dataset's median)."""
+    z = torch.randn(SHEET_N, cfg["z_dim"], generator=torch.Generator().manual_seed(SHEET_Z_SEED))
+    reals, log_relief = data.sample(SHEET_N, torch.Generator().manual_seed(SHEET_REAL_SEED), with_log_relief=True)
+    half_relief = float(np.median(data.range_m[:, 1] - data.range_m[:, 0]) / 2)
+    return z, reals, log_relief, half_relief
+
+
+def standardise(log_relief, cfg):
+    """The conditioning input c, or None for an unconditioned model."""
+    cond = cfg.get("relief_cond")
+    return (log_relief - cond["mean"]) / cond["std"] if cond else None
+
+
+@torch.no_grad()
+def sheet_samples(G_ema, z, log_relief, cfg, device):
+    """The sheet's samples ([N, 1, S, S], numpy): each takes the relief of
+    the real patch beside it."""
+    return G_ema(z.to(device), standardise(log_relief.to(device), cfg), noise_mode="const").cpu().numpy()
+
+
 # The depression penalty is applied every this many generator steps (on half
 # the batch, scaled up by the same factor), as R1 is applied lazily.
 DEPRESSION_EVERY = 4
@@ -224,8 +251,7 @@ def train(args):
 
     batch = cfg["batch"]
     num_ws = G.num_ws
-    z_fixed = torch.randn(32, cfg["z_dim"], generator=torch.Generator().manual_seed(1234))
-    half_relief = float(np.median(data.range_m[:, 1] - data.range_m[:, 0]) / 2)
+    z_fixed, sheet_reals, sheet_log_relief, half_relief = sheet_inputs(data, cfg)
     ema_nimg = 10_000 * batch / 32
     train_start = t_last_ckpt = t_last_print = time.time()
     t0, kimg0 = time.time(), kimg
@@ -235,13 +261,7 @@ def train(args):
     with torch.no_grad():
         dep_real = float(depression_depth(data.sample(32, torch.Generator().manual_seed(98))).mean())
     cond = cfg.get("relief_cond")
-
-    def standardise(log_relief):
-        # The conditioning input c, or None for an unconditioned model.
-        return (log_relief - cond["mean"]) / cond["std"] if cond else None
-
     median_relief = float(np.median(np.exp(data.log_relief.numpy())))
-    sheet_reals, sheet_log_relief = data.sample(32, torch.Generator().manual_seed(99), with_log_relief=True)
     with torch.no_grad():
         # The sheet's real patches' mean depression depth in metres: the
         # samples beside them take their reliefs (conditioned or not).
@@ -250,12 +270,12 @@ def train(args):
 
     while kimg < args.kimg and not stop["now"]:
         real, real_log_relief = data.sample(batch, gen, with_log_relief=True)
-        real, c_real = real.to(device), standardise(real_log_relief.to(device))
+        real, c_real = real.to(device), standardise(real_log_relief.to(device), cfg)
 
         # Generator step, with style-mixing regularisation (both latents of a
         # mixed sample take the same relief).
         fake_log_relief = data.sample_log_relief(batch, gen).to(device) if cond else None
-        c_fake = standardise(fake_log_relief)
+        c_fake = standardise(fake_log_relief, cfg)
         z = torch.randn(batch, cfg["z_dim"], generator=gen).to(device)
         w = G.mapping(z, c_fake, update_avg=True)
         ws = w[:, None].repeat(1, num_ws, 1)
@@ -287,7 +307,7 @@ def train(args):
 
         # Discriminator step, with lazy R1 on reals.
         with torch.no_grad():
-            c_fake = standardise(data.sample_log_relief(batch, gen).to(device)) if cond else None
+            c_fake = standardise(data.sample_log_relief(batch, gen).to(device), cfg) if cond else None
             z = torch.randn(batch, cfg["z_dim"], generator=gen).to(device)
             fake = G(z, c_fake)
         do_r1 = step % 16 == 0
@@ -330,10 +350,7 @@ def train(args):
             )
             t_last_print = now
         if kimg >= next_sheet:
-            with torch.no_grad():
-                # Each sample takes the relief of the real patch beside it.
-                samples = G_ema(z_fixed.to(device), standardise(sheet_log_relief.to(device)),
-                                noise_mode="const").cpu().numpy()
+            samples = sheet_samples(G_ema, z_fixed, sheet_log_relief, cfg, device)
             reals = sheet_reals.numpy()
             sheets.write_png_rgb(
                 os.path.join(args.run, f"samples-{int(round(kimg)):06d}kimg.png"),
@@ -374,6 +391,32 @@ def train(args):
             t_last_ckpt = now
     checkpoint()
     print(f"checkpoint written at {kimg:.2f} kimg ({ckpt_path})", flush=True)
+
+
+def write_sheet(run, data_path, out, half=False):
+    """Writes the sample sheet of a run's checkpoint (its EMA generator; a
+    compact checkpoint's file also does): the sheet training would write at
+    that point, from the same latents and reliefs; `half` shrinks it 2× (a
+    2×2 box mean) for the READMEs."""
+    path = run if os.path.isfile(run) else os.path.join(run, "checkpoint.pt")
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    cfg = ck["cfg"]
+    data = PatchDataset(data_path)
+    if data.size != cfg["resolution"]:
+        raise SystemExit(f"{data_path}: patches are {data.size}², the model is {cfg['resolution']}²")
+    G = Generator(cfg)
+    G.load_state_dict({n: t.float() for n, t in ck["G_ema"].items()})
+    G.eval()
+    if not cfg.get("noise", True):
+        G.disable_noise()
+    z, _, log_relief, half_relief = sheet_inputs(data, cfg)
+    rgb = sheets.sheet(sheet_samples(G, z, log_relief, cfg, torch.device("cpu")), data.cell_size_m, half_relief)
+    if half:
+        h, w = rgb.shape[0] // 2 * 2, rgb.shape[1] // 2 * 2
+        box = rgb[:h, :w].astype(np.float64).reshape(h // 2, 2, w // 2, 2, 3).mean(axis=(1, 3))
+        rgb = np.round(box).astype(np.uint8)
+    sheets.write_png_rgb(out, rgb)
+    print(f"sample sheet at {ck['kimg']:.1f} kimg: {out} ({rgb.shape[1]}×{rgb.shape[0]})")
 
 
 def compact(run, out):

@@ -2,9 +2,11 @@
 the card promises; a few training steps of the tiny preset run and resume."""
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import tempfile
+import zlib
 
 import numpy as np
 import torch
@@ -236,6 +238,23 @@ def test_curvature_match_loss_penalises_creases_the_slope_term_rewards():
     assert float(curvature_match_loss(smooth, target)) > 0.2
 
 
+def read_sheet_png(path):
+    """An [H, W, 3] array from a PNG as sheets.write_png_rgb writes it (RGB,
+    8 bits, one IDAT chunk, no row filters)."""
+    with open(path, "rb") as f:
+        png = f.read()
+    w, h = struct.unpack(">II", png[16:24])
+    at, idat = 8, b""
+    while at < len(png):
+        (n,) = struct.unpack(">I", png[at : at + 4])
+        if png[at + 4 : at + 8] == b"IDAT":
+            idat += png[at + 8 : at + 8 + n]
+        at += 12 + n
+    rows = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, 1 + 3 * w)
+    assert not rows[:, 0].any()
+    return rows[:, 1:].reshape(h, w, 3)
+
+
 def test_tiny_training_runs_resumes_and_exports():
     rng = np.random.default_rng(0)
     from safetensors.numpy import save_file
@@ -259,6 +278,21 @@ def test_tiny_training_runs_resumes_and_exports():
                 "--preset", "tiny", "--batch", "4", "--sheet-kimg", "0.02", "--print-seconds", "0"]
         subprocess.run(base + ["--kimg", "0.04"], check=True, env=env)
         assert os.path.exists(os.path.join(run, "checkpoint.pt"))
+        # The run stopped on a sheet (0.04 kimg): `sheet` draws the same one
+        # from its checkpoint, and half size is the 2×2 box mean of it.
+        sheet = os.path.join(d, "sheet.png")
+        subprocess.run([sys.executable, "-m", "styledem_train", "sheet", "--run", run, "--data", data,
+                        "--out", sheet], check=True, env=env)
+        with open(sheet, "rb") as a, open(os.path.join(run, "samples-000000kimg.png"), "rb") as b:
+            assert a.read() == b.read()
+        half = os.path.join(d, "half.png")
+        subprocess.run([sys.executable, "-m", "styledem_train", "sheet", "--run", run, "--data", data,
+                        "--out", half, "--half"], check=True, env=env)
+        full, small_sheet = read_sheet_png(sheet), read_sheet_png(half)
+        h, w = full.shape[0] // 2, full.shape[1] // 2
+        assert small_sheet.shape == (h, w, 3)
+        box = full[: 2 * h, : 2 * w].astype(np.float64).reshape(h, 2, w, 2, 3).mean(axis=(1, 3))
+        assert np.array_equal(small_sheet, np.round(box).astype(np.uint8))
         out = subprocess.run(base + ["--kimg", "0.08"], check=True, env=env, capture_output=True, text=True)
         assert "resuming" in out.stdout
         assert any(f.startswith("samples-") for f in os.listdir(run))
