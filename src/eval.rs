@@ -43,6 +43,9 @@ pub struct EvalOptions {
     /// Refine by the squared error alone, without the slope, curvature and
     /// depression terms Encode uses (for comparison).
     pub refine_mse_only: bool,
+    /// The refinement's rate for the encoder's feature correction
+    /// (`Refine::feature_lr`; Encode's default, or 0 to hold it).
+    pub refine_feature_lr: f32,
 }
 
 impl Default for EvalOptions {
@@ -54,6 +57,7 @@ impl Default for EvalOptions {
             max_real: 64,
             refine: 0,
             refine_mse_only: false,
+            refine_feature_lr: Refine::DEFAULT_FEATURE_LR,
         }
     }
 }
@@ -102,6 +106,9 @@ pub struct EvalReport {
     /// What the refinement lowered: "none" (no steps), "mse" (the squared
     /// error alone) or "mse+slope+curvature+depression" (Encode's objective).
     pub encoder_refine_objective: &'static str,
+    /// The feature correction's refinement rate (0: kept as encoded), as
+    /// the f32 given reads in decimal (0.05, not 0.0500000007).
+    pub encoder_refine_feature_lr: f64,
     pub truncation: f32,
 }
 
@@ -301,6 +308,10 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         (n, false) => (Refine::steps(n), "mse+slope+curvature+depression"),
         (n, true) => (Refine::steps(n).mse_only(), "mse"),
     };
+    let refine = Refine {
+        feature_lr: opts.refine_feature_lr,
+        ..refine
+    };
     let (encoded, rmse, rmse_raw) = if model.encoder.is_some() {
         let mut out = Vec::with_capacity(real.len());
         let (mut rmse, mut rmse_raw) = (0.0, 0.0);
@@ -340,6 +351,11 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         encoder_rmse_of_relief_raw: rmse_raw,
         encoder_refine_steps: opts.refine,
         encoder_refine_objective: objective,
+        encoder_refine_feature_lr: opts
+            .refine_feature_lr
+            .to_string()
+            .parse()
+            .unwrap_or(f64::NAN),
         truncation: opts.truncation,
     })
 }

@@ -113,6 +113,12 @@ enum Command {
         /// curvature and depression terms (recorded as realism_refineN_mse).
         #[arg(long)]
         refine_mse_only: bool,
+        /// The refinement's learning rate for the encoder's feature
+        /// correction, in units of its own RMS (Encode's: 0.05; 0 holds it
+        /// as encoded and refines W+ alone). Other than Encode's, recorded
+        /// as realism_refineN_featureX.
+        #[arg(long, default_value_t = styledem::nets::Refine::DEFAULT_FEATURE_LR)]
+        refine_feature_lr: f32,
         /// Also write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -510,6 +516,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             max_real,
             refine,
             refine_mse_only,
+            refine_feature_lr,
             json,
             record,
         } => {
@@ -521,6 +528,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 max_real,
                 refine,
                 refine_mse_only,
+                refine_feature_lr,
             };
             let r = styledem::eval::evaluate(&m, &reference, &opts)?;
             println!(
@@ -581,11 +589,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if record {
                 // The refined reconstructions are recorded beside the
                 // encoder's own, not over them.
-                let section = match (refine, refine_mse_only) {
+                let mut section = match (refine, refine_mse_only) {
                     (0, _) => "realism".to_string(),
                     (n, false) => format!("realism_refine{n}"),
                     (n, true) => format!("realism_refine{n}_mse"),
                 };
+                if refine > 0 && refine_feature_lr != styledem::nets::Refine::DEFAULT_FEATURE_LR {
+                    section.push_str(&format!("_feature{refine_feature_lr}"));
+                }
                 let at = styledem::eval::record(&model, &section, &r)?;
                 println!("recorded in {}", at.display());
             }

@@ -637,10 +637,25 @@ fn feature_corrections_travel_with_latents() {
     assert!(max_abs_diff(batch[0].data(), with.data()) < 5e-3);
     let alone = model.generate(&[&sampled], Noise::Const).unwrap().remove(0);
     assert!(max_abs_diff(batch[1].data(), alone.data()) < 5e-3);
-    // Refinement changes W+ only.
-    let refined = model.encode(&[&hf], Refine::steps(3)).unwrap().remove(0);
+    // Refinement with the correction held changes W+ only; by default it
+    // refines the correction too, deterministically.
+    let held = Refine {
+        feature_lr: 0.0,
+        ..Refine::steps(3)
+    };
+    let refined = model.encode(&[&hf], held).unwrap().remove(0);
     assert_eq!(refined.feature, enc.feature);
     assert_ne!(refined.ws, enc.ws);
+    let both = model.encode(&[&hf], Refine::steps(3)).unwrap().remove(0);
+    let bf = both.feature.as_ref().unwrap();
+    let ef = enc.feature.as_ref().unwrap();
+    assert_eq!((bf.res, bf.channels), (ef.res, ef.channels));
+    assert!(max_abs_diff(&bf.x, &ef.x) > 0.0 && max_abs_diff(&bf.img, &ef.img) > 0.0);
+    assert_ne!(both.ws, enc.ws);
+    assert_eq!(
+        model.encode(&[&hf], Refine::steps(3)).unwrap().remove(0),
+        both
+    );
     // StyleMix: the correction goes with the latent that gives the layers
     // through its block.
     let through = styledem::nets::ModelCard::layers_through(fr);
@@ -683,7 +698,8 @@ fn feature_corrections_travel_with_latents() {
 
 /// The shipped fine model's feature correction brings its reconstructions of
 /// real terrain it was not trained on (a held-out tile) much closer than its
-/// W+ alone: RMSE after retargeting, as a share of each patch's relief.
+/// W+ alone (RMSE after retargeting, as a share of each patch's relief), and
+/// refining the correction with W+ closer than refining W+ alone.
 #[test]
 fn the_feature_correction_brings_held_out_terrain_closer() {
     let Some(tile) = common::srtm_tile("N28E083.tif") else {
@@ -730,5 +746,18 @@ fn the_feature_correction_brings_held_out_terrain_closer() {
     assert!(
         with < 0.8 * without,
         "with the correction {with:.4}, W+ alone {without:.4}"
+    );
+    // Refining the correction with W+ (Encode's default) brings them closer
+    // than refining W+ alone through the encoder's correction.
+    let steps = 30;
+    let held = Refine {
+        feature_lr: 0.0,
+        ..Refine::steps(steps)
+    };
+    let w_only = error(model.encode(&refs, held).unwrap());
+    let both = error(model.encode(&refs, Refine::steps(steps)).unwrap());
+    assert!(
+        both < w_only.min(with),
+        "{steps} steps: {both:.4} refining the correction too, {w_only:.4} W+ alone, {with:.4} none"
     );
 }

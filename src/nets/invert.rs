@@ -16,6 +16,13 @@
 //! The learning rate ramps up over the first steps and settles along a half
 //! cosine over the last ones, as StyleGAN2's projector's does.
 //!
+//! Where the encoder has a feature head, its correction of the synthesis's
+//! features and skip image is refined with W+ (in steps scaled to the
+//! correction's own size). W+ places relief only through per-channel
+//! modulation; the correction places it cell by cell at its resolution, so
+//! refining it is what closes most of the gap (on the fine model, 100
+//! steps: 4.16 → 2.18 % of relief, against 4.02 % with it held).
+//!
 //! The generator runs on [`Backend::Differentiable`], through which candle's
 //! autograd runs on our fast kernels; only W+ is a variable. Each sample's
 //! loss is its own (mean squared error plus its own distribution terms) and
@@ -57,6 +64,11 @@ pub struct Refine {
     /// a half cosine (StyleGAN2's projector: 0.25), so that the last steps
     /// settle instead of jittering at the full rate.
     pub rampdown: f32,
+    /// Learning rate of an encoder's feature correction, in units of its
+    /// own root mean square (per sample and per part, features and skip
+    /// image), on the same ramps (0: the correction stays as the encoder
+    /// predicted it and only W+ moves).
+    pub feature_lr: f32,
 }
 
 impl Refine {
@@ -73,6 +85,13 @@ impl Refine {
     pub const DEFAULT_DEPRESSION_WEIGHT: f32 = 3.0;
     pub const DEFAULT_RAMPUP: f32 = 0.05;
     pub const DEFAULT_RAMPDOWN: f32 = 0.25;
+    // Chosen on the 64 held-out patches with the 1,000 k fine generator and
+    // its residual encoder (4.16 % of relief alone), 100 steps: holding the
+    // correction (0) gave 4.02 % (breaching ratio 1.59, slope EMD 1.02°);
+    // refining it at 0.01 / 0.02 / 0.05 / 0.1 gave 2.79 / 2.47 / 2.18 / 2.03 %
+    // (ratio 0.98 / 0.96 / 0.90 / 0.83, slope EMD 0.20 / 0.06 / 0.10 / 0.09°,
+    // spectrum −3.95 / −4.03 / −4.06 / −4.05 against the input's −3.97).
+    pub const DEFAULT_FEATURE_LR: f32 = 0.05;
 
     /// The learning rate of step `t` (1-based) of `self.steps`, taken at
     /// the step's midpoint (so that neither the first nor the last step is
@@ -111,6 +130,7 @@ impl Refine {
         depression_weight: Self::DEFAULT_DEPRESSION_WEIGHT,
         rampup: Self::DEFAULT_RAMPUP,
         rampdown: Self::DEFAULT_RAMPDOWN,
+        feature_lr: Self::DEFAULT_FEATURE_LR,
     };
 
     /// `steps` Adam steps with the default learning rate and terms.
@@ -175,9 +195,56 @@ fn sorted(x: &Tensor) -> candle_core::Result<Tensor> {
     Ok(x.sort_last_dim(true)?.0)
 }
 
+/// Adam's moments for one variable.
+struct Adam {
+    m: Tensor,
+    v: Tensor,
+}
+
+impl Adam {
+    const B1: f64 = 0.9;
+    const B2: f64 = 0.999;
+    const EPS: f64 = 1e-8;
+
+    fn new(x: &Tensor) -> candle_core::Result<Adam> {
+        Ok(Adam {
+            m: x.zeros_like()?,
+            v: x.zeros_like()?,
+        })
+    }
+
+    /// The step of iteration `t` (1-based) for `grad`, at rate `lr` (a
+    /// scalar, or a tensor broadcast against the variable).
+    fn step(&mut self, grad: &Tensor, t: usize, lr: &Tensor) -> candle_core::Result<Tensor> {
+        self.m = ((&self.m * Self::B1)? + (grad * (1.0 - Self::B1))?)?;
+        self.v = ((&self.v * Self::B2)? + (grad.sqr()? * (1.0 - Self::B2))?)?;
+        let m_hat = (&self.m / (1.0 - Self::B1.powi(t as i32)))?;
+        let v_hat = (&self.v / (1.0 - Self::B2.powi(t as i32)))?;
+        (m_hat / (v_hat.sqrt()? + Self::EPS)?)?.broadcast_mul(lr)
+    }
+}
+
+/// The root mean square of each sample of `x` (`[n, ...]`), shaped to
+/// broadcast against it, `[n, 1, 1, 1]`.
+fn rms_per_sample(x: &Tensor) -> candle_core::Result<Tensor> {
+    let n = x.dim(0)?;
+    (x.flatten_from(1)?.sqr()?.mean_keepdim(1)? + 1e-12)?
+        .sqrt()?
+        .reshape((n, 1, 1, 1))
+}
+
+/// What [`refine`] returns: the refined W+ (flat, as given) and, where the
+/// feature correction was refined too (`Refine::feature_lr` > 0), the
+/// refined correction `(dx, dimg)`.
+pub struct Refined {
+    pub ws: Vec<f32>,
+    pub feature: Option<(Tensor, Tensor)>,
+}
+
 /// W+ `ws` (`[n, num_ws, w_dim]`, flat) refined towards `targets`
 /// (`[n, 1, res, res]`, flat, normalised as the generator's output), with the
-/// generator's `noise`.
+/// generator's `noise`; with `feature` (an encoder's correction) and
+/// `opts.feature_lr` > 0, the correction is refined with it.
 pub fn refine(
     g: &Generator,
     ws: &[f32],
@@ -186,7 +253,7 @@ pub fn refine(
     feature: Option<(&Tensor, &Tensor)>,
     noise: Noise,
     opts: Refine,
-) -> candle_core::Result<Vec<f32>> {
+) -> candle_core::Result<Refined> {
     refine_on(
         g,
         ws,
@@ -211,12 +278,15 @@ pub fn refine_on(
     noise: Noise,
     opts: Refine,
     backend: Backend,
-) -> candle_core::Result<Vec<f32>> {
+) -> candle_core::Result<Refined> {
     if backend == Backend::Fast {
         candle_core::bail!("the fast backend is not differentiable");
     }
     if opts.steps == 0 {
-        return Ok(ws.to_vec());
+        return Ok(Refined {
+            ws: ws.to_vec(),
+            feature: None,
+        });
     }
     let dev = Device::Cpu;
     let r = g.resolution;
@@ -225,10 +295,19 @@ pub fn refine_on(
         (n, g.num_ws, g.w_dim),
         &dev,
     )?)?;
+    let mut w_adam = Adam::new(w.as_tensor())?;
+    // The correction's variables, each with its step scale (its own RMS).
+    let feature_vars = match feature {
+        Some((dx, dimg)) if opts.feature_lr > 0.0 => {
+            let vars = (Var::from_tensor(dx)?, Var::from_tensor(dimg)?);
+            let scales = (rms_per_sample(dx)?, rms_per_sample(dimg)?);
+            let adams = (Adam::new(dx)?, Adam::new(dimg)?);
+            Some((vars, scales, adams))
+        }
+        _ => None,
+    };
+    let mut feature_vars = feature_vars;
     let target = Tensor::from_vec(targets.to_vec(), (n, 1, r, r), &dev)?;
-    let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
-    let mut m = w.as_tensor().zeros_like()?;
-    let mut v = w.as_tensor().zeros_like()?;
     let per_sample = 1.0 / (r * r) as f64;
     // The distribution terms, against the input's sorted values (fixed).
     let cells = (r.saturating_sub(2) * r.saturating_sub(2)).max(1) as f64;
@@ -251,7 +330,16 @@ pub fn refine_on(
         None
     };
     for t in 1..=opts.steps {
-        let y = g.synthesis_with(w.as_tensor(), feature, noise, backend)?;
+        let current = match &feature_vars {
+            Some(((dx, dimg), _, _)) => Some((dx.as_tensor().clone(), dimg.as_tensor().clone())),
+            None => feature.map(|(dx, dimg)| (dx.clone(), dimg.clone())),
+        };
+        let y = g.synthesis_with(
+            w.as_tensor(),
+            current.as_ref().map(|(dx, dimg)| (dx, dimg)),
+            noise,
+            backend,
+        )?;
         let mut loss = ((&y - &target)?.sqr()?.sum_all()? * per_sample)?;
         if let Some(want) = &slope_target {
             let have = sorted(&slope_magnitudes(&y, r)?)?;
@@ -270,14 +358,27 @@ pub fn refine_on(
         let grad = grads
             .get(w.as_tensor())
             .ok_or_else(|| candle_core::Error::Msg("W+ received no gradient".into()))?;
-        m = ((m * b1)? + (grad * (1.0 - b1))?)?;
-        v = ((v * b2)? + (grad.sqr()? * (1.0 - b2))?)?;
-        let m_hat = (&m / (1.0 - b1.powi(t as i32)))?;
-        let v_hat = (&v / (1.0 - b2.powi(t as i32)))?;
-        let step = ((m_hat / (v_hat.sqrt()? + eps)?)? * opts.lr_at(t) as f64)?;
+        let lr = opts.lr_at(t);
+        let step = w_adam.step(grad, t, &Tensor::new(lr, &dev)?)?;
         w.set(&(w.as_tensor() - step)?)?;
+        if let Some(((dx, dimg), (sx, simg), (adx, aimg))) = &mut feature_vars {
+            // The correction's rate follows W+'s ramps, scaled to its own size.
+            let ramp = if opts.lr > 0.0 { lr / opts.lr } else { 0.0 };
+            let rate = (opts.feature_lr * ramp) as f64;
+            for (var, scale, adam) in [(&*dx, &*sx, adx), (&*dimg, &*simg, aimg)] {
+                let grad = grads.get(var.as_tensor()).ok_or_else(|| {
+                    candle_core::Error::Msg("the feature correction received no gradient".into())
+                })?;
+                let step = adam.step(grad, t, &(scale * rate)?)?;
+                var.set(&(var.as_tensor() - step)?)?;
+            }
+        }
     }
-    w.as_tensor().flatten_all()?.to_vec1::<f32>()
+    Ok(Refined {
+        ws: w.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+        feature: feature_vars
+            .map(|((dx, dimg), _, _)| (dx.as_tensor().clone(), dimg.as_tensor().clone())),
+    })
 }
 
 #[cfg(test)]

@@ -324,17 +324,18 @@ impl Model {
         }
         let n = inputs.len();
         let (ws, features) = self.encode_normalised_with(&x, n, head)?;
-        let features: Vec<Option<Feature>> = match features {
+        let mut features: Vec<Option<Feature>> = match features {
             Some(f) => f.into_iter().map(Some).collect(),
             None => vec![None; n],
         };
-        // The feature correction stays as the encoder predicted it; only W+
-        // is refined, through the generator with the correction.
+        // W+ is refined through the generator with the correction; the
+        // correction stays as the encoder predicted it unless
+        // `refine.feature_lr` > 0, when it is refined with W+.
         let ws = if refine.steps == 0 {
             ws
         } else {
             let refs: Vec<Option<&Feature>> = features.iter().map(Option::as_ref).collect();
-            let run = || -> candle_core::Result<Vec<f32>> {
+            let run = || -> candle_core::Result<invert::Refined> {
                 let f = feature_tensors(&refs)?;
                 invert::refine(
                     &self.generator,
@@ -346,7 +347,22 @@ impl Model {
                     refine,
                 )
             };
-            run().map_err(|e| self.err("refining the encoded latent", e))?
+            let refined = run().map_err(|e| self.err("refining the encoded latent", e))?;
+            if let Some((dx, dimg)) = refined.feature {
+                let mut store = || -> candle_core::Result<()> {
+                    let dx = dx.flatten_from(1)?.to_vec2::<f32>()?;
+                    let dimg = dimg.flatten_from(1)?.to_vec2::<f32>()?;
+                    for ((f, x), img) in features.iter_mut().zip(dx).zip(dimg) {
+                        if let Some(f) = f {
+                            f.x = x;
+                            f.img = img;
+                        }
+                    }
+                    Ok(())
+                };
+                store().map_err(|e| self.err("refining the encoded latent", e))?;
+            }
+            refined.ws
         };
         let per = self.card.num_ws * self.card.w_dim;
         Ok(ws
