@@ -133,10 +133,23 @@ impl Refine {
         feature_lr: Self::DEFAULT_FEATURE_LR,
     };
 
-    /// `steps` Adam steps with the default learning rate and terms.
+    /// Runs of at least this many steps take W+'s full default rate;
+    /// shorter ones a rate in proportion (see [`Self::steps`]).
+    pub const FULL_RATE_STEPS: usize = 100;
+
+    /// `steps` Adam steps with the default terms and learning rates, W+'s
+    /// peak scaled down for runs shorter than [`Self::FULL_RATE_STEPS`]: at
+    /// the full rate a short run has no steps left to settle the large first
+    /// ones. Measured on 8 patches of a held-out tile with the shipped fine
+    /// model (3.99 % of relief without refinement): 10 steps gave 8.96 % at
+    /// the full rate and 3.60 % at a tenth of it; 30 steps 3.24 % and 2.48 %
+    /// at 0.3 of it; 50 steps 2.16 % and 1.93 % at half of it; 100 steps at
+    /// the full rate 1.47 %.
     pub fn steps(steps: usize) -> Refine {
+        let scale = (steps as f32 / Self::FULL_RATE_STEPS as f32).min(1.0);
         Refine {
             steps,
+            lr: Self::DEFAULT_LR * scale,
             ..Self::NONE
         }
     }
@@ -411,7 +424,11 @@ mod tests {
         assert!(lr[99] > 0.0 && lr[99] < 0.01 * full);
         let flat = r.constant_lr();
         assert!((1..=100).all(|t| flat.lr_at(t) == full));
-        assert_eq!(Refine::steps(1).lr_at(1), full);
+        assert_eq!(Refine::steps(1).lr_at(1), Refine::steps(1).lr);
+        // Shorter runs peak lower, in proportion; longer ones at the full rate.
+        assert_eq!(Refine::steps(10).lr, 0.1 * full);
+        assert_eq!(Refine::steps(50).lr, 0.5 * full);
+        assert_eq!(Refine::steps(300).lr, full);
     }
 
     /// A plane 0.3 x + 0.4 y has slope 0.5 at every interior cell and no

@@ -15,7 +15,8 @@ use super::{heightfield, latent_value, models};
 /// 3: Encode's refinement adds the slope, curvature and depression terms
 /// and steps at learning rate 0.1.
 /// 4: the refinement's learning rate ramps up and settles (peak 0.2).
-/// 5: the refinement refines an encoder's feature correction with W+.
+/// 5: the refinement refines an encoder's feature correction with W+, and
+/// runs of fewer than 100 steps peak at a rate in proportion.
 pub const VERSION: u32 = 5;
 
 /// Elevation range of a sampled latent when the graph gives none, in metres.
