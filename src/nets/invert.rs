@@ -24,7 +24,8 @@
 //! steps: 4.16 → 2.18 % of relief, against 4.02 % with it held).
 //!
 //! The generator runs on [`Backend::Differentiable`], through which candle's
-//! autograd runs on our fast kernels; only W+ is a variable. Each sample's
+//! autograd runs on our fast kernels; only W+ (and the correction, where it
+//! is refined) are variables. Each sample's
 //! loss is its own (mean squared error plus its own distribution terms) and
 //! the losses are summed, so the steps of a sample's W+ follow from its own
 //! error alone.
@@ -310,7 +311,7 @@ pub fn refine_on(
     )?)?;
     let mut w_adam = Adam::new(w.as_tensor())?;
     // The correction's variables, each with its step scale (its own RMS).
-    let feature_vars = match feature {
+    let mut feature_vars = match feature {
         Some((dx, dimg)) if opts.feature_lr > 0.0 => {
             let vars = (Var::from_tensor(dx)?, Var::from_tensor(dimg)?);
             let scales = (rms_per_sample(dx)?, rms_per_sample(dimg)?);
@@ -319,7 +320,6 @@ pub fn refine_on(
         }
         _ => None,
     };
-    let mut feature_vars = feature_vars;
     let target = Tensor::from_vec(targets.to_vec(), (n, 1, r, r), &dev)?;
     let per_sample = 1.0 / (r * r) as f64;
     // The distribution terms, against the input's sorted values (fixed).
