@@ -230,6 +230,54 @@ fn main() {
 
     refine_steps(&torch_runs);
     super_resolve_pipeline(threads);
+    cascade_pipeline();
+}
+
+/// The Cascade pipeline as a sketch-sized input goes through it: 16² cells
+/// of 3240 m super-resolved by the coarse model to 540 m, then by the fine
+/// model to 90 m (576² cells), without and with the drainage stage.
+fn cascade_pipeline() {
+    use styledem::Heightfield;
+    use styledem::nodes::RunContext;
+    use styledem::nodes::super_resolve::{DRAINAGE, super_resolve};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let (Ok(c), Ok(f)) = (
+        Model::load(&root.join("srtm-540m")),
+        Model::load(&root.join("srtm-90m")),
+    ) else {
+        println!("cascade: skipped (the shipped models are missing)");
+        return;
+    };
+    let n = 16;
+    let data = (0..n * n)
+        .map(|i| {
+            let (x, y) = ((i % n) as f32, (i / n) as f32);
+            900.0 + 600.0 * (x / 5.0).sin() * (y / 7.0).cos() + 40.0 * x
+        })
+        .collect();
+    let hf = Heightfield::new(n, n, data, 3240.0).expect("grid");
+    let ctx = RunContext {
+        graph_dir: Path::new("."),
+        tiles: None,
+    };
+    let run = |drainage: f64| {
+        let s = super_resolve(&ctx, &c, &hf, None, None, Noise::Seeded(0), drainage, &[])
+            .expect("coarse");
+        super_resolve(&ctx, &f, &s, None, None, Noise::Seeded(0), drainage, &[]).expect("fine")
+    };
+    let cells = run(0.0).len();
+    let before = time(3, || {
+        run(0.0);
+    });
+    let after = time(3, || {
+        run(DRAINAGE);
+    });
+    println!();
+    println!(
+        "cascade 16² × 3240 m → {cells} cells at 90 m: {before:.0} ms without the drainage \
+         stage, {after:.0} ms with it ({:.2}×)",
+        after / before
+    );
 }
 
 /// One step of Encode's `refine` (synthesis, backward to W+, Adam) at batch
@@ -284,14 +332,22 @@ fn refine_steps(torch_runs: &[(&str, Option<serde_json::Value>)]) {
 fn super_resolve_pipeline(threads: usize) {
     use styledem::Heightfield;
     use styledem::nodes::RunContext;
-    use styledem::nodes::super_resolve::super_resolve;
+    use styledem::nodes::super_resolve::{DRAINAGE, super_resolve};
     println!();
     println!(
-        "{:<8} {:>4} {:>8} {:>12} {:>12} {:>8}",
-        "model", "k", "patches", "styledem ms", "torch ms", "ratio"
+        "{:<8} {:>4} {:>8} {:>12} {:>12} {:>8} {:>14} {:>14}",
+        "model", "k", "patches", "styledem ms", "torch ms", "ratio", "+drainage ms", "ms per patch"
     );
-    for preset in ["coarse", "fine"] {
-        let Some(dir) = model_dir(preset) else {
+    for (preset, shipped) in [("coarse", "srtm-540m"), ("fine", "srtm-90m")] {
+        // The shipped model (what users run), the preset's random export
+        // where it is missing; the torch side has the preset's architecture.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("models")
+            .join(shipped);
+        let Some(dir) = Some(dir)
+            .filter(|d| d.join("card.ron").exists())
+            .or_else(|| model_dir(preset))
+        else {
             continue;
         };
         let m = Model::load(&dir).expect("load");
@@ -319,20 +375,28 @@ fn super_resolve_pipeline(threads: usize) {
                 graph_dir: Path::new("."),
                 tiles: None,
             };
+            // The pipeline the torch one mirrors (no drainage stage), then
+            // as SuperResolve runs it by default.
             let ours = time(3, || {
-                super_resolve(&ctx, &m, &hf, None, None, Noise::Const, &[]).expect("run");
+                super_resolve(&ctx, &m, &hf, None, None, Noise::Const, 0.0, &[]).expect("run");
+            });
+            let drained = time(3, || {
+                super_resolve(&ctx, &m, &hf, None, None, Noise::Const, DRAINAGE, &[]).expect("run");
             });
             let t = torch
                 .as_ref()
                 .and_then(|j| j["k"][k.to_string()]["ms"].as_f64());
+            let patches = (2 * k - 1) * (2 * k - 1);
             println!(
-                "{:<8} {:>4} {:>8} {:>12.0} {:>12} {:>8}",
+                "{:<8} {:>4} {:>8} {:>12.0} {:>12} {:>8} {:>14.0} {:>14.1}",
                 preset,
                 k,
-                (2 * k - 1) * (2 * k - 1),
+                patches,
                 ours,
                 t.map_or("skipped".into(), |t| format!("{t:.0}")),
-                t.map_or("".into(), |t| format!("{:.2}", ours / t))
+                t.map_or("".into(), |t| format!("{:.2}", ours / t)),
+                drained,
+                drained / patches as f64
             );
         }
     }

@@ -48,12 +48,26 @@ IMAGES = {
         "super-resolve-90m",
         (
             "row",
-            384,
+            300,
             [
-                ("sr90/low-540m.png", None),
-                ("sr90/bicubic-90m.png", None),
-                ("sr90/sr-90m.png", None),
-                ("sr90/real-90m.png", None),
+                ("sr90/low-540m.png", "input, 540 m"),
+                ("sr90/bicubic-90m.png", "bicubic"),
+                ("sr90/undrained-90m.png", "without the drainage stage"),
+                ("sr90/sr-90m.png", "SuperResolve"),
+                ("sr90/real-90m.png", "real 90 m"),
+            ],
+        ),
+    ),
+    "graph-cascade-90m": (
+        "cascade-90m",
+        (
+            "row",
+            300,
+            [
+                ("cascade90/low-3240m.png", "input, 3240 m"),
+                ("cascade90/undrained-90m.png", "without the drainage stage"),
+                ("cascade90/cascade-90m.png", "Cascade"),
+                ("cascade90/real-90m.png", "real 90 m"),
             ],
         ),
     ),

@@ -46,6 +46,7 @@ fn main() -> anyhow::Result<()> {
         None,
         None,
         styledem::nets::Noise::Const,
+        styledem::nodes::super_resolve::DRAINAGE,
         &[],
     )?;
     println!(

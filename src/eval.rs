@@ -24,6 +24,7 @@ use crate::dataset::{self, DatasetOptions};
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 use crate::nets::{Model, Noise, Refine};
+use crate::terrain::drainage::Drainage;
 use crate::terrain::metrics::{curvatures_per_km, metrics, slopes_deg};
 use crate::terrain::retarget::match_histogram;
 
@@ -360,17 +361,24 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
     })
 }
 
-/// What the super-resolution evaluation does.
+/// What the super-resolution and cascade evaluations do.
 #[derive(Debug, Clone)]
 pub struct SrOptions {
-    /// The reduction: real terrain at the model's cell size is averaged down
-    /// by this factor, then super-resolved back.
+    /// The reduction: real terrain at the (fine) model's cell size is
+    /// averaged down by this factor, then super-resolved back (for the
+    /// cascade, a multiple of the coarse model's factor).
     pub factor: usize,
     /// The window cut from the centre of each tile, in cells of the model's
     /// size (at most).
     pub window: usize,
     /// The patches' noise seed, as the SuperResolve node's `noise_seed`.
     pub noise_seed: Option<u64>,
+    /// The drainage stage's strength, as the node's `drainage`; the terrain
+    /// is also scored without the stage.
+    pub drainage: f64,
+    /// Where to write each tile's hillshades (`TILE-real.png`,
+    /// `-super-resolved.png`, `-undrained.png`, `-bicubic.png`), if anywhere.
+    pub images: Option<PathBuf>,
 }
 
 impl Default for SrOptions {
@@ -379,6 +387,8 @@ impl Default for SrOptions {
             factor: 6,
             window: 384,
             noise_seed: None,
+            drainage: crate::nodes::super_resolve::DRAINAGE,
+            images: None,
         }
     }
 }
@@ -396,6 +406,10 @@ pub struct SrScores {
     /// The 99th percentile of the curvature's magnitude, in 1/km.
     pub curvature_p99_per_km: f64,
     pub spectrum_slope: f64,
+    pub drainage: Drainage,
+    /// Breaching volume over the real terrain's (the real one at least
+    /// 1 m³/km², so that a drained real window does not divide by zero).
+    pub breaching_ratio: f64,
 }
 
 /// One tile's comparison.
@@ -406,7 +420,11 @@ pub struct SrTile {
     pub real_spectrum_slope: f64,
     /// The 99th percentile of the real terrain's curvature magnitude, 1/km.
     pub real_curvature_p99_per_km: f64,
+    pub real_drainage: Drainage,
+    /// The pipeline's output, with the drainage stage.
     pub super_resolved: SrScores,
+    /// The same patches without the drainage stage.
+    pub undrained: SrScores,
     pub bicubic: SrScores,
     /// The 99th percentile of the gradient magnitude on seam cells over that
     /// on the other cells of the super-resolved terrain (≤ 1: seams are
@@ -416,26 +434,52 @@ pub struct SrTile {
     pub seam_gradient_max_ratio: f64,
 }
 
-/// The evaluation's result: per tile, the means, and the issue's goals.
+/// One method's figures over all tiles.
+#[derive(Debug, Clone, Serialize)]
+pub struct SrSummary {
+    /// Mean over tiles of this ÷ bicubic low-pass RMSE (goal ≤ 1.2).
+    pub lowpass_rmse_ratio: f64,
+    /// Mean over tiles of this ÷ bicubic slope EMD (goal ≤ 0.5).
+    pub slope_emd_ratio: f64,
+    /// Mean over tiles of this ÷ bicubic curvature distance (no goal:
+    /// bicubic is too smooth, a generator's notches too sharp; both show
+    /// here).
+    pub curvature_emd_ratio: f64,
+    /// Mean over tiles of the curvature p99 ÷ the real one's (goal 0.8–1.25).
+    pub curvature_p99_ratio: f64,
+    /// Tiles whose spectrum slope is closer to the real one than bicubic's
+    /// (goal: all).
+    pub spectrum_closer_tiles: usize,
+    /// Breaching volume ÷ real, on the median tile (goal ≤ 1.5) and the
+    /// worst (goal ≤ 3).
+    pub breaching_ratio_median: f64,
+    pub breaching_ratio_max: f64,
+    /// Medians over tiles.
+    pub depressions_per_km2_median: f64,
+    pub area_exponent_median: f64,
+    pub edge_reaching_share_median: f64,
+}
+
+/// The evaluation's result: per tile, and over tiles for each method.
 #[derive(Debug, Clone, Serialize)]
 pub struct SrReport {
+    /// The model (for the cascade, "coarse + fine").
     pub model: String,
+    /// `super_resolve` or `cascade`.
+    pub pipeline: &'static str,
     pub cell_size_m: f64,
     pub factor: usize,
+    /// The drainage stage's strength.
+    pub drainage: f64,
     pub tiles: Vec<SrTile>,
-    /// Mean over tiles of super-resolved ÷ bicubic low-pass RMSE (goal ≤ 1.2).
-    pub lowpass_rmse_ratio: f64,
-    /// Mean over tiles of super-resolved ÷ bicubic slope EMD (goal ≤ 0.5).
-    pub slope_emd_ratio: f64,
-    /// Mean over tiles of super-resolved ÷ bicubic curvature distance (no
-    /// goal: bicubic is too smooth, a generator's notches too sharp; both
-    /// show here).
-    pub curvature_emd_ratio: f64,
-    /// Mean over tiles of the super-resolved curvature p99 ÷ the real one's.
-    pub curvature_p99_ratio: f64,
-    /// Tiles whose super-resolved spectrum slope is closer to the real one
-    /// than bicubic's.
-    pub spectrum_closer_tiles: usize,
+    /// The pipeline as it ships (with the drainage stage).
+    pub super_resolved: SrSummary,
+    pub undrained: SrSummary,
+    pub bicubic: SrSummary,
+    /// Medians over tiles of the real terrain's figures.
+    pub real_depressions_per_km2_median: f64,
+    pub real_area_exponent_median: f64,
+    pub real_edge_reaching_share_median: f64,
     /// The largest seam gradient ratio (p99) over tiles (goal ≤ 1).
     pub seam_gradient_p99_ratio_max: f64,
 }
@@ -465,61 +509,160 @@ fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
 
 /// The paper's super-resolution test: real terrain from each reference tile
 /// at the model's cell size is averaged down `factor`×, super-resolved back
-/// with the model (enlarge, patches, encode → generate → retarget, stitch)
-/// and, for comparison, enlarged bicubically; both are compared with the
-/// real terrain.
+/// with the model (enlarge, patches, encode → generate → retarget, stitch,
+/// back-project, drainage stage) and, for comparison, without the drainage
+/// stage and enlarged bicubically; all are compared with the real terrain.
 pub fn evaluate_super_resolution(
     model: &Model,
     reference: &[PathBuf],
     opts: &SrOptions,
 ) -> Result<SrReport> {
-    use crate::terrain::{resample_to_size, to_square_cells};
-    let card = &model.card;
     let f = opts.factor.max(2);
     let ctx = crate::nodes::RunContext {
         graph_dir: std::path::Path::new("."),
         tiles: None,
     };
+    let noise = crate::nodes::super_resolve::patch_noise_seed(opts.noise_seed);
+    evaluate_pipeline(
+        model.card.name.clone(),
+        "super_resolve",
+        model.card.cell_size_m,
+        reference,
+        f,
+        opts,
+        |low| {
+            use crate::nodes::super_resolve::{back_project, drain, super_resolve_stitched};
+            let (sr, seams) =
+                super_resolve_stitched(&ctx, model, low, None, None, noise, &[], true)?;
+            let undrained = back_project(sr, low)?;
+            let drained = drain(undrained.clone(), low, opts.drainage)?;
+            Ok((drained, undrained, seams.unwrap_or_default()))
+        },
+    )
+}
+
+/// The cascade's test: real terrain at the fine model's cell size is
+/// averaged down `factor`× (a multiple of coarse ÷ fine), super-resolved at
+/// the coarse model's cell size, then at the fine one's, with the drainage
+/// stage at both (as the Cascade node) and without it; compared as
+/// [`evaluate_super_resolution`].
+pub fn evaluate_cascade(
+    coarse: &Model,
+    fine: &Model,
+    reference: &[PathBuf],
+    opts: &SrOptions,
+) -> Result<SrReport> {
+    use crate::nodes::super_resolve::{back_project, drain, super_resolve_stitched};
+    let ratio = coarse.card.cell_size_m / fine.card.cell_size_m;
+    let step = ratio.round() as usize;
+    if step < 2 || (ratio - step as f64).abs() > 1e-6 || !opts.factor.is_multiple_of(step) {
+        return Err(Error::parameter(format!(
+            "the cascade needs a coarse cell size ({} m) a whole multiple (≥ 2) of the fine \
+             one ({} m) that divides the reduction ({}×)",
+            coarse.card.cell_size_m, fine.card.cell_size_m, opts.factor
+        )));
+    }
+    let ctx = crate::nodes::RunContext {
+        graph_dir: std::path::Path::new("."),
+        tiles: None,
+    };
+    let noise = crate::nodes::super_resolve::patch_noise_seed(opts.noise_seed);
+    evaluate_pipeline(
+        format!("{} + {}", coarse.card.name, fine.card.name),
+        "cascade",
+        fine.card.cell_size_m,
+        reference,
+        opts.factor,
+        opts,
+        |low| {
+            // As the Cascade node: each stage with its drainage stage; and
+            // both without it.
+            let stage = |m: &Model, low: &Heightfield, drainage: f64, seams: bool| {
+                let (sr, s) = super_resolve_stitched(&ctx, m, low, None, None, noise, &[], seams)?;
+                Ok::<_, Error>((drain(back_project(sr, low)?, low, drainage)?, s))
+            };
+            let (structure, _) = stage(coarse, low, opts.drainage, false)?;
+            let (drained, seams) = stage(fine, &structure, opts.drainage, true)?;
+            let (structure, _) = stage(coarse, low, 0.0, false)?;
+            let (undrained, _) = stage(fine, &structure, 0.0, false)?;
+            Ok((drained, undrained, seams.unwrap_or_default()))
+        },
+    )
+}
+
+fn median(v: impl Iterator<Item = f64>) -> f64 {
+    let mut v: Vec<f64> = v.collect();
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let k = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[k]
+    } else {
+        (v[k - 1] + v[k]) / 2.0
+    }
+}
+
+/// Scores `run` (a reduced window → the pipeline's output, the output
+/// without the drainage stage, and the seam cells) on every tile.
+fn evaluate_pipeline(
+    model: String,
+    pipeline: &'static str,
+    cell_size_m: f64,
+    reference: &[PathBuf],
+    f: usize,
+    opts: &SrOptions,
+    run: impl Fn(&Heightfield) -> Result<(Heightfield, Heightfield, Vec<bool>)>,
+) -> Result<SrReport> {
+    use crate::terrain::drainage::drainage;
+    use crate::terrain::{resample_to_size, to_square_cells};
     let mut tiles = Vec::new();
     for path in reference {
         let mut hf = crate::io::read(path)?;
         crate::terrain::fill_voids(&mut hf)?;
-        let sq = to_square_cells(&hf, Some(card.cell_size_m))?;
+        let sq = to_square_cells(&hf, Some(cell_size_m))?;
         let n = (opts.window.min(sq.width()).min(sq.height()) / f) * f;
         if n < f * 4 {
             return Err(Error::parameter(format!(
-                "{}: too small for a {f}× reduction at {} m",
+                "{}: too small for a {f}× reduction at {cell_size_m} m",
                 path.display(),
-                card.cell_size_m
             )));
         }
         let real = sq.crop((sq.width() - n) / 2, (sq.height() - n) / 2, n, n)?;
         let low = resample_to_size(&real, n / f, n / f)?;
-        let (sr, seams) = crate::nodes::super_resolve::super_resolve_stitched(
-            &ctx,
-            model,
-            &low,
-            None,
-            None,
-            crate::nodes::super_resolve::patch_noise_seed(opts.noise_seed),
-            &[],
-            true,
-        )?;
-        let seams = seams.unwrap_or_default();
-        let sr = crate::nodes::super_resolve::back_project(sr, &low)?;
+        let (sr, undrained, seams) = run(&low)?;
         let bicubic = resample_to_size(&low, n, n)?;
         let real_dist = Distributions::of(std::slice::from_ref(&real));
+        let real_drainage = drainage(&real);
         let score = |x: &Heightfield| -> Result<SrScores> {
             let down = resample_to_size(x, n / f, n / f)?;
             let dist = Distributions::of(std::slice::from_ref(x));
+            let d = drainage(x);
             Ok(SrScores {
                 lowpass_rmse_m: rms_difference(&down, &low),
                 slope_emd_deg: emd(&dist.slope_hist, &real_dist.slope_hist),
                 curvature_emd_per_km: wasserstein(&dist.curvatures, &real_dist.curvatures),
                 curvature_p99_per_km: dist.curvature_p99(),
                 spectrum_slope: crate::terrain::metrics::spectrum_slope(x)?,
+                breaching_ratio: d.breaching_m3_per_km2
+                    / real_drainage.breaching_m3_per_km2.max(1.0),
+                drainage: d,
             })
         };
+        if let Some(dir) = &opts.images {
+            let stem = path
+                .file_stem()
+                .map_or_else(|| "tile".into(), |s| s.to_string_lossy().into_owned());
+            for (name, x) in [
+                ("real", &real),
+                ("super-resolved", &sr),
+                ("undrained", &undrained),
+                ("bicubic", &bicubic),
+            ] {
+                crate::io::preview::write(x, &dir.join(format!("{stem}-{name}.png")), None)?;
+            }
+        }
         let g = gradients(&sr);
         let (mut on, mut off) = (Vec::new(), Vec::new());
         for (v, &s) in g.iter().zip(&seams) {
@@ -536,7 +679,9 @@ pub fn evaluate_super_resolution(
             cells: n,
             real_spectrum_slope: crate::terrain::metrics::spectrum_slope(&real)?,
             real_curvature_p99_per_km: real_dist.curvature_p99(),
+            real_drainage,
             super_resolved: score(&sr)?,
+            undrained: score(&undrained)?,
             bicubic: score(&bicubic)?,
             seam_gradient_max_ratio: ratio(max_on, max_off),
             seam_gradient_p99_ratio: ratio(percentile(on, 0.99), percentile(off, 0.99)),
@@ -545,31 +690,51 @@ pub fn evaluate_super_resolution(
     if tiles.is_empty() {
         return Err(Error::parameter("no reference tiles"));
     }
-    let n = tiles.len() as f64;
-    let mean = |f: &dyn Fn(&SrTile) -> f64| tiles.iter().map(f).sum::<f64>() / n;
+    let summary = |pick: &dyn Fn(&SrTile) -> &SrScores| {
+        let n = tiles.len() as f64;
+        let mean = |f: &dyn Fn(&SrTile) -> f64| tiles.iter().map(f).sum::<f64>() / n;
+        let med = |f: &dyn Fn(&SrScores) -> f64| median(tiles.iter().map(|t| f(pick(t))));
+        SrSummary {
+            lowpass_rmse_ratio: mean(&|t| {
+                pick(t).lowpass_rmse_m / t.bicubic.lowpass_rmse_m.max(1e-9)
+            }),
+            slope_emd_ratio: mean(&|t| pick(t).slope_emd_deg / t.bicubic.slope_emd_deg.max(1e-9)),
+            curvature_emd_ratio: mean(&|t| {
+                pick(t).curvature_emd_per_km / t.bicubic.curvature_emd_per_km.max(1e-9)
+            }),
+            curvature_p99_ratio: mean(&|t| {
+                pick(t).curvature_p99_per_km / t.real_curvature_p99_per_km.max(1e-9)
+            }),
+            spectrum_closer_tiles: tiles
+                .iter()
+                .filter(|t| {
+                    (pick(t).spectrum_slope - t.real_spectrum_slope).abs()
+                        < (t.bicubic.spectrum_slope - t.real_spectrum_slope).abs()
+                })
+                .count(),
+            breaching_ratio_median: med(&|s| s.breaching_ratio),
+            breaching_ratio_max: tiles
+                .iter()
+                .map(|t| pick(t).breaching_ratio)
+                .fold(0.0, f64::max),
+            depressions_per_km2_median: med(&|s| s.drainage.depressions_per_km2),
+            area_exponent_median: med(&|s| s.drainage.area_exponent),
+            edge_reaching_share_median: med(&|s| s.drainage.edge_reaching_share),
+        }
+    };
+    let real_med = |f: &dyn Fn(&Drainage) -> f64| median(tiles.iter().map(|t| f(&t.real_drainage)));
     Ok(SrReport {
-        model: card.name.clone(),
-        cell_size_m: card.cell_size_m,
+        model,
+        pipeline,
+        cell_size_m,
         factor: f,
-        lowpass_rmse_ratio: mean(&|t| {
-            t.super_resolved.lowpass_rmse_m / t.bicubic.lowpass_rmse_m.max(1e-9)
-        }),
-        slope_emd_ratio: mean(&|t| {
-            t.super_resolved.slope_emd_deg / t.bicubic.slope_emd_deg.max(1e-9)
-        }),
-        curvature_emd_ratio: mean(&|t| {
-            t.super_resolved.curvature_emd_per_km / t.bicubic.curvature_emd_per_km.max(1e-9)
-        }),
-        curvature_p99_ratio: mean(&|t| {
-            t.super_resolved.curvature_p99_per_km / t.real_curvature_p99_per_km.max(1e-9)
-        }),
-        spectrum_closer_tiles: tiles
-            .iter()
-            .filter(|t| {
-                (t.super_resolved.spectrum_slope - t.real_spectrum_slope).abs()
-                    < (t.bicubic.spectrum_slope - t.real_spectrum_slope).abs()
-            })
-            .count(),
+        drainage: opts.drainage,
+        super_resolved: summary(&|t| &t.super_resolved),
+        undrained: summary(&|t| &t.undrained),
+        bicubic: summary(&|t| &t.bicubic),
+        real_depressions_per_km2_median: real_med(&|d| d.depressions_per_km2),
+        real_area_exponent_median: real_med(&|d| d.area_exponent),
+        real_edge_reaching_share_median: real_med(&|d| d.edge_reaching_share),
         seam_gradient_p99_ratio_max: tiles
             .iter()
             .map(|t| t.seam_gradient_p99_ratio)

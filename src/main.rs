@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use styledem::graph::eval::OutputStatus;
 use styledem::graph::{BuildOptions, Cache, GraphError, NodeReport, Status};
@@ -146,11 +147,55 @@ enum Command {
         /// The patches' noise seed (as SuperResolve's `noise_seed`; default 0).
         #[arg(long)]
         noise_seed: Option<u64>,
+        /// The drainage stage's strength (as SuperResolve's `drainage`); the
+        /// terrain is also scored without the stage.
+        #[arg(long, default_value_t = styledem::nodes::super_resolve::DRAINAGE)]
+        drainage: f64,
         /// Also write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write each tile's hillshades (real, super-resolved, undrained,
+        /// bicubic) into this directory.
+        #[arg(long)]
+        images: Option<PathBuf>,
         /// Also record the figures in the model directory's evaluation.json
         /// (the model card's measurements).
+        #[arg(long)]
+        record: bool,
+    },
+    /// The cascade's test: real terrain at the fine model's cell size,
+    /// averaged down `factor`× (3240 m for the shipped 90 m model), cascaded
+    /// back through the coarse and the fine model, against bicubic and
+    /// against the same cascade without the drainage stage.
+    EvalCascade {
+        /// The coarse model directory.
+        #[arg(long)]
+        coarse: PathBuf,
+        /// The fine model directory (the figures are recorded in its
+        /// evaluation.json).
+        #[arg(long)]
+        fine: PathBuf,
+        /// Reference DEM tiles (typically the held-out ones).
+        #[arg(long, num_args = 1.., required = true)]
+        reference: Vec<PathBuf>,
+        /// The reduction, a multiple of coarse ÷ fine cell size.
+        #[arg(long, default_value_t = 36)]
+        factor: usize,
+        /// The window cut from each tile's centre, in fine cells (at most).
+        #[arg(long, default_value_t = 720)]
+        window: usize,
+        #[arg(long)]
+        noise_seed: Option<u64>,
+        /// The drainage stage's strength (as Cascade's `drainage`).
+        #[arg(long, default_value_t = styledem::nodes::super_resolve::DRAINAGE)]
+        drainage: f64,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Write each tile's hillshades (real, cascaded, undrained, bicubic)
+        /// into this directory.
+        #[arg(long)]
+        images: Option<PathBuf>,
+        /// Also record the figures in the fine model's evaluation.json.
         #[arg(long)]
         record: bool,
     },
@@ -439,70 +484,66 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             factor,
             window,
             noise_seed,
+            drainage,
             json,
+            images,
             record,
         } => {
             let m = styledem::nets::Model::load(&model)?;
-            let r = styledem::eval::evaluate_super_resolution(
-                &m,
-                &reference,
-                &styledem::eval::SrOptions {
-                    factor,
-                    window,
-                    noise_seed,
-                },
-            )?;
-            println!(
-                "{}: {}× reduction to {} m, super-resolved back to {} m, against bicubic",
-                r.model,
-                r.factor,
-                r.cell_size_m * r.factor as f64,
-                r.cell_size_m
-            );
-            println!(
-                "{:<12} {:>6} {:>17} {:>17} {:>24} {:>9} {:>12}",
-                "tile",
-                "cells",
-                "low-pass RMSE m",
-                "slope EMD°",
-                "spectrum real/SR/bic",
-                "seam p99",
-                "curv p99 ×"
-            );
-            for t in &r.tiles {
-                println!(
-                    "{:<12} {:>6} {:>8.1} {:>8.1} {:>8.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>9.2} {:>12.2}",
-                    t.tile,
-                    t.cells,
-                    t.super_resolved.lowpass_rmse_m,
-                    t.bicubic.lowpass_rmse_m,
-                    t.super_resolved.slope_emd_deg,
-                    t.bicubic.slope_emd_deg,
-                    t.real_spectrum_slope,
-                    t.super_resolved.spectrum_slope,
-                    t.bicubic.spectrum_slope,
-                    t.seam_gradient_p99_ratio,
-                    t.super_resolved.curvature_p99_per_km / t.real_curvature_p99_per_km.max(1e-9)
-                );
+            let opts = styledem::eval::SrOptions {
+                factor,
+                window,
+                noise_seed,
+                drainage,
+                images: images.clone(),
+            };
+            if let Some(dir) = &images {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create {}", dir.display()))?;
             }
-            println!(
-                "low-pass RMSE SR/bicubic {:.2} (goal ≤ 1.2); slope EMD SR/bicubic {:.2} (goal ≤ 0.5); \
-                 spectrum closer than bicubic on {}/{} tiles; seam gradient p99 ratio ≤ {:.2} (goal ≤ 1)",
-                r.lowpass_rmse_ratio,
-                r.slope_emd_ratio,
-                r.spectrum_closer_tiles,
-                r.tiles.len(),
-                r.seam_gradient_p99_ratio_max
-            );
-            println!(
-                "curvature: distance to real SR/bicubic {:.2}; p99 SR/real {:.2} (above 1: sharper than real)",
-                r.curvature_emd_ratio, r.curvature_p99_ratio
-            );
+            let r = styledem::eval::evaluate_super_resolution(&m, &reference, &opts)?;
+            print_sr_report(&r);
             if let Some(path) = json {
                 write_json(&path, &r)?;
             }
             if record {
                 let at = styledem::eval::record(&model, "super_resolution", &r)?;
+                println!("recorded in {}", at.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::EvalCascade {
+            coarse,
+            fine,
+            reference,
+            factor,
+            window,
+            noise_seed,
+            drainage,
+            json,
+            images,
+            record,
+        } => {
+            let c = styledem::nets::Model::load(&coarse)?;
+            let f = styledem::nets::Model::load(&fine)?;
+            let opts = styledem::eval::SrOptions {
+                factor,
+                window,
+                noise_seed,
+                drainage,
+                images: images.clone(),
+            };
+            if let Some(dir) = &images {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create {}", dir.display()))?;
+            }
+            let r = styledem::eval::evaluate_cascade(&c, &f, &reference, &opts)?;
+            print_sr_report(&r);
+            if let Some(path) = json {
+                write_json(&path, &r)?;
+            }
+            if record {
+                let at = styledem::eval::record(&fine, "cascade", &r)?;
                 println!("recorded in {}", at.display());
             }
             Ok(ExitCode::SUCCESS)
@@ -861,4 +902,76 @@ fn write_json(path: &std::path::Path, report: &impl serde::Serialize) -> anyhow:
         })
     })?;
     Ok(())
+}
+
+/// The table of `eval-sr` and `eval-cascade`.
+fn print_sr_report(r: &styledem::eval::SrReport) {
+    println!(
+        "{} ({}): {}× reduction to {} m, rebuilt at {} m with drainage {}, against bicubic \
+         and without the drainage stage",
+        r.model,
+        r.pipeline,
+        r.factor,
+        r.cell_size_m * r.factor as f64,
+        r.cell_size_m,
+        r.drainage
+    );
+    println!(
+        "{:<12} {:>6} {:>18} {:>22} {:>8} {:>24} {:>9} {:>10}",
+        "tile",
+        "cells",
+        "slope EMD° SR/bic",
+        "breaching ×real SR/un/bic",
+        "real τ",
+        "τ SR/un/bic",
+        "seam p99",
+        "curv p99 ×"
+    );
+    for t in &r.tiles {
+        println!(
+            "{:<12} {:>6} {:>9.2} {:>8.2} {:>7.2} {:>7.2} {:>6.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>9.2} {:>10.2}",
+            t.tile,
+            t.cells,
+            t.super_resolved.slope_emd_deg,
+            t.bicubic.slope_emd_deg,
+            t.super_resolved.breaching_ratio,
+            t.undrained.breaching_ratio,
+            t.bicubic.breaching_ratio,
+            t.real_drainage.area_exponent,
+            t.super_resolved.drainage.area_exponent,
+            t.undrained.drainage.area_exponent,
+            t.bicubic.drainage.area_exponent,
+            t.seam_gradient_p99_ratio,
+            t.super_resolved.curvature_p99_per_km / t.real_curvature_p99_per_km.max(1e-9)
+        );
+    }
+    let n = r.tiles.len();
+    for (name, s) in [
+        ("with the drainage stage", &r.super_resolved),
+        ("without it", &r.undrained),
+        ("bicubic", &r.bicubic),
+    ] {
+        println!(
+            "{name}: breaching ×real median {:.2} (goal ≤ 1.5), max {:.2} (goal ≤ 3); slope EMD \
+             ×bicubic {:.2} (goal ≤ 0.5); spectrum closer than bicubic on {}/{n} tiles; curvature \
+             p99 ×real {:.2} (goal 0.8–1.25); low-pass RMSE ×bicubic {:.2}; depressions/km² {:.3} \
+             (real {:.3}); τ {:.2} (real {:.2}); edge-reaching share {:.3} (real {:.3})",
+            s.breaching_ratio_median,
+            s.breaching_ratio_max,
+            s.slope_emd_ratio,
+            s.spectrum_closer_tiles,
+            s.curvature_p99_ratio,
+            s.lowpass_rmse_ratio,
+            s.depressions_per_km2_median,
+            r.real_depressions_per_km2_median,
+            s.area_exponent_median,
+            r.real_area_exponent_median,
+            s.edge_reaching_share_median,
+            r.real_edge_reaching_share_median,
+        );
+    }
+    println!(
+        "seam gradient p99 ratio ≤ {:.2} (goal ≤ 1)",
+        r.seam_gradient_p99_ratio_max
+    );
 }

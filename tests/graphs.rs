@@ -69,7 +69,9 @@ fn example_graphs_build() {
 /// The README's one-corner edit on the shipped fine model: moving the brush
 /// stroke of `graphs/brush-super-resolve-90m.ron` recomputes only the
 /// super-resolution patches under it, and the far corner of the output stays
-/// the same bit for bit.
+/// the same to within a centimetre, while the terrain under the stroke moves
+/// by metres (the drainage stage runs over the whole output: drainage areas,
+/// and so incision, change downstream of an edit).
 #[test]
 fn moving_the_brush_recomputes_only_the_patches_under_it() {
     let Some(dem) = common::shared_dem() else {
@@ -101,9 +103,18 @@ fn moving_the_brush_recomputes_only_the_patches_under_it() {
     let after = styledem::io::read(&sr_tif).unwrap();
     assert_eq!((after.width(), after.height()), (384, 384));
     assert_ne!(before.data(), after.data());
+    let mut far = 0.0f32;
     for y in 256..384 {
         for x in 256..384 {
-            assert_eq!(after.get(x, y).to_bits(), before.get(x, y).to_bits());
+            far = far.max((after.get(x, y) - before.get(x, y)).abs());
         }
     }
+    assert!(far < 0.01, "the far corner moved by {far} m");
+    let mut near = 0.0f32;
+    for y in 0..96 {
+        for x in 0..96 {
+            near = near.max((after.get(x, y) - before.get(x, y)).abs());
+        }
+    }
+    assert!(near > 1.0, "the stroke moved the terrain by {near} m");
 }

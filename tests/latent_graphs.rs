@@ -366,8 +366,82 @@ fn eval_sr_compares_super_resolution_and_bicubic_with_the_real_terrain() {
         );
         assert!(t["bicubic"]["curvature_emd_per_km"].as_f64().unwrap() > 0.0);
     }
-    assert!(r["curvature_emd_ratio"].as_f64().unwrap() > 0.0);
-    assert!(r["spectrum_closer_tiles"].as_u64().unwrap() <= 2);
+    for method in ["super_resolved", "undrained", "bicubic"] {
+        let s = &r[method];
+        assert!(s["spectrum_closer_tiles"].as_u64().unwrap() <= 2, "{s}");
+        assert!(
+            s["breaching_ratio_median"].as_f64().unwrap().is_finite(),
+            "{s}"
+        );
+    }
+    assert!(r["super_resolved"]["curvature_emd_ratio"].as_f64().unwrap() > 0.0);
+    assert!(r["real_area_exponent_median"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn eval_cascade_reduces_real_terrain_and_rebuilds_it_through_two_models() {
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let (coarse, fine) = (tmp.path().join("coarse"), tmp.path().join("fine"));
+    let tiny = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny");
+    common::copy_model(&tiny, &fine);
+    common::copy_model(&tiny, &coarse);
+    // The coarse model: the same networks at three times the cell size.
+    let card = std::fs::read_to_string(coarse.join("card.ron")).unwrap();
+    std::fs::write(
+        coarse.join("card.ron"),
+        card.replace("cell_size_m: 540.0", "cell_size_m: 1620.0"),
+    )
+    .unwrap();
+    let json = tmp.path().join("cascade.json");
+    let images = tmp.path().join("images");
+    let cmd = |factor: &str| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_styledem"));
+        c.arg("eval-cascade")
+            .arg("--coarse")
+            .arg(&coarse)
+            .arg("--fine")
+            .arg(&fine)
+            .arg("--reference")
+            .arg(dem.join("srtm3/N28E083.tif"))
+            .args(["--factor", factor, "--window", "96", "--record", "--json"])
+            .arg(&json)
+            .arg("--images")
+            .arg(&images);
+        c
+    };
+    // The reduction must be a multiple of coarse ÷ fine.
+    let out = cmd("4").output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("multiple"));
+    let table = common::run_ok(&mut cmd("6"));
+    assert!(
+        table.contains("cascade") && table.contains("goal"),
+        "{table}"
+    );
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(r["pipeline"], "cascade");
+    let recorded: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(fine.join("evaluation.json")).unwrap()).unwrap();
+    assert_eq!(recorded["cascade"], r);
+    let t = &r["tiles"][0];
+    assert_eq!(t["cells"], 96);
+    // Back-projection at both stages keeps the large scales of the input.
+    let sr = t["super_resolved"]["lowpass_rmse_m"].as_f64().unwrap();
+    let bic = t["bicubic"]["lowpass_rmse_m"].as_f64().unwrap();
+    assert!(sr < 3.0 * bic, "{t}");
+    // Real 90 m Himalaya has closed depressions, and a drainage network.
+    assert!(t["real_drainage"]["breaching_m3_per_km2"].as_f64().unwrap() > 0.0);
+    let tau = t["real_drainage"]["area_exponent"].as_f64().unwrap();
+    assert!((0.3..0.7).contains(&tau), "{tau}");
+    for name in ["real", "super-resolved", "undrained", "bicubic"] {
+        assert!(
+            images.join(format!("N28E083-{name}.png")).exists(),
+            "{name}"
+        );
+    }
 }
 
 #[test]
@@ -478,12 +552,14 @@ fn cascade_runs_coarse_then_fine_and_recomputes_only_touched_patches() {
         models: { "coarse": "models/coarse", "fine": "models/fine" },
         nodes: {
             "low":    Load(path: "in.tif"),
-            "world":  Cascade(input: "low", coarse: "coarse", fine: "fine"),
+            "world":  Cascade(input: "low", coarse: "coarse", fine: "fine", drainage: 0.0),
+            "drained": Cascade(input: "low", coarse: "coarse", fine: "fine"),
             "seed":   Sample(model: "coarse", seed: 5, range: (200.0, 1400.0)),
             "detail": Sample(model: "fine", seed: 9),
             "dream":  Cascade(input: "seed", coarse: "coarse", fine: "fine", style: "detail", level: 3),
             "out":    Export(input: "world", path: "world.tif"),
             "out2":   Export(input: "dream", path: "dream.tif"),
+            "out3":   Export(input: "drained", path: "drained.tif"),
         },
     )"#;
     std::fs::write(root.join("g.ron"), graph).unwrap();
@@ -504,6 +580,15 @@ fn cascade_runs_coarse_then_fine_and_recomputes_only_touched_patches() {
     let t = world.georef().unwrap().transform;
     assert_eq!((t[0], t[3]), (400_000.0, 3_000_000.0));
     assert_agrees_with_input(&world, &low(false));
+    // With the drainage stage (the default) the world keeps the input's
+    // large scales and drains: it needs far less breaching.
+    let drained = io::read(&root.join("drained.tif")).unwrap();
+    assert_agrees_with_input(&drained, &low(false));
+    let (b0, b1) = (
+        styledem::terrain::drainage::drainage(&world).breaching_m3_per_km2,
+        styledem::terrain::drainage::drainage(&drained).breaching_m3_per_km2,
+    );
+    assert!(b1 < 0.5 * b0, "breaching {b0} → {b1} m³/km²");
     // A latent of the coarse model: one 16² patch of 540 m, 96² at 90 m.
     let dream = io::read(&root.join("dream.tif")).unwrap();
     assert_eq!((dream.width(), dream.height()), (96, 96));
@@ -512,6 +597,8 @@ fn cascade_runs_coarse_then_fine_and_recomputes_only_touched_patches() {
 
     // One corner cell edited: the coarse patches holding it and the fine
     // patches over those recompute; the rest come from the per-patch cache.
+    // (Without the drainage stage: with it, the coarse stage's drainage
+    // changes downstream of the edit and the fine patches over that change.)
     io::write(&low(true), &root.join("in.tif"), &WriteOptions::default()).unwrap();
     let second = f.build_ok();
     let t2 = tiles(&second, "world");

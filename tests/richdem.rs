@@ -76,3 +76,119 @@ fn breaching_volume_matches_richdem_within_one_percent() {
         );
     }
 }
+
+const FLOW_SCRIPT: &str = r#"
+import sys, numpy as np, richdem as rd
+np.in1d = getattr(np, "in1d", np.isin)  # pysheds 0.5 on numpy 2
+from pysheds.grid import Grid
+from pysheds.view import Raster, ViewFinder
+from affine import Affine
+w, h = int(sys.argv[3]), int(sys.argv[4])
+a = np.fromfile(sys.argv[1], dtype='<f4').reshape(h, w)
+ours = np.fromfile(sys.argv[2], dtype='<f4').reshape(h, w)
+dem = rd.rdarray(a.copy(), no_data=-3.0e38)
+rd.FillDepressions(dem, epsilon=True, in_place=True)
+np.asarray(dem, dtype='<f4').tofile(sys.argv[5])
+# Our depression-resolved surface, ringed by a moat so that pysheds, like
+# us, lets every edge cell drain off the grid.
+p = np.pad(ours.astype(np.float64), 1, constant_values=float(ours.min()) - 1e6)
+r = Raster(p, viewfinder=ViewFinder(affine=Affine(1, 0, 0, 0, -1, 0), shape=p.shape, nodata=np.nan))
+g = Grid.from_raster(r)
+fdir = g.flowdir(r, routing='d8', nodata_out=np.int64(0), flats=-1, pits=-2)
+acc = g.accumulation(fdir, routing='d8')
+np.asarray(acc, dtype='<f4')[1:-1, 1:-1].tofile(sys.argv[6])
+"#;
+
+fn have_pysheds() -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", "import pysheds, richdem, numpy"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    assert!(
+        ok || !common::in_ci(),
+        "CI must have pysheds (pip install pysheds)"
+    );
+    if !ok {
+        eprintln!("skipping: Python pysheds is not installed (pip install pysheds)");
+    }
+    ok
+}
+
+fn read_f32(path: &std::path::Path) -> Vec<f32> {
+    std::fs::read(path)
+        .unwrap()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+/// The flow routing of the drainage stage and of `eval-sr`'s drainage
+/// figures agrees with peers on real DEMs: its depression-resolved surface
+/// with RichDEM's `FillDepressions(epsilon=True)` (the same levels, up to the
+/// ε increments of flats), and its D8 steepest-descent drainage areas on that
+/// surface with pysheds' `flowdir` + `accumulation`.
+#[test]
+fn flow_routing_matches_richdem_and_pysheds() {
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
+    if !have_richdem() || !have_pysheds() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for tile in ["N28E083", "N52E018", "N44W110"] {
+        let hf = styledem::io::read(&dem.join(format!("srtm3/{tile}.tif"))).unwrap();
+        let mut hf = to_square_cells(&hf, None).unwrap();
+        styledem::terrain::fill_voids(&mut hf).unwrap();
+        let hf = hf
+            .crop(0, 0, hf.width().min(500), hf.height().min(500))
+            .unwrap();
+        let (w, h) = (hf.width(), hf.height());
+        let r = styledem::terrain::drainage::route(hf.data(), w, h);
+        let path = |name: &str| dir.path().join(format!("{tile}-{name}.f32"));
+        for (name, v) in [("dem", hf.data()), ("ours", &r.filled[..])] {
+            let bytes: Vec<u8> = v.iter().flat_map(|v| v.to_le_bytes()).collect();
+            std::fs::write(path(name), bytes).unwrap();
+        }
+        common::run_ok(
+            Command::new("python3")
+                .args(["-c", FLOW_SCRIPT])
+                .arg(path("dem"))
+                .arg(path("ours"))
+                .args([w.to_string(), h.to_string()])
+                .arg(path("filled"))
+                .arg(path("acc")),
+        );
+        let filled = read_f32(&path("filled"));
+        let acc = read_f32(&path("acc"));
+        assert_eq!((filled.len(), acc.len()), (w * h, w * h));
+        let level = r
+            .filled
+            .iter()
+            .zip(&filled)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        let same = r
+            .area
+            .iter()
+            .zip(&acc)
+            .filter(|(a, b)| (**a - **b as f64).abs() < 0.5)
+            .count() as f64
+            / (w * h) as f64;
+        let (mut big, mut big_same) = (0, 0);
+        for (a, b) in r.area.iter().zip(&acc) {
+            if *b >= 1000.0 {
+                big += 1;
+                big_same += usize::from((a / *b as f64 - 1.0).abs() < 0.01);
+            }
+        }
+        let big_share = big_same as f64 / big.max(1) as f64;
+        eprintln!(
+            "{tile}: fill levels within {level} m; same area on {same:.5} of cells, \
+             {big_share:.5} of the {big} with A ≥ 1000"
+        );
+        assert!(level < 0.01, "{tile}: {level}");
+        assert!(same > 0.999, "{tile}: {same}");
+        assert!(big_share > 0.999, "{tile}: {big_share}");
+    }
+}

@@ -133,6 +133,10 @@ pub enum Node {
         level: Option<usize>,
         #[serde(default)]
         noise_seed: Option<u64>,
+        /// The drainage stage's strength (see `super_resolve::drain`): 0
+        /// leaves it out; 1 unless given.
+        #[serde(default)]
+        drainage: Option<f64>,
     },
     /// The paper's cascade: the `coarse` model makes the large-scale
     /// structure of `input` (generates a latent of it, or super-resolves a
@@ -149,6 +153,9 @@ pub enum Node {
         level: Option<usize>,
         #[serde(default)]
         noise_seed: Option<u64>,
+        /// As SuperResolve's, at both stages.
+        #[serde(default)]
+        drainage: Option<f64>,
     },
     /// W+ layers 0..level from `structure` and level.. from `style`.
     StyleMix {
@@ -635,6 +642,7 @@ impl Node {
                 model,
                 level,
                 noise_seed,
+                drainage,
                 ..
             } => super_resolve::run(
                 ctx,
@@ -643,12 +651,14 @@ impl Node {
                 inputs.get(1).copied(),
                 *level,
                 *noise_seed,
+                *drainage,
             ),
             Node::Cascade {
                 coarse,
                 fine,
                 level,
                 noise_seed,
+                drainage,
                 ..
             } => cascade::run(
                 ctx,
@@ -658,6 +668,7 @@ impl Node {
                 inputs.get(1).copied(),
                 *level,
                 *noise_seed,
+                *drainage,
             ),
             Node::MaskBlend {
                 strokes,

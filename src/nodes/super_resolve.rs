@@ -1,4 +1,4 @@
-//! `SuperResolve(input, model, style, level, noise_seed)`: the paper's patch
+//! `SuperResolve(input, model, style, level, noise_seed, drainage)`: the paper's patch
 //! pipeline. The input is enlarged to the model's cell size (bicubic), cut
 //! into the (2k−1)² half-overlapping patches of the model's size, and each
 //! patch is encoded, optionally style-mixed with `style` from `level` on,
@@ -21,6 +21,11 @@
 //! plain head: `eval-sr`'s slope EMD ratio 0.48 with it, 0.42 without), and
 //! the W+ path of an encoder trained with a residual head leaves the detail
 //! to the projection and is smoother alone (0.55–0.63).
+//!
+//! The stitched, back-projected terrain then goes through the drainage stage
+//! ([`drain`]): generated detail laid on the input's large-scale shape dams
+//! every valley that runs against it, and the stage cuts that detail into
+//! valley networks that drain, keeping the scales the input resolves.
 
 use std::path::Path;
 
@@ -32,16 +37,19 @@ use crate::graph::{Digest, Value};
 use crate::heightfield::Heightfield;
 use crate::nets::{Latent, Model, Noise};
 use crate::terrain::blend::feather;
+use crate::terrain::erosion::{self, StreamPower};
+use crate::terrain::hydrology::neighbours;
 use crate::terrain::resample_to_size;
 use crate::terrain::retarget::match_histogram;
 use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
 
-/// 4: every patch draws its own noise maps.
-pub const VERSION: u32 = 4;
+/// 5: the drainage stage.
+pub const VERSION: u32 = 5;
 
 /// Cells blended across each stitching cut.
 pub(crate) const BLEND: usize = 2;
 
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     ctx: &RunContext<'_>,
     model: &Path,
@@ -49,11 +57,23 @@ pub fn run(
     style: Option<&Value>,
     level: Option<usize>,
     noise_seed: Option<u64>,
+    drainage: Option<f64>,
 ) -> Result<Value> {
     let m = models::get(model)?;
     let style = style.map(latent_value).transpose()?;
     let noise = patch_noise_seed(noise_seed);
-    super_resolve(ctx, &m, heightfield(input)?, style, level, noise, &[]).map(Value::Heightfield)
+    let drainage = drainage.unwrap_or(DRAINAGE);
+    super_resolve(
+        ctx,
+        &m,
+        heightfield(input)?,
+        style,
+        level,
+        noise,
+        drainage,
+        &[],
+    )
+    .map(Value::Heightfield)
 }
 
 /// The noise of the patch pipeline: one noise field over the whole layout,
@@ -68,6 +88,7 @@ pub(crate) fn patch_noise_seed(noise_seed: Option<u64>) -> Noise {
 /// The pipeline on one model. `stage` digests go into every patch's cache
 /// key beside the patch itself (a node that runs the pipeline twice tells
 /// its stages apart with them).
+#[allow(clippy::too_many_arguments)]
 pub fn super_resolve(
     ctx: &RunContext<'_>,
     m: &Model,
@@ -75,10 +96,110 @@ pub fn super_resolve(
     style: Option<&Latent>,
     level: Option<usize>,
     noise: Noise,
+    drainage: f64,
     stage: &[Digest],
 ) -> Result<Heightfield> {
     let (out, _) = super_resolve_stitched(ctx, m, hf, style, level, noise, stage, false)?;
-    back_project(out, hf)
+    drain(back_project(out, hf)?, hf, drainage)
+}
+
+/// The drainage stage's strength where a node gives none.
+pub const DRAINAGE: f64 = 1.0;
+
+/// The scale, in cells, from which the drainage stage keeps a same-size
+/// input's shape.
+const SAME_SIZE_LOWPASS: usize = 4;
+
+/// Steps of the drainage stage.
+const DRAINAGE_STEPS: usize = 40;
+
+/// The stream-power parameters of one drainage step at `strength` (chosen on
+/// `eval-sr`'s held-out tiles: the lowest breaching that keeps the slope,
+/// spectrum and curvature goals; see the README's table). Erodibility and
+/// diffusivity both scale with it, so a stronger stage cuts deeper valleys of
+/// the same width.
+pub fn drainage_step(strength: f64, cell: f64) -> StreamPower {
+    StreamPower {
+        k: 2.1e-4 * strength,
+        m: 0.45,
+        n: 1.0,
+        // 2.5 m²/yr at 90 m: 0.31 of a cell's area per step, at any cell
+        // size, so that hillslopes smooth over the same number of cells.
+        diffusion: 2.5 * strength * (cell / 90.0).powi(2),
+        uplift: 0.0,
+        dt: 1000.0,
+        steps: 1,
+    }
+}
+
+/// The drainage stage: a short stream-power relaxation (see
+/// [`crate::terrain::erosion`]) that keeps the input's low-pass. Each of its
+/// steps routes flow over the terrain, incises along the flow graph (lakes
+/// drain by their outlets cutting back) and back-projects onto `input`, so
+/// valleys cut where the generated detail drains while the scales the input
+/// resolves stay the input's. `strength` (≥ 0) scales the erodibility and
+/// the diffusivity; 0 leaves `out` as it is.
+pub(crate) fn drain(
+    mut out: Heightfield,
+    input: &Heightfield,
+    strength: f64,
+) -> Result<Heightfield> {
+    if !(strength.is_finite() && strength >= 0.0) {
+        return Err(Error::parameter(format!(
+            "drainage must be a number ≥ 0 (0: no drainage stage), not {strength}"
+        )));
+    }
+    if strength == 0.0 {
+        return Ok(out);
+    }
+    let (w, h, cell) = (out.width(), out.height(), out.cell_size());
+    let p = drainage_step(strength, cell);
+    p.check()?;
+    // An input at the output's own resolution resolves every scale; the
+    // stage then keeps its shape at scales of SAME_SIZE_LOWPASS cells and
+    // more, and cuts the finer ones.
+    let reduced;
+    let input = if input.cell_size() / cell >= 2.0 {
+        input
+    } else {
+        reduced = resample_to_size(
+            input,
+            input.width().div_ceil(SAME_SIZE_LOWPASS),
+            input.height().div_ceil(SAME_SIZE_LOWPASS),
+        )?;
+        &reduced
+    };
+    // The grid's edge is the base level: incision does not lower it, and
+    // back-projection, which spreads each coarse cell's lost height over all
+    // its fine cells, must not raise it step after step into a rim that dams
+    // the valleys (without a fixed base level, valleys would deepen at every
+    // step while back-projection raised the hillslopes to keep the means).
+    // Where a valley leaves the grid, though, the edge cell sinks to the
+    // valley floor beside it, as the valley would go on beyond the window.
+    let interior = |i: usize| {
+        let (x, y) = (i % w, i / w);
+        x > 0 && y > 0 && x + 1 < w && y + 1 < h
+    };
+    let edge: Vec<usize> = (0..w * h).filter(|&i| !interior(i)).collect();
+    let mut base: Vec<f32> = edge.iter().map(|&i| out.data()[i]).collect();
+    for _ in 0..DRAINAGE_STEPS {
+        let d = out.data_mut();
+        for (&i, b) in edge.iter().zip(&mut base) {
+            for m in neighbours(w, h, i) {
+                if interior(m) {
+                    *b = b.min(d[m]);
+                }
+            }
+            d[i] = *b;
+        }
+        erosion::step(out.data_mut(), w, h, cell, &p);
+        out = back_project(out, input)?;
+        let d = out.data_mut();
+        for (&i, &b) in edge.iter().zip(&base) {
+            d[i] = b;
+        }
+    }
+    Ok(out)
 }
 
 /// Iterations of [`back_project`].
@@ -252,6 +373,47 @@ mod tests {
         assert!(worst < 2.0, "{worst}");
     }
 
+    /// The drainage stage cuts the dams of detail that runs against the
+    /// input's slope (so far fewer closed depressions remain) and keeps the
+    /// input's large-scale shape; 0 leaves the terrain as it is.
+    #[test]
+    fn the_drainage_stage_drains_detail_and_keeps_the_input() {
+        use crate::terrain::drainage::drainage;
+        use crate::terrain::resample_to_size;
+        // A valley at 540 m, and at 90 m that valley with ridges across it
+        // (each a dam) and a hummocky surface.
+        let (n, f) = (96usize, 6usize);
+        let fine = |x: f32, y: f32| {
+            let valley = 1000.0 + 4.0 * x + 0.2 * (y - 48.0).powi(2);
+            let ridges = 12.0 * ((x * 0.7).sin().max(0.0)) + 3.0 * (x * 1.3 + y * 0.9).sin();
+            valley + ridges
+        };
+        let data = (0..n * n)
+            .map(|i| fine((i % n) as f32, (i / n) as f32))
+            .collect();
+        let out = Heightfield::new(n, n, data, 90.0).unwrap();
+        let input = resample_to_size(&out, n / f, n / f).unwrap();
+        let out = back_project(out, &input).unwrap();
+        assert_eq!(drain(out.clone(), &input, 0.0).unwrap(), out);
+        assert!(drain(out.clone(), &input, -1.0).is_err());
+        let drained = drain(out.clone(), &input, DRAINAGE).unwrap();
+        let (before, after) = (drainage(&out), drainage(&drained));
+        assert!(
+            after.breaching_m3_per_km2 < 0.2 * before.breaching_m3_per_km2,
+            "{before:?} → {after:?}"
+        );
+        let low = resample_to_size(&drained, n / f, n / f).unwrap();
+        let rms = (low
+            .data()
+            .iter()
+            .zip(input.data())
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum::<f64>()
+            / low.len() as f64)
+            .sqrt();
+        assert!(rms < 2.0, "low-pass RMSE {rms} m");
+    }
+
     /// On a plain slope every patch's input is the same once normalised, so
     /// with the same noise in every patch they would all carry the same
     /// detail; the patches' windows of one noise field make them differ.
@@ -268,7 +430,7 @@ mod tests {
             tiles: None,
         };
         let detail = |noise| {
-            let out = super_resolve(&ctx, &m, &ramp, None, None, noise, &[]).unwrap();
+            let out = super_resolve(&ctx, &m, &ramp, None, None, noise, 0.0, &[]).unwrap();
             let plane = resample_to_size(&ramp, out.width(), out.height()).unwrap();
             let d: Vec<f32> = out
                 .data()

@@ -45,9 +45,9 @@ fn key(v: f32) -> u32 {
 
 /// A queue entry: elevation key and insertion order packed in one u64 (grids
 /// hold fewer than 2^32 cells, see `MAX_CELLS`), then the cell.
-type Entry = Reverse<(u64, u32)>;
+pub(super) type Entry = Reverse<(u64, u32)>;
 
-fn entry(v: f32, order: &mut u32, i: usize) -> Entry {
+pub(super) fn entry(v: f32, order: &mut u32, i: usize) -> Entry {
     let e = Reverse((((key(v) as u64) << 32) | *order as u64, i as u32));
     *order = order.wrapping_add(1);
     e
@@ -69,7 +69,7 @@ pub struct Change {
 
 /// The D8 neighbours of cell `i`, in a fixed order. Interior cells (all but
 /// the border) take a fast path without bounds checks per neighbour.
-fn neighbours(w: usize, h: usize, i: usize) -> Neighbours {
+pub fn neighbours(w: usize, h: usize, i: usize) -> Neighbours {
     let (x, y) = (i % w, i / w);
     let mut n = Neighbours {
         cells: [0; 8],
@@ -100,7 +100,7 @@ fn neighbours(w: usize, h: usize, i: usize) -> Neighbours {
     n
 }
 
-struct Neighbours {
+pub struct Neighbours {
     cells: [usize; 8],
     len: usize,
     at: usize,

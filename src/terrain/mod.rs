@@ -5,10 +5,14 @@
 //! - [`fill`]: void (nodata) filling by multigrid membrane inpainting.
 //! - [`retarget`]: histogram matching (exact CDF) and mean/range matching.
 //! - [`hydrology`]: priority-flood filling and complete breaching.
+//! - [`drainage`]: D8 flow routing, drainage areas and drainage-network figures.
+//! - [`erosion`]: stream-power incision and hillslope diffusion (Braun & Willett 2013).
 //! - [`metrics`]: drainage, slope and spectrum measures of realism.
 //! - [`tiling`]: half-overlapping patches and minimum-error-cut stitching.
 
 pub mod blend;
+pub mod drainage;
+pub mod erosion;
 pub mod fill;
 pub mod hydrology;
 pub mod metrics;
