@@ -502,15 +502,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     .with_context(|| format!("cannot create {}", dir.display()))?;
             }
             let r = styledem::eval::evaluate_super_resolution(&m, &reference, &opts)?;
-            print_sr_report(&r);
-            if let Some(path) = json {
-                write_json(&path, &r)?;
-            }
-            if record {
-                let at = styledem::eval::record(&model, "super_resolution", &r)?;
-                println!("recorded in {}", at.display());
-            }
-            Ok(ExitCode::SUCCESS)
+            report_sr(&r, json, record.then_some((&model, "super_resolution")))
         }
         Command::EvalCascade {
             coarse,
@@ -538,15 +530,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     .with_context(|| format!("cannot create {}", dir.display()))?;
             }
             let r = styledem::eval::evaluate_cascade(&c, &f, &reference, &opts)?;
-            print_sr_report(&r);
-            if let Some(path) = json {
-                write_json(&path, &r)?;
-            }
-            if record {
-                let at = styledem::eval::record(&fine, "cascade", &r)?;
-                println!("recorded in {}", at.display());
-            }
-            Ok(ExitCode::SUCCESS)
+            report_sr(&r, json, record.then_some((&fine, "cascade")))
         }
         Command::Eval {
             model,
@@ -902,6 +886,25 @@ fn write_json(path: &std::path::Path, report: &impl serde::Serialize) -> anyhow:
         })
     })?;
     Ok(())
+}
+
+/// Prints the report of `eval-sr` or `eval-cascade`, writes it as JSON
+/// where asked, and records it as `record`'s section of that model's
+/// evaluation.json.
+fn report_sr(
+    r: &styledem::eval::SrReport,
+    json: Option<PathBuf>,
+    record: Option<(&PathBuf, &str)>,
+) -> anyhow::Result<ExitCode> {
+    print_sr_report(r);
+    if let Some(path) = json {
+        write_json(&path, r)?;
+    }
+    if let Some((model, section)) = record {
+        let at = styledem::eval::record(model, section, r)?;
+        println!("recorded in {}", at.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// The table of `eval-sr` and `eval-cascade`.

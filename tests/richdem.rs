@@ -20,19 +20,25 @@ d = np.asarray(dem, dtype=np.float64) - np.asarray(b, dtype=np.float64)
 print("VOLUME", repr(float(d[d > 0].sum())))
 "#;
 
-fn have_richdem() -> bool {
+/// Whether Python can import `modules` (which `.ci/test` installs with
+/// `pip install {pip}`); CI must have them, elsewhere the test skips.
+fn have_python(modules: &str, pip: &str) -> bool {
     let ok = Command::new("python3")
-        .args(["-c", "import richdem, numpy"])
+        .args(["-c", &format!("import {modules}")])
         .output()
         .is_ok_and(|o| o.status.success());
     assert!(
         ok || !common::in_ci(),
-        "CI must have richdem (pip install richdem2 numpy)"
+        "CI must have {modules} (pip install {pip})"
     );
     if !ok {
-        eprintln!("skipping: Python richdem is not installed (pip install richdem2 numpy)");
+        eprintln!("skipping: Python {modules} is not installed (pip install {pip})");
     }
     ok
+}
+
+fn have_richdem() -> bool {
+    have_python("richdem, numpy", "richdem2 numpy")
 }
 
 #[test]
@@ -100,18 +106,7 @@ np.asarray(acc, dtype='<f4')[1:-1, 1:-1].tofile(sys.argv[6])
 "#;
 
 fn have_pysheds() -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", "import pysheds, richdem, numpy"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    assert!(
-        ok || !common::in_ci(),
-        "CI must have pysheds (pip install pysheds)"
-    );
-    if !ok {
-        eprintln!("skipping: Python pysheds is not installed (pip install pysheds)");
-    }
-    ok
+    have_python("pysheds, richdem, numpy", "pysheds richdem2 numpy")
 }
 
 fn read_f32(path: &std::path::Path) -> Vec<f32> {
