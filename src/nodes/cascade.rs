@@ -24,8 +24,8 @@ use super::{RunContext, latent_value, models};
 use crate::error::{Error, Result};
 use crate::graph::{Digest, Value};
 
-/// 4: the drainage stage.
-pub const VERSION: u32 = 4;
+/// 4: the drainage stage; 5: its last, shorter step.
+pub const VERSION: u32 = 5;
 
 #[allow(clippy::too_many_arguments)]
 pub fn run(

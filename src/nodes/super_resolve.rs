@@ -43,8 +43,8 @@ use crate::terrain::resample_to_size;
 use crate::terrain::retarget::match_histogram;
 use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
 
-/// 5: the drainage stage.
-pub const VERSION: u32 = 5;
+/// 5: the drainage stage; 6: its last, shorter step.
+pub const VERSION: u32 = 6;
 
 /// Cells blended across each stitching cut.
 pub(crate) const BLEND: usize = 2;
@@ -110,8 +110,12 @@ pub const DRAINAGE: f64 = 1.0;
 /// input's shape.
 const SAME_SIZE_LOWPASS: usize = 4;
 
-/// Steps of the drainage stage.
+/// Steps of the drainage stage, each back-projected.
 const DRAINAGE_STEPS: usize = 40;
+
+/// The length of the drainage stage's last step, which is not
+/// back-projected, as a share of the others'.
+const LAST_STEP: f64 = 0.3;
 
 /// The stream-power parameters of one drainage step at `strength` (chosen on
 /// `eval-sr`'s held-out tiles: the lowest breaching that keeps the slope,
@@ -199,6 +203,15 @@ pub(crate) fn drain(
             d[i] = b;
         }
     }
+    // Back-projection's smooth corrections raise some channel floors above
+    // the cells they drain to; a last, shorter incision step cuts those new
+    // dams and is not back-projected (the low-pass stays as close to the
+    // input as without the stage: eval-sr's 0.23 of bicubic's error).
+    let last = StreamPower {
+        dt: p.dt * LAST_STEP,
+        ..p
+    };
+    erosion::step(out.data_mut(), w, h, cell, &last);
     Ok(out)
 }
 
