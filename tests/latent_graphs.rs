@@ -617,6 +617,27 @@ fn cascade_runs_coarse_then_fine_and_recomputes_only_touched_patches() {
 }
 
 #[test]
+fn a_negative_drainage_is_refused_where_it_is_written() {
+    let f = Fixture::new(
+        r#"Graph(
+    format: 1,
+    nodes: {
+        "dem": Load(path: "in.tif"),
+        "sr":  SuperResolve(input: "dem", model: "models/tiny", drainage: -0.5),
+        "out": Export(input: "sr", path: "sr.tif"),
+    },
+)"#,
+    );
+    let e = f.build_err();
+    assert!(e.contains("drainage must be a number ≥ 0"), "{e}");
+    assert!(
+        e.contains("g.ron:5:") && e.contains("\"sr\""),
+        "located: {e}"
+    );
+    assert!(!f.root.join("sr.tif").exists());
+}
+
+#[test]
 fn cascade_checks_its_models() {
     let f = Fixture::new(
         r#"Graph(

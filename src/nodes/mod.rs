@@ -548,6 +548,15 @@ impl Node {
             Node::Sample {
                 truncation, range, ..
             } => latent::check_sample(*truncation, *range),
+            Node::SuperResolve {
+                drainage: Some(d), ..
+            }
+            | Node::Cascade {
+                drainage: Some(d), ..
+            } if !(d.is_finite() && *d >= 0.0) => Err((
+                "drainage",
+                format!("drainage must be a number ≥ 0 (0: no drainage stage), not {d}"),
+            )),
             Node::Tile { size, .. } if *size < 2 || !size.is_multiple_of(2) => {
                 Err(("size", format!("size {size} must be even and at least 2")))
             }
