@@ -184,11 +184,13 @@ enum Command {
         /// The window cut from each tile's centre, in fine cells (at most).
         #[arg(long, default_value_t = 720)]
         window: usize,
+        /// The patches' noise seed (as Cascade's `noise_seed`; default 0).
         #[arg(long)]
         noise_seed: Option<u64>,
         /// The drainage stage's strength (as Cascade's `drainage`).
         #[arg(long, default_value_t = styledem::nodes::super_resolve::DRAINAGE)]
         drainage: f64,
+        /// Also write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
         /// Write each tile's hillshades (real, cascaded, undrained, bicubic)
