@@ -131,37 +131,20 @@ enum Command {
     /// The super-resolution test: real terrain at the model's cell size from
     /// each reference tile averaged down FACTOR×, super-resolved back, and
     /// compared with the real terrain beside plain bicubic enlargement
-    /// (low-pass RMSE, slope distribution, spectrum slope, seam gradients).
+    /// (low-pass RMSE, slope distribution, spectrum slope, seam gradients,
+    /// drainage) and beside the same without the drainage stage.
     EvalSr {
         /// A model directory.
         #[arg(long)]
         model: PathBuf,
-        /// Reference DEM tiles (typically the held-out ones).
-        #[arg(long, num_args = 1.., required = true)]
-        reference: Vec<PathBuf>,
+        /// The reduction.
         #[arg(long, default_value_t = 6)]
         factor: usize,
         /// The window cut from each tile's centre, in model cells (at most).
         #[arg(long, default_value_t = 384)]
         window: usize,
-        /// The patches' noise seed (as SuperResolve's `noise_seed`; default 0).
-        #[arg(long)]
-        noise_seed: Option<u64>,
-        /// The drainage stage's strength (as SuperResolve's `drainage`); the
-        /// terrain is also scored without the stage.
-        #[arg(long, default_value_t = styledem::nodes::super_resolve::DRAINAGE)]
-        drainage: f64,
-        /// Also write the report as JSON.
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// Write each tile's hillshades (real, super-resolved, undrained,
-        /// bicubic) into this directory.
-        #[arg(long)]
-        images: Option<PathBuf>,
-        /// Also record the figures in the model directory's evaluation.json
-        /// (the model card's measurements).
-        #[arg(long)]
-        record: bool,
+        #[command(flatten)]
+        eval: PipelineEvalArgs,
     },
     /// The cascade's test: real terrain at the fine model's cell size,
     /// averaged down `factor`× (3240 m for the shipped 90 m model), cascaded
@@ -175,31 +158,14 @@ enum Command {
         /// evaluation.json).
         #[arg(long)]
         fine: PathBuf,
-        /// Reference DEM tiles (typically the held-out ones).
-        #[arg(long, num_args = 1.., required = true)]
-        reference: Vec<PathBuf>,
         /// The reduction, a multiple of coarse ÷ fine cell size.
         #[arg(long, default_value_t = 36)]
         factor: usize,
         /// The window cut from each tile's centre, in fine cells (at most).
         #[arg(long, default_value_t = 720)]
         window: usize,
-        /// The patches' noise seed (as Cascade's `noise_seed`; default 0).
-        #[arg(long)]
-        noise_seed: Option<u64>,
-        /// The drainage stage's strength (as Cascade's `drainage`).
-        #[arg(long, default_value_t = styledem::nodes::super_resolve::DRAINAGE)]
-        drainage: f64,
-        /// Also write the report as JSON.
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// Write each tile's hillshades (real, cascaded, undrained, bicubic)
-        /// into this directory.
-        #[arg(long)]
-        images: Option<PathBuf>,
-        /// Also record the figures in the fine model's evaluation.json.
-        #[arg(long)]
-        record: bool,
+        #[command(flatten)]
+        eval: PipelineEvalArgs,
     },
     /// Build a terrain graph: compute what changed (everything else comes from
     /// the cache) and write the exports whose content changed.
@@ -482,57 +448,34 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::EvalSr {
             model,
-            reference,
             factor,
             window,
-            noise_seed,
-            drainage,
-            json,
-            images,
-            record,
+            eval,
         } => {
             let m = styledem::nets::Model::load(&model)?;
-            let opts = styledem::eval::SrOptions {
-                factor,
-                window,
-                noise_seed,
-                drainage,
-                images: images.clone(),
-            };
-            if let Some(dir) = &images {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("cannot create {}", dir.display()))?;
-            }
-            let r = styledem::eval::evaluate_super_resolution(&m, &reference, &opts)?;
-            report_sr(&r, json, record.then_some((&model, "super_resolution")))
+            let r = styledem::eval::evaluate_super_resolution(
+                &m,
+                &eval.reference,
+                &eval.options(factor, window)?,
+            )?;
+            eval.report(&r, &model, "super_resolution")
         }
         Command::EvalCascade {
             coarse,
             fine,
-            reference,
             factor,
             window,
-            noise_seed,
-            drainage,
-            json,
-            images,
-            record,
+            eval,
         } => {
             let c = styledem::nets::Model::load(&coarse)?;
             let f = styledem::nets::Model::load(&fine)?;
-            let opts = styledem::eval::SrOptions {
-                factor,
-                window,
-                noise_seed,
-                drainage,
-                images: images.clone(),
-            };
-            if let Some(dir) = &images {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("cannot create {}", dir.display()))?;
-            }
-            let r = styledem::eval::evaluate_cascade(&c, &f, &reference, &opts)?;
-            report_sr(&r, json, record.then_some((&fine, "cascade")))
+            let r = styledem::eval::evaluate_cascade(
+                &c,
+                &f,
+                &eval.reference,
+                &eval.options(factor, window)?,
+            )?;
+            eval.report(&r, &fine, "cascade")
         }
         Command::Eval {
             model,
@@ -890,23 +833,67 @@ fn write_json(path: &std::path::Path, report: &impl serde::Serialize) -> anyhow:
     Ok(())
 }
 
-/// Prints the report of `eval-sr` or `eval-cascade`, writes it as JSON
-/// where asked, and records it as `record`'s section of that model's
-/// evaluation.json.
-fn report_sr(
-    r: &styledem::eval::SrReport,
+/// What `eval-sr` and `eval-cascade` share: the reference tiles, the
+/// pipeline's options and what to do with the report.
+#[derive(clap::Args, Debug)]
+struct PipelineEvalArgs {
+    /// Reference DEM tiles (typically the held-out ones).
+    #[arg(long, num_args = 1.., required = true)]
+    reference: Vec<PathBuf>,
+    /// The patches' noise seed (as the node's `noise_seed`; default 0).
+    #[arg(long)]
+    noise_seed: Option<u64>,
+    /// The drainage stage's strength (as the node's `drainage`); the terrain
+    /// is also scored without the stage.
+    #[arg(long, default_value_t = styledem::nodes::super_resolve::DRAINAGE)]
+    drainage: f64,
+    /// Also write the report as JSON.
+    #[arg(long)]
     json: Option<PathBuf>,
-    record: Option<(&PathBuf, &str)>,
-) -> anyhow::Result<ExitCode> {
-    print_sr_report(r);
-    if let Some(path) = json {
-        write_json(&path, r)?;
+    /// Write each tile's hillshades (real, the pipeline's, undrained,
+    /// bicubic) into this directory.
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// Also record the figures in the (fine) model directory's
+    /// evaluation.json (the model card's measurements).
+    #[arg(long)]
+    record: bool,
+}
+
+impl PipelineEvalArgs {
+    /// The evaluation's options (creating the images' directory).
+    fn options(&self, factor: usize, window: usize) -> anyhow::Result<styledem::eval::SrOptions> {
+        if let Some(dir) = &self.images {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        Ok(styledem::eval::SrOptions {
+            factor,
+            window,
+            noise_seed: self.noise_seed,
+            drainage: self.drainage,
+            images: self.images.clone(),
+        })
     }
-    if let Some((model, section)) = record {
-        let at = styledem::eval::record(model, section, r)?;
-        println!("recorded in {}", at.display());
+
+    /// Prints `r`, writes it as JSON where asked, and records it as
+    /// `section` of `model`'s evaluation.json where asked.
+    fn report(
+        &self,
+        r: &styledem::eval::SrReport,
+        model: &std::path::Path,
+        section: &str,
+    ) -> anyhow::Result<ExitCode> {
+        print_sr_report(r);
+        if let Some(path) = &self.json {
+            write_json(path, r)?;
+        }
+        if self.record {
+            let at = styledem::eval::record(model, section, r)?;
+            println!("recorded in {}", at.display());
+        }
+        Ok(ExitCode::SUCCESS)
     }
-    Ok(ExitCode::SUCCESS)
 }
 
 /// The table of `eval-sr` and `eval-cascade`.

@@ -37,6 +37,22 @@ fn have_python(modules: &str, pip: &str) -> bool {
     ok
 }
 
+/// The top-left `size`² window of a corpus tile, in square cells, voids
+/// filled.
+fn real_window(dem: &std::path::Path, tile: &str, size: usize) -> styledem::Heightfield {
+    let hf = styledem::io::read(&dem.join(format!("srtm3/{tile}.tif"))).unwrap();
+    let mut hf = to_square_cells(&hf, None).unwrap();
+    styledem::terrain::fill_voids(&mut hf).unwrap();
+    hf.crop(0, 0, hf.width().min(size), hf.height().min(size))
+        .unwrap()
+}
+
+/// Writes `v` as little-endian f32, the layout the scripts read.
+fn write_f32(path: &std::path::Path, v: &[f32]) {
+    let bytes: Vec<u8> = v.iter().flat_map(|v| v.to_le_bytes()).collect();
+    std::fs::write(path, bytes).unwrap();
+}
+
 fn have_richdem() -> bool {
     have_python("richdem, numpy", "richdem2 numpy")
 }
@@ -51,15 +67,9 @@ fn breaching_volume_matches_richdem_within_one_percent() {
     }
     let dir = tempfile::tempdir().unwrap();
     for tile in ["N28E083", "N52E018", "N44W110"] {
-        let hf = styledem::io::read(&dem.join(format!("srtm3/{tile}.tif"))).unwrap();
-        let mut hf = to_square_cells(&hf, None).unwrap();
-        styledem::terrain::fill_voids(&mut hf).unwrap();
-        let hf = hf
-            .crop(0, 0, hf.width().min(700), hf.height().min(700))
-            .unwrap();
+        let hf = real_window(&dem, tile, 700);
         let raw = dir.path().join(format!("{tile}.f32"));
-        let bytes: Vec<u8> = hf.data().iter().flat_map(|v| v.to_le_bytes()).collect();
-        std::fs::write(&raw, bytes).unwrap();
+        write_f32(&raw, hf.data());
         let text = common::run_ok(
             Command::new("python3")
                 .args(["-c", SCRIPT])
@@ -132,19 +142,12 @@ fn flow_routing_matches_richdem_and_pysheds() {
     }
     let dir = tempfile::tempdir().unwrap();
     for tile in ["N28E083", "N52E018", "N44W110"] {
-        let hf = styledem::io::read(&dem.join(format!("srtm3/{tile}.tif"))).unwrap();
-        let mut hf = to_square_cells(&hf, None).unwrap();
-        styledem::terrain::fill_voids(&mut hf).unwrap();
-        let hf = hf
-            .crop(0, 0, hf.width().min(500), hf.height().min(500))
-            .unwrap();
+        let hf = real_window(&dem, tile, 500);
         let (w, h) = (hf.width(), hf.height());
         let r = styledem::terrain::drainage::route(hf.data(), w, h);
         let path = |name: &str| dir.path().join(format!("{tile}-{name}.f32"));
-        for (name, v) in [("dem", hf.data()), ("ours", &r.filled[..])] {
-            let bytes: Vec<u8> = v.iter().flat_map(|v| v.to_le_bytes()).collect();
-            std::fs::write(path(name), bytes).unwrap();
-        }
+        write_f32(&path("dem"), hf.data());
+        write_f32(&path("ours"), &r.filled);
         common::run_ok(
             Command::new("python3")
                 .args(["-c", FLOW_SCRIPT])
