@@ -432,6 +432,12 @@ pub struct SrTile {
     pub seam_gradient_p99_ratio: f64,
     /// The largest gradient on seam cells over the largest elsewhere.
     pub seam_gradient_max_ratio: f64,
+    /// The same ratio for the terrain without the drainage stage.
+    pub undrained_seam_gradient_p99_ratio: f64,
+    /// The same ratio for the real terrain on the same cells: how far from 1
+    /// a terrain without seams lies where these seams happen to run (steep
+    /// ground under a seam raises it).
+    pub real_seam_gradient_p99_ratio: f64,
 }
 
 /// One method's figures over all tiles.
@@ -482,6 +488,8 @@ pub struct SrReport {
     pub real_edge_reaching_share_median: f64,
     /// The largest seam gradient ratio (p99) over tiles (goal ≤ 1).
     pub seam_gradient_p99_ratio_max: f64,
+    /// The largest ratio of the real terrain on the same cells.
+    pub real_seam_gradient_p99_ratio_max: f64,
 }
 
 fn gradients(hf: &Heightfield) -> Vec<f64> {
@@ -663,14 +671,19 @@ fn evaluate_pipeline(
                 crate::io::preview::write(x, &dir.join(format!("{stem}-{name}.png")), None)?;
             }
         }
-        let g = gradients(&sr);
-        let (mut on, mut off) = (Vec::new(), Vec::new());
-        for (v, &s) in g.iter().zip(&seams) {
-            if s { on.push(*v) } else { off.push(*v) }
-        }
         let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+        let split = |x: &Heightfield| {
+            let (mut on, mut off) = (Vec::new(), Vec::new());
+            for (v, &s) in gradients(x).iter().zip(&seams) {
+                if s { on.push(*v) } else { off.push(*v) }
+            }
+            (on, off)
+        };
+        let (on, off) = split(&sr);
         let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
         let (max_on, max_off) = (max(&on), max(&off));
+        let (u_on, u_off) = split(&undrained);
+        let (r_on, r_off) = split(&real);
         tiles.push(SrTile {
             tile: path.file_name().map_or_else(
                 || path.display().to_string(),
@@ -685,6 +698,11 @@ fn evaluate_pipeline(
             bicubic: score(&bicubic)?,
             seam_gradient_max_ratio: ratio(max_on, max_off),
             seam_gradient_p99_ratio: ratio(percentile(on, 0.99), percentile(off, 0.99)),
+            undrained_seam_gradient_p99_ratio: ratio(
+                percentile(u_on, 0.99),
+                percentile(u_off, 0.99),
+            ),
+            real_seam_gradient_p99_ratio: ratio(percentile(r_on, 0.99), percentile(r_off, 0.99)),
         });
     }
     if tiles.is_empty() {
@@ -738,6 +756,10 @@ fn evaluate_pipeline(
         seam_gradient_p99_ratio_max: tiles
             .iter()
             .map(|t| t.seam_gradient_p99_ratio)
+            .fold(0.0, f64::max),
+        real_seam_gradient_p99_ratio_max: tiles
+            .iter()
+            .map(|t| t.real_seam_gradient_p99_ratio)
             .fold(0.0, f64::max),
         tiles,
     })

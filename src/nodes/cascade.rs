@@ -24,8 +24,9 @@ use super::{RunContext, latent_value, models};
 use crate::error::{Error, Result};
 use crate::graph::{Digest, Value};
 
-/// 4: the drainage stage; 5: its last, shorter step.
-pub const VERSION: u32 = 5;
+/// 4: the drainage stage; 5: its last, shorter step; 6: SuperResolve's
+/// version 7 (25 steps, the diffusivity in proportion to the cell size).
+pub const VERSION: u32 = 6;
 
 #[allow(clippy::too_many_arguments)]
 pub fn run(

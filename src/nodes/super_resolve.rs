@@ -17,10 +17,9 @@
 //! model's encoder of W+ alone where it ships one (`encoder-wplus.safetensors`):
 //! an encoder's feature correction (see `nets::Feature`) would reproduce the
 //! large-scale shape that the pipeline restores from the input itself, and
-//! on an enlarged input its smoothness too (measured with the fine model's
-//! plain head: `eval-sr`'s slope EMD ratio 0.48 with it, 0.42 without), and
-//! the W+ path of an encoder trained with a residual head leaves the detail
-//! to the projection and is smoother alone (0.55–0.63).
+//! on an enlarged input its smoothness too, and the W+ path of an encoder
+//! trained with a residual head leaves the detail to the projection and is
+//! smoother alone.
 //!
 //! The stitched, back-projected terrain then goes through the drainage stage
 //! ([`drain`]): generated detail laid on the input's large-scale shape dams
@@ -43,8 +42,9 @@ use crate::terrain::resample_to_size;
 use crate::terrain::retarget::match_histogram;
 use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
 
-/// 5: the drainage stage; 6: its last, shorter step.
-pub const VERSION: u32 = 6;
+/// 5: the drainage stage; 6: its last, shorter step; 7: 25 steps, the
+/// diffusivity in proportion to the cell size.
+pub const VERSION: u32 = 7;
 
 /// Cells blended across each stitching cut.
 pub(crate) const BLEND: usize = 2;
@@ -110,16 +110,20 @@ pub const DRAINAGE: f64 = 1.0;
 /// input's shape.
 const SAME_SIZE_LOWPASS: usize = 4;
 
-/// Steps of the drainage stage, each back-projected.
-const DRAINAGE_STEPS: usize = 40;
+/// Steps of the drainage stage, each back-projected: 25 on cells finer than
+/// 200 m, where more change nothing that `eval-sr` measures, and 40 on
+/// coarser ones, whose stage gives a cascade's fine stage its valleys.
+fn drainage_steps(cell: f64) -> usize {
+    if cell < 200.0 { 25 } else { 40 }
+}
 
 /// The length of the drainage stage's last step, which is not
 /// back-projected, as a share of the others'.
 const LAST_STEP: f64 = 0.3;
 
 /// The stream-power parameters of one drainage step at `strength` (chosen on
-/// `eval-sr`'s held-out tiles: the lowest breaching that keeps the slope,
-/// spectrum and curvature goals; see the README's table). Erodibility and
+/// `eval-sr`'s and `eval-cascade`'s held-out tiles: the lowest breaching that
+/// keeps the slope, spectrum and curvature goals). Erodibility and
 /// diffusivity both scale with it, so a stronger stage cuts deeper valleys of
 /// the same width.
 pub fn drainage_step(strength: f64, cell: f64) -> StreamPower {
@@ -127,9 +131,12 @@ pub fn drainage_step(strength: f64, cell: f64) -> StreamPower {
         k: 2.1e-4 * strength,
         m: 0.45,
         n: 1.0,
-        // 2.5 m²/yr at 90 m: 0.31 of a cell's area per step, at any cell
-        // size, so that hillslopes smooth over the same number of cells.
-        diffusion: 2.5 * strength * (cell / 90.0).powi(2),
+        // 2.5 m²/yr at 90 m, in proportion to the cell size: a step smooths
+        // 0.31 of a cell's area at 90 m and 90/cell of that on coarser
+        // cells, which already average the hillslopes that diffusion
+        // shapes (smoothing the same share of a cell at every size rounds a
+        // coarse stage's large forms into blobs cut by parallel rills).
+        diffusion: 2.5 * strength * (cell / 90.0),
         uplift: 0.0,
         dt: 1000.0,
         steps: 1,
@@ -186,7 +193,7 @@ pub(crate) fn drain(
     };
     let edge: Vec<usize> = (0..w * h).filter(|&i| !interior(i)).collect();
     let mut base: Vec<f32> = edge.iter().map(|&i| out.data()[i]).collect();
-    for _ in 0..DRAINAGE_STEPS {
+    for _ in 0..drainage_steps(cell) {
         let d = out.data_mut();
         for (&i, b) in edge.iter().zip(&mut base) {
             for m in neighbours(w, h, i) {
