@@ -36,14 +36,13 @@ CAPTION = 22
 #       their edge pixels (as engine tiles share their edge samples), drawn apart at HEIGHT px
 #   ("cascade", HEIGHT, SMALL, LARGE): SMALL at half HEIGHT beside LARGE, top-aligned
 IMAGES = {
-    "N28E083": (None, ("preview", "../shared/dem/srtm3/N28E083.tif", 512)),
     "graph-sketch": ("sketch", ("copy", "sketch/sketch.png")),
     "graph-style-brush": ("style-brush", ("preview", "graphs/out/style-brush.tif", 256)),
     "graph-tile-retarget-stitch": (
         "tile-retarget-stitch",
         ("preview", "graphs/out/tile-retarget-stitch.tif", 256),
     ),
-    "graph-world-tiles": ("world-tiles", ("split", 231, "world/preview.png", 2, 505)),
+    "graph-world-tiles": ("world-tiles", ("split", 231, "world/preview.png", 2, 253)),
     "graph-super-resolve-90m": (
         "super-resolve-90m",
         (
@@ -140,19 +139,6 @@ IMAGES = {
                 ("style-brush-540m/original.png", None),
                 ("style-brush-540m/restyled.png", None),
                 ("style-brush-540m/brushed.png", None),
-            ],
-        ),
-    ),
-    "graph-super-resolve-540m": (
-        "super-resolve-540m",
-        (
-            "row",
-            247,
-            [
-                ("sr/low-3240m.png", None),
-                ("sr/bicubic-540m.png", None),
-                ("sr/sr-540m.png", None),
-                ("sr/real-540m.png", None),
             ],
         ),
     ),

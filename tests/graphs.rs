@@ -1,5 +1,7 @@
 //! Every example graph in `graphs/` checks and builds (into a temporary output
-//! directory and cache), twice: the second build computes nothing.
+//! directory and cache), twice: the second build computes nothing. The graphs
+//! read only the crops in `graphs/data/`, so this needs nothing beside the
+//! repository.
 
 mod common;
 
@@ -7,9 +9,6 @@ use std::process::Command;
 
 #[test]
 fn example_graphs_build() {
-    if common::shared_dem().is_none() {
-        return;
-    }
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("graphs");
     let mut graphs: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
@@ -74,15 +73,12 @@ fn example_graphs_build() {
 /// and so incision, change downstream of an edit).
 #[test]
 fn moving_the_brush_recomputes_only_the_patches_under_it() {
-    let Some(dem) = common::shared_dem() else {
-        return;
-    };
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let text = std::fs::read_to_string(root.join("graphs/brush-super-resolve-90m.ron")).unwrap();
     let tmp = tempfile::tempdir().unwrap();
     let at = |circle: &str| {
         let t = text
-            .replace("../../shared/dem", &dem.display().to_string())
+            .replace("data/", &root.join("graphs/data/").display().to_string())
             .replace("../models", &root.join("models").display().to_string())
             .replace("Circle(x: 8.0, y: 8.0, radius: 6.0", circle);
         assert_ne!(t, text);
