@@ -84,6 +84,7 @@ fn main() {
         &WriteOptions {
             sample_type: SampleType::Float32,
             compression: Compression::None,
+            ..Default::default()
         },
     )
     .expect("write");
@@ -95,6 +96,7 @@ fn main() {
         &WriteOptions {
             sample_type: SampleType::Float32,
             compression: Compression::Deflate,
+            ..Default::default()
         },
     )
     .expect("write");

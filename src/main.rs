@@ -17,8 +17,8 @@ use styledem::terrain;
     name = "styledem",
     version,
     about = "Author terrains as reproducible dataflow graphs",
-    long_about = "styledem reads and writes real elevation data (GeoTIFF, SRTM .hgt, ESRI ASCII, \
-16-bit PNG, RAW), renders hillshade previews, and builds terrain graphs.\n\n\
+    long_about = "styledem reads and writes real elevation data (GeoTIFF, SRTM .hgt, ESRI\n\
+ASCII, 16-bit PNG, RAW), renders hillshade previews, and builds terrain graphs.\n\n\
 Errors in input files print one line naming the file and exit with code 2."
 )]
 struct Cli {
@@ -36,8 +36,10 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Convert between formats (chosen by the extensions), optionally
-    /// resampling to square metric cells and filling voids.
+    /// Convert between formats, optionally to square cells and without voids.
+    ///
+    /// The formats are chosen by the extensions; `--square` or `--cell-size`
+    /// resample to square metric cells, `--fill-voids` fills nodata cells.
     Convert {
         /// Input heightfield.
         input: PathBuf,
@@ -64,8 +66,9 @@ enum Command {
         #[arg(long, value_name = "PNG")]
         preview: Option<PathBuf>,
     },
-    /// Render a hillshade preview PNG (multi-directional hillshade over a
-    /// hypsometric colour ramp).
+    /// Render a hillshade preview PNG.
+    ///
+    /// A multi-directional hillshade over a hypsometric colour ramp.
     Preview {
         /// Input heightfield.
         input: PathBuf,
@@ -75,8 +78,10 @@ enum Command {
         #[arg(long, value_name = "PIXELS")]
         max_size: Option<usize>,
     },
-    /// Realism metrics of a heightfield, as JSON: breaching and filling
-    /// volumes (Lindsay 2016, Barnes 2014), slope distribution, power-spectrum slope.
+    /// Realism metrics of a heightfield, as JSON.
+    ///
+    /// Breaching and filling volumes (Lindsay 2016, Barnes 2014), slope
+    /// distribution, power-spectrum slope.
     Metrics {
         /// A heightfield file.
         file: PathBuf,
@@ -84,10 +89,15 @@ enum Command {
         #[arg(long)]
         fill_voids: bool,
     },
-    /// How real a model's terrains are: breaching volume, slope distribution
-    /// and power-spectrum slope of generated samples and encoder reconstructions
-    /// against real patches cut from the reference tiles (a table; --json FILE
-    /// for the full report).
+    /// How real a model's samples and encodings are, against real patches.
+    ///
+    /// Breaching volume, slope distribution, curvature and power-spectrum
+    /// slope of generated samples and encoder reconstructions against real
+    /// patches cut from the reference tiles (a table; --json FILE for the
+    /// full report).
+    #[command(after_help = "Examples:
+  styledem eval --model models/srtm-90m --reference graphs/data/N28E083-annapurna.tif
+  styledem eval --model models/srtm-90m --refine 100 --json eval.json --reference TILE.tif...")]
     Eval {
         /// A model directory (card.ron, generator.safetensors, encoder.safetensors).
         #[arg(long)]
@@ -128,11 +138,15 @@ enum Command {
         #[arg(long)]
         record: bool,
     },
-    /// The super-resolution test: real terrain at the model's cell size from
-    /// each reference tile averaged down FACTOR×, super-resolved back, and
-    /// compared with the real terrain beside plain bicubic enlargement
-    /// (low-pass RMSE, slope distribution, spectrum slope, seam gradients,
-    /// drainage) and beside the same without the drainage stage.
+    /// The super-resolution test: real terrain reduced and super-resolved back.
+    ///
+    /// Real terrain at the model's cell size from each reference tile is
+    /// averaged down FACTOR×, super-resolved back, and compared with the real
+    /// terrain beside plain bicubic enlargement (low-pass RMSE, slope
+    /// distribution, spectrum slope, seam gradients, drainage) and beside the
+    /// same without the drainage stage.
+    #[command(after_help = "Example:
+  styledem eval-sr --model models/srtm-90m --images sr-images --reference graphs/data/N28E083-annapurna.tif")]
     EvalSr {
         /// A model directory.
         #[arg(long)]
@@ -146,10 +160,15 @@ enum Command {
         #[command(flatten)]
         eval: PipelineEvalArgs,
     },
-    /// The cascade's test: real terrain at the fine model's cell size,
-    /// averaged down `factor`× (3240 m for the shipped 90 m model), cascaded
-    /// back through the coarse and the fine model, against bicubic and
+    /// The cascade's test: real terrain reduced and cascaded back.
+    ///
+    /// Real terrain at the fine model's cell size is averaged down FACTOR×
+    /// (3240 m for the shipped 90 m model), cascaded back through the coarse
+    /// and the fine model, and compared as `eval-sr` does, against bicubic and
     /// against the same cascade without the drainage stage.
+    #[command(after_help = "Example:
+  styledem eval-cascade --coarse models/srtm-540m --fine models/srtm-90m \\
+      --reference graphs/data/N28E083-annapurna.tif")]
     EvalCascade {
         /// The coarse model directory.
         #[arg(long)]
@@ -167,11 +186,22 @@ enum Command {
         #[command(flatten)]
         eval: PipelineEvalArgs,
     },
-    /// Build a terrain graph: compute what changed (everything else comes from
-    /// the cache) and write the exports whose content changed.
+    /// Build a terrain graph: compute what changed, write what changed.
+    ///
+    /// Everything else comes from the cache; only the exports whose content
+    /// changed are written.
+    #[command(after_help = "Examples:
+  styledem build graphs/super-resolve-90m.ron
+  styledem build graphs/cascade-90m.ron --out /tmp/out --report report.json --explain
+  styledem build terrain.ron --locked        # in CI: fail if an output is out of date")]
     Build(BuildArgs),
-    /// Build, then rebuild whenever the graph or a file it reads changes
-    /// (one status line per rebuild; a broken graph keeps the last outputs).
+    /// Build, then rebuild whenever the graph or a file it reads changes.
+    ///
+    /// One status line per rebuild; a graph that fails to parse keeps the
+    /// last good outputs.
+    #[command(after_help = "Examples:
+  styledem watch graphs/brush-super-resolve-90m.ron     # then edit the graph and save
+  styledem watch terrain.ron --out /tmp/out --poll      # on file systems without events")]
     Watch {
         #[command(flatten)]
         run: RunArgs,
@@ -195,9 +225,11 @@ enum Command {
         #[arg(long)]
         dot: bool,
     },
-    /// Cut a training dataset from real DEM tiles: mosaic neighbours, fill
-    /// voids, make square cells, cut patches, drop sea / void / flat ones,
-    /// normalise each to [−1, 1] keeping its range; one safetensors file.
+    /// Cut a training dataset from real DEM tiles.
+    ///
+    /// Mosaic neighbours, fill voids, make square cells, cut patches, drop
+    /// sea / void / flat ones, normalise each to [−1, 1] keeping its range;
+    /// one safetensors file.
     Dataset(DatasetArgs),
 }
 
@@ -218,6 +250,106 @@ struct RunArgs {
     /// Allow Export paths outside the output directory.
     #[arg(long)]
     allow_outside_out: bool,
+    /// `json`: also print one JSON object a line on stdout for each node as
+    /// it finishes, each output and each build's end or failure (as cargo's
+    /// `--message-format json`), for editors and add-ons.
+    #[arg(long, value_enum, default_value_t = MessageFormat::Human)]
+    message_format: MessageFormat,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum MessageFormat {
+    Human,
+    Json,
+}
+
+/// The machine-readable messages of `--message-format json`: one JSON object
+/// a line on stdout, tagged by `reason`.
+mod messages {
+    use std::io::Write;
+
+    use serde_json::{Value, json};
+    use styledem::graph::eval::OutputReport;
+    use styledem::graph::{BuildReport, GraphError, NodeReport};
+
+    fn emit(v: Value) {
+        let mut out = std::io::stdout().lock();
+        let _ = writeln!(out, "{v}");
+        let _ = out.flush();
+    }
+
+    fn tagged(reason: &str, body: impl serde::Serialize) -> Value {
+        let mut v = serde_json::to_value(body).unwrap_or(Value::Null);
+        if let Value::Object(m) = &mut v {
+            m.insert("reason".into(), json!(reason));
+        }
+        v
+    }
+
+    /// A node finished (computed or from the cache).
+    pub fn node(n: &NodeReport) {
+        emit(tagged("node-finished", n));
+    }
+
+    /// The outputs of a build, then its end.
+    pub fn finished(r: &BuildReport, ms: f64) {
+        for o in &r.outputs {
+            output(o);
+        }
+        emit(json!({
+            "reason": "build-finished",
+            "success": true,
+            "graph": r.graph,
+            "computed": r.computed,
+            "cached": r.cached,
+            "ms": ms,
+        }));
+    }
+
+    fn output(o: &OutputReport) {
+        emit(tagged("output", o));
+    }
+
+    /// A build that failed, located where the error is in the graph file.
+    pub fn failed(e: &anyhow::Error) {
+        let mut v = json!({
+            "reason": "build-finished",
+            "success": false,
+            "message": e.to_string(),
+        });
+        if let Some(g) = e.downcast_ref::<GraphError>() {
+            graph_error(&mut v, g);
+        }
+        emit(v);
+    }
+
+    /// A rebuild of `watch` that failed (the last good outputs are kept).
+    pub fn watch_failed(g: &GraphError) {
+        let mut v = json!({
+            "reason": "build-finished",
+            "success": false,
+            "message": g.message,
+        });
+        graph_error(&mut v, g);
+        emit(v);
+    }
+
+    fn graph_error(v: &mut Value, g: &GraphError) {
+        v["file"] = json!(g.file.display().to_string());
+        v["message"] = json!(g.message);
+        if let Some((line, column)) = g.line_col() {
+            v["line"] = json!(line);
+            v["column"] = json!(column);
+        }
+        if let Some(h) = &g.help {
+            v["help"] = json!(h);
+        }
+    }
+
+    /// A rebuild of `watch` given up for a newer change.
+    pub fn superseded() {
+        emit(json!({ "reason": "build-superseded" }));
+    }
 }
 
 impl RunArgs {
@@ -348,7 +480,17 @@ fn graph_report(e: &GraphError) -> miette::Report {
 
 fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
     let graph = &a.run.graph;
-    let g = styledem::graph::load(graph)?;
+    let json = a.run.message_format == MessageFormat::Json;
+    let g = match styledem::graph::load(graph) {
+        Ok(g) => g,
+        Err(e) => {
+            let e = anyhow::Error::from(e);
+            if json {
+                messages::failed(&e);
+            }
+            return Err(e);
+        }
+    };
     let cache = a.run.cache();
     let opts = a.run.options(a.explain, a.locked);
     // A progress bar on a terminal; plain lines otherwise (CI logs).
@@ -362,6 +504,9 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
         b
     });
     let on_node = |n: &NodeReport| {
+        if json {
+            messages::node(n);
+        }
         let line = (n.status == Status::Computed).then(|| {
             // Nodes that work patch by patch say how many they recomputed.
             let parts = n.tiles.as_ref().map_or(String::new(), |t| {
@@ -399,7 +544,19 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let r = r?;
+    let r = match r {
+        Ok(r) => r,
+        Err(e) => {
+            let e = anyhow::Error::from(e);
+            if json {
+                messages::failed(&e);
+            }
+            return Err(e);
+        }
+    };
+    if json {
+        messages::finished(&r, r.ms);
+    }
     for o in &r.outputs {
         let what = match o.status {
             OutputStatus::Written => "wrote",
@@ -583,10 +740,23 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 poll,
                 debounce: std::time::Duration::from_millis(debounce_ms),
             };
+            let json = run.message_format == MessageFormat::Json;
             let graph = run.graph;
             use std::io::Write;
             styledem::graph::watch::watch(&graph, &cache, &opts, |ev| {
                 use styledem::graph::watch::WatchEvent;
+                if json {
+                    match &ev {
+                        WatchEvent::Built(r, t) => {
+                            for n in &r.nodes {
+                                messages::node(n);
+                            }
+                            messages::finished(r, t.as_secs_f64() * 1e3);
+                        }
+                        WatchEvent::Failed(e) => messages::watch_failed(e),
+                        WatchEvent::Superseded => messages::superseded(),
+                    }
+                }
                 match ev {
                     WatchEvent::Built(r, t) => {
                         let written = r
@@ -677,6 +847,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     CompressionArg::Lzw => Compression::Lzw,
                     CompressionArg::None => Compression::None,
                 },
+                ..Default::default()
             };
             io::write(&hf, &output, &options)?;
             if let Some(p) = preview {
@@ -909,19 +1080,19 @@ fn print_sr_report(r: &styledem::eval::SrReport) {
         r.drainage
     );
     println!(
-        "{:<12} {:>6} {:>18} {:>22} {:>8} {:>24} {:>9} {:>10}",
+        "{:<12} {:>6} {:>18} {:>22} {:>8} {:>24} {:>20} {:>10}",
         "tile",
         "cells",
         "slope EMD° SR/bic",
         "breaching ×real SR/un/bic",
         "real τ",
         "τ SR/un/bic",
-        "seam p99",
+        "seam p99 SR/un/real",
         "curv p99 ×"
     );
     for t in &r.tiles {
         println!(
-            "{:<12} {:>6} {:>9.2} {:>8.2} {:>7.2} {:>7.2} {:>6.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>9.2} {:>10.2}",
+            "{:<12} {:>6} {:>9.2} {:>8.2} {:>7.2} {:>7.2} {:>6.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>5.2} {:>6.2} {:>10.2}",
             t.tile,
             t.cells,
             t.super_resolved.slope_emd_deg,
@@ -934,6 +1105,8 @@ fn print_sr_report(r: &styledem::eval::SrReport) {
             t.undrained.drainage.area_exponent,
             t.bicubic.drainage.area_exponent,
             t.seam_gradient_p99_ratio,
+            t.undrained_seam_gradient_p99_ratio,
+            t.real_seam_gradient_p99_ratio,
             t.super_resolved.curvature_p99_per_km / t.real_curvature_p99_per_km.max(1e-9)
         );
     }
@@ -963,7 +1136,7 @@ fn print_sr_report(r: &styledem::eval::SrReport) {
         );
     }
     println!(
-        "seam gradient p99 ratio ≤ {:.2} (goal ≤ 1)",
-        r.seam_gradient_p99_ratio_max
+        "seam gradient p99 ratio ≤ {:.2} (goal ≤ 1; the real terrain on the same cells ≤ {:.2})",
+        r.seam_gradient_p99_ratio_max, r.real_seam_gradient_p99_ratio_max
     );
 }

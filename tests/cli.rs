@@ -43,6 +43,7 @@ fn small_tiff(dir: &Path) -> (std::path::PathBuf, Vec<u8>) {
         &WriteOptions {
             sample_type: SampleType::Float32,
             compression: Compression::None,
+            ..Default::default()
         },
     )
     .unwrap();
@@ -221,5 +222,77 @@ fn convert_refuses_an_unknown_output_before_reading() {
         &[os("convert"), input.as_os_str(), out.as_os_str()],
         &out,
         "not supported",
+    );
+}
+
+/// `build --message-format json`: one JSON object a line on stdout, a
+/// `node-finished` for every node, an `output` for every file written and a
+/// last `build-finished`; a broken graph gives `success: false` with the
+/// file, line and column. A second build reports every node cached.
+#[test]
+fn build_messages_are_json_lines() {
+    let tmp = tempfile::tempdir().unwrap();
+    let g = tmp.path().join("g.ron");
+    std::fs::write(
+        &g,
+        r#"Graph(
+    format: 1,
+    nodes: {
+        "s": Sketch(width: 16, height: 16, cell_size: 30.0, strokes: [Peak(x: 8.0, y: 8.0, elevation: 300.0, radius: 4.0)]),
+        "small": Resample(input: "s", width: 8, height: 8),
+        "out": Export(input: "small", path: "small.tif", preview: "small.png"),
+    },
+)"#,
+    )
+    .unwrap();
+    let run = |g: &Path| {
+        let o = styledem(&[
+            os("build"),
+            g.as_os_str(),
+            os("--message-format"),
+            os("json"),
+        ]);
+        let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l:?}: {e}")))
+            .collect();
+        (o.status.code(), lines)
+    };
+    let count = |lines: &[serde_json::Value], reason: &str| {
+        lines.iter().filter(|l| l["reason"] == reason).count()
+    };
+    let (code, lines) = run(&g);
+    assert_eq!(code, Some(0));
+    assert_eq!(count(&lines, "node-finished"), 3, "{lines:?}");
+    assert_eq!(count(&lines, "output"), 2, "{lines:?}");
+    let last = lines.last().unwrap();
+    assert_eq!(last["reason"], "build-finished");
+    assert_eq!(last["success"], true);
+    assert_eq!(last["computed"], 3);
+    let (_, again) = run(&g);
+    assert!(
+        again
+            .iter()
+            .filter(|l| l["reason"] == "node-finished")
+            .all(|l| l["status"] == "cached"),
+        "{again:?}"
+    );
+    assert_eq!(again.last().unwrap()["computed"], 0);
+
+    let bad = tmp.path().join("bad.ron");
+    std::fs::write(
+        &bad,
+        "Graph(\n    format: 1,\n    nodes: { \"a\": Resampl(input: \"x\") },\n)",
+    )
+    .unwrap();
+    let (code, lines) = run(&bad);
+    assert_eq!(code, Some(2));
+    let last = lines.last().unwrap();
+    assert_eq!(last["success"], false, "{last}");
+    assert_eq!(last["line"], 3, "{last}");
+    assert_eq!(last["column"], 19, "{last}");
+    assert!(
+        last["file"].as_str().unwrap().ends_with("bad.ron"),
+        "{last}"
     );
 }

@@ -122,6 +122,7 @@ fn only_what_is_downstream_of_a_change_computes() {
         &WriteOptions {
             sample_type: SampleType::Float32,
             compression: Compression::Lzw,
+            ..Default::default()
         },
     )
     .unwrap();

@@ -277,6 +277,7 @@ fn gdal_reads_what_we_write() {
                 &WriteOptions {
                     sample_type: t,
                     compression: c,
+                    ..Default::default()
                 },
             )
             .unwrap();

@@ -72,6 +72,7 @@ fn geotiff_reader_survives_mutated_real_files() {
             &WriteOptions {
                 sample_type: t,
                 compression: c,
+                ..Default::default()
             },
         )
         .unwrap();

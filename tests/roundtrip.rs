@@ -53,6 +53,7 @@ fn geotiff_float32_is_exact_for_every_compression() {
             &WriteOptions {
                 sample_type: SampleType::Float32,
                 compression: c,
+                ..Default::default()
             },
         );
         assert_eq!(back.data(), hf.data(), "{c:?}");
@@ -74,6 +75,7 @@ fn geotiff_int16_is_exact_on_whole_metres() {
             &WriteOptions {
                 sample_type: SampleType::Int16,
                 compression: c,
+                ..Default::default()
             },
         );
         assert_eq!(back.data(), hf.data(), "{c:?}");
@@ -102,6 +104,7 @@ fn geotiff_keeps_voids_geographic_crs_and_pixel_is_point() {
             &WriteOptions {
                 sample_type: t,
                 compression: Compression::Deflate,
+                ..Default::default()
             },
         );
         assert_eq!(back.voids().unwrap(), &mask[..]);
@@ -197,6 +200,7 @@ fn hgt_round_trips_a_real_tile() {
         &WriteOptions {
             sample_type: SampleType::Int16,
             compression: Compression::Deflate,
+            ..Default::default()
         },
     );
     io::write(&back, &out, &WriteOptions::default()).unwrap();

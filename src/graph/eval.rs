@@ -244,13 +244,14 @@ pub fn build_cancellable(
             sample_type,
             compression,
             tiles,
+            max_vertices,
             ..
         } = node
         else {
             continue;
         };
         let value = &done[id].value;
-        let wopts = export_options(*sample_type, *compression);
+        let wopts = export_options(*sample_type, *compression, *max_vertices);
         let status = |o: Outcome| match o {
             Outcome::Written => OutputStatus::Written,
             Outcome::Unchanged => OutputStatus::Unchanged,

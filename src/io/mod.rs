@@ -7,6 +7,7 @@
 //! | `.asc` | ESRI ASCII grid | yes | yes |
 //! | `.png` | 16-bit grayscale PNG + JSON sidecar | yes | yes |
 //! | `.r16`, `.raw` | RAW 16-bit little-endian + JSON sidecar | yes | yes |
+//! | `.glb` | glTF 2.0 binary: a triangle mesh in metres, Y up | no | yes |
 //!
 //! Every write goes to a temporary file in the target directory that is then
 //! renamed over the target, so a failed write never leaves a half-written file.
@@ -14,6 +15,7 @@
 pub mod asc;
 pub mod engine_tiles;
 pub mod geotiff;
+pub mod gltf;
 pub mod hgt;
 pub mod png16;
 pub mod preview;
@@ -29,7 +31,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 
-const FORMATS_HINT: &str = "use .tif, .hgt, .asc, .png, .r16 or .raw";
+const FORMATS_HINT: &str = "use .tif, .hgt, .asc, .png, .r16 or .raw (or .glb to write a mesh)";
 
 /// A heightfield file format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -39,6 +41,8 @@ pub enum Format {
     Asc,
     Png16,
     Raw16,
+    /// glTF 2.0 binary, written only.
+    Glb,
 }
 
 impl Format {
@@ -55,6 +59,7 @@ impl Format {
             "asc" => Format::Asc,
             "png" => Format::Png16,
             "r16" | "raw" => Format::Raw16,
+            "glb" => Format::Glb,
             "" => {
                 return Err(Error::unsupported_with_hint(
                     path,
@@ -95,11 +100,16 @@ pub enum Compression {
 pub struct WriteOptions {
     pub sample_type: SampleType,
     pub compression: Compression,
+    /// For a mesh (`.glb`): decimate to at most this many vertices.
+    pub max_vertices: Option<usize>,
 }
 
 /// Reads a heightfield, choosing the format from the extension.
 pub fn read(path: &Path) -> Result<Heightfield> {
     let format = Format::from_path(path)?;
+    if format == Format::Glb {
+        return Err(glb_unreadable(path));
+    }
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     match format {
         Format::GeoTiff => geotiff::read_bytes(&bytes, path),
@@ -107,7 +117,16 @@ pub fn read(path: &Path) -> Result<Heightfield> {
         Format::Asc => asc::read_bytes(&bytes, path),
         Format::Png16 => png16::read_bytes(&bytes, path, sidecar::read_optional(path)?),
         Format::Raw16 => raw16::read_bytes(&bytes, path, sidecar::read_optional(path)?),
+        Format::Glb => Err(glb_unreadable(path)),
     }
+}
+
+fn glb_unreadable(path: &Path) -> Error {
+    Error::unsupported_with_hint(
+        path,
+        "reading a glTF mesh",
+        "styledem writes .glb; read a heightfield format",
+    )
 }
 
 /// Writes a heightfield, choosing the format from the extension.
@@ -118,6 +137,7 @@ pub fn write(hf: &Heightfield, path: &Path, options: &WriteOptions) -> Result<()
         Format::Asc => asc::write(hf, path),
         Format::Png16 => png16::write(hf, path),
         Format::Raw16 => raw16::write(hf, path),
+        Format::Glb => gltf::write(hf, path, options.max_vertices),
     }
 }
 

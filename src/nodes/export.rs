@@ -1,7 +1,9 @@
-//! `Export(input, path, preview, sample_type, compression)`: the engine writes
-//! the input's value to `path` under the output directory, atomically and only
-//! when the bytes change, its hillshade preview when `preview` is given, and
-//! its realism metrics (JSON) when `metrics` is given.
+//! `Export(input, path, preview, sample_type, compression, max_vertices)`: the
+//! engine writes the input's value to `path` under the output directory
+//! (in the format of its extension; `.glb` a glTF mesh, decimated to at most
+//! `max_vertices`), atomically and only when the bytes change, its hillshade
+//! preview when `preview` is given, and its realism metrics (JSON) when
+//! `metrics` is given.
 
 use std::path::{Path, PathBuf};
 
@@ -11,7 +13,8 @@ use crate::error::{Error, Result};
 use crate::graph::Value;
 use crate::io::{Compression, SampleType, WriteOptions};
 
-pub const VERSION: u32 = 1;
+/// 2: glTF mesh output.
+pub const VERSION: u32 = 2;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum SampleTypeParam {
@@ -30,6 +33,7 @@ pub enum CompressionParam {
 pub fn options(
     sample_type: Option<SampleTypeParam>,
     compression: Option<CompressionParam>,
+    max_vertices: Option<usize>,
 ) -> WriteOptions {
     WriteOptions {
         sample_type: match sample_type {
@@ -41,6 +45,7 @@ pub fn options(
             Some(CompressionParam::None) => Compression::None,
             _ => Compression::Deflate,
         },
+        max_vertices,
     }
 }
 

@@ -212,6 +212,10 @@ pub enum Node {
         /// directory of 16-bit tiles of one shared range, with `world.json`.
         #[serde(default)]
         tiles: Option<crate::io::engine_tiles::TileSpec>,
+        /// For a `.glb` path: decimate the mesh to at most this many
+        /// vertices.
+        #[serde(default)]
+        max_vertices: Option<usize>,
     },
 }
 
@@ -563,6 +567,28 @@ impl Node {
             Node::Export {
                 tiles: Some(spec), ..
             } => spec.check(),
+            Node::Export {
+                path,
+                max_vertices: Some(m),
+                ..
+            } => {
+                if !path.to_ascii_lowercase().ends_with(".glb") {
+                    Err((
+                        "max_vertices",
+                        "max_vertices applies to a mesh: give a .glb path".into(),
+                    ))
+                } else if *m < crate::io::gltf::MIN_VERTICES {
+                    Err((
+                        "max_vertices",
+                        format!(
+                            "max_vertices must be at least {}, not {m}",
+                            crate::io::gltf::MIN_VERTICES
+                        ),
+                    ))
+                } else {
+                    Ok(())
+                }
+            }
             Node::Crop { width, height, .. } if *width == 0 || *height == 0 => {
                 Err(("width", "the window must be at least 1×1".into()))
             }
