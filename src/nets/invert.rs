@@ -5,9 +5,7 @@
 //! one pass; a few dozen steps close most of the gap it leaves.
 //!
 //! The squared error alone is lowered most by smoothing away the fine relief
-//! that the generator cannot place cell for cell (measured on the shipped
-//! 90 m model: 100 such steps halved the mean gradient magnitude of the
-//! reconstructions). Two placement-free terms keep the reconstruction as
+//! that the generator cannot place cell for cell. Two placement-free terms keep the reconstruction as
 //! rough as its input: the Wasserstein-1 distances between their slope
 //! distributions and between their curvature distributions, as the
 //! encoder's training uses. A third keeps it draining like the input: the
@@ -20,8 +18,7 @@
 //! features and skip image is refined with W+ (in steps scaled to the
 //! correction's own size). W+ places relief only through per-channel
 //! modulation; the correction places it cell by cell at its resolution, so
-//! refining it is what closes most of the gap (on the fine model, 100
-//! steps: 4.16 → 2.18 % of relief, against 4.02 % with it held).
+//! refining it is what closes most of the gap.
 //!
 //! The generator runs on [`Backend::Differentiable`], through which candle's
 //! autograd runs on our fast kernels; only W+ (and the correction, where it
