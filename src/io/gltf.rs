@@ -3,8 +3,9 @@
 //!
 //! Units are metres, Y up, X east and Z south (glTF is right-handed, so
 //! north is −Z): vertex `(col, row)` lies at `(col · dx, h, row · dz)` less
-//! the grid's horizontal centre, with `dx`, `dz` the ground cell size east–west
-//! and north–south, so the mesh is centred on the origin at its true size and
+//! the grid's horizontal centre, with `dx`, `dz` the cell size (for a
+//! geographic grid of unequal cells, the ground size east–west and
+//! north–south), so the mesh is centred on the origin at its true size and
 //! elevation. Each vertex has a normal (from central differences of the
 //! heights) and a texture coordinate (0..1 across the grid, v down, so a
 //! north-up image of the same grid drapes over it). Each grid square is two
@@ -86,7 +87,13 @@ pub fn encode(hf: &Heightfield, path: &Path, max_vertices: Option<usize>) -> Res
             format!("{n} vertices do not fit glTF's 32-bit indices; give max_vertices"),
         ));
     }
-    let (dx, dz) = hf.ground_cell_size();
+    // Square cells are the declared cell size; a geographic grid of
+    // unequal cells keeps its ground size along each axis.
+    let (dx, dz) = if hf.has_square_cells() {
+        (hf.cell_size(), hf.cell_size())
+    } else {
+        hf.ground_cell_size()
+    };
     let (cx, cz) = ((w - 1) as f64 * dx / 2.0, (h - 1) as f64 * dz / 2.0);
     let at = |c: usize, r: usize| hf.get(c, r) as f64;
     let mut positions = Vec::with_capacity(n * 3);

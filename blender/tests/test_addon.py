@@ -1,0 +1,103 @@
+"""The add-on in a real Blender, in background mode:
+
+    blender --background --factory-startup --python-exit-code 1 \\
+        --python blender/tests/test_addon.py -- STYLEDEM_BIN WORK_DIR
+
+It enables the add-on, builds a graph of the shipped Annapurna crop through
+its operator (an Export to GeoTIFF, converted to a mesh, and one straight to
+.glb), and checks each imported mesh's vertex count, extent in metres and
+height range against the GeoTIFF that `styledem info --json` describes.
+`tests/blender.rs` runs it.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import bpy
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.join(ROOT, "blender"))
+import styledem_blender  # noqa: E402
+
+exe, work = sys.argv[sys.argv.index("--") + 1 :][:2]
+os.environ["STYLEDEM_BIN"] = exe
+data = os.path.join(ROOT, "graphs", "data", "N28E083-annapurna.tif")
+graph = os.path.join(work, "terrain.ron")
+with open(graph, "w") as f:
+    f.write(
+        f"""Graph(
+    format: 1,
+    nodes: {{
+        "tile":   Load(path: {json.dumps(data)}),
+        "square": Resample(input: "tile", cell_size: 540.0),
+        "dem":    Export(input: "square", path: "out/dem.tif", preview: "out/dem.png"),
+        "mesh":   Export(input: "square", path: "out/mesh.glb"),
+    }},
+)
+"""
+    )
+
+styledem_blender.register()
+scene = bpy.context.scene
+scene.styledem.graph = graph
+
+info = json.loads(
+    subprocess.run(
+        [exe, "info", "--json", os.path.join(work, "out", "dem.tif")],
+        capture_output=True,
+        text=True,
+    ).stdout
+    or "null"
+)
+
+failures = []
+for node in ["dem", "mesh"]:
+    scene.styledem.node = node
+    scene.styledem.object_name = f"terrain-{node}"
+    result = bpy.ops.styledem.build()
+    if result != {"FINISHED"}:
+        failures.append(f"{node}: the operator returned {result}: {scene.styledem.status}")
+        continue
+    if info is None:
+        info = json.loads(
+            subprocess.run(
+                [exe, "info", "--json", os.path.join(work, "out", "dem.tif")],
+                capture_output=True,
+                text=True,
+            ).stdout
+        )
+    obj = bpy.data.objects[f"terrain-{node}"]
+    verts = obj.data.vertices
+    w, h = info["width"], info["height"]
+    cell = info["cell_size_m"]
+    xs = [v.co.x for v in verts]
+    ys = [v.co.y for v in verts]
+    zs = [v.co.z for v in verts]
+    checks = [
+        ("vertex count", len(verts), w * h, 0),
+        ("east-west extent, m", max(xs) - min(xs), (w - 1) * cell, 0.5),
+        ("north-south extent, m", max(ys) - min(ys), (h - 1) * cell, 0.5),
+        ("lowest, m", min(zs), info["min_m"], 0.01),
+        ("highest, m", max(zs), info["max_m"], 0.01),
+    ]
+    for what, got, want, tol in checks:
+        if abs(got - want) > tol:
+            failures.append(f"{node}: {what} {got} (want {want})")
+    print(f"styledem add-on test: {node}: {len(verts)} vertices, "
+          f"{max(xs) - min(xs):.1f} × {max(ys) - min(ys):.1f} m, {min(zs):.1f}–{max(zs):.1f} m")
+
+# Building again replaces the object rather than adding one.
+scene.styledem.node = "mesh"
+scene.styledem.object_name = "terrain-mesh"
+bpy.ops.styledem.build()
+meshes = [o.name for o in bpy.data.objects if o.name.startswith("terrain-mesh")]
+if meshes != ["terrain-mesh"]:
+    failures.append(f"a rebuild added objects: {meshes}")
+
+styledem_blender.unregister()
+if failures:
+    print("styledem add-on test FAILED:\n" + "\n".join(failures))
+    sys.exit(1)
+print("styledem add-on test passed")
