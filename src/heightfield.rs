@@ -321,7 +321,9 @@ impl Heightfield {
 
     /// A sub-grid of `w`×`h` cells whose top-left cell is (x0, y0).
     pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> Result<Heightfield> {
-        if x0 + w > self.width || y0 + h > self.height || w == 0 || h == 0 {
+        // Checked: offsets from a graph may be anything up to usize::MAX.
+        let fits = |o: usize, n: usize, size: usize| o.checked_add(n).is_some_and(|e| e <= size);
+        if !fits(x0, w, self.width) || !fits(y0, h, self.height) || w == 0 || h == 0 {
             return Err(Error::parameter(format!(
                 "crop {w}×{h} at ({x0}, {y0}) is outside the {}×{} grid",
                 self.width, self.height
@@ -356,6 +358,15 @@ mod tests {
         assert!(check_size(1 << 16, 1 << 15).is_err());
         assert!(check_size(0, 10).is_err());
         assert_eq!(check_size(1201, 1201), Ok(1201 * 1201));
+    }
+
+    #[test]
+    fn a_crop_whose_end_overflows_is_refused() {
+        let hf = Heightfield::new(4, 4, vec![0.0; 16], 1.0).unwrap();
+        let e = hf.crop(usize::MAX, 0, 2, 2).unwrap_err().to_string();
+        assert!(e.contains("outside the 4×4 grid"), "{e}");
+        assert!(hf.crop(0, usize::MAX - 1, 2, 2).is_err());
+        assert_eq!(hf.crop(2, 2, 2, 2).unwrap().width(), 2);
     }
 
     #[test]

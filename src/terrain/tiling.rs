@@ -97,6 +97,21 @@ impl Layout {
             )));
         }
         let (kx, ky) = (width.div_ceil(patch), height.div_ceil(patch));
+        // The padded grid and every patch are allocated: bound them before
+        // anything is (a patch far larger than its input pads it to size²).
+        let step = (patch / 2) as u64;
+        let padded = (2 * kx as u64)
+            .saturating_mul(step)
+            .saturating_mul((2 * ky as u64).saturating_mul(step));
+        let patch_cells = (patch as u64).saturating_mul(patch as u64);
+        if padded.max(patch_cells) > crate::heightfield::MAX_CELLS {
+            return Err(Error::parameter(format!(
+                "patches of {patch}² over a {width}×{height} grid need {} cells, more than the \
+                 limit of {}",
+                padded.max(patch_cells),
+                crate::heightfield::MAX_CELLS
+            )));
+        }
         Ok(Layout {
             patch,
             nx: 2 * kx - 1,
@@ -441,6 +456,14 @@ mod tests {
             })
             .collect();
         Heightfield::new(w, h, data, 90.0).unwrap()
+    }
+
+    #[test]
+    fn a_patch_far_larger_than_its_grid_is_refused_before_allocating() {
+        let e = Layout::of(64, 64, 1_000_000).unwrap_err().to_string();
+        assert!(e.contains("more than the limit"), "{e}");
+        assert!(Layout::of(64, 64, usize::MAX - 1).is_err());
+        assert!(Layout::of(64, 64, 128).is_ok());
     }
 
     #[test]
