@@ -138,11 +138,7 @@ impl Refine {
     /// `steps` Adam steps with the default terms and learning rates, W+'s
     /// peak scaled down for runs shorter than [`Self::FULL_RATE_STEPS`]: at
     /// the full rate a short run has no steps left to settle the large first
-    /// ones. Measured on 8 patches of a held-out tile with the shipped fine
-    /// model (3.99 % of relief without refinement): 10 steps gave 8.96 % at
-    /// the full rate and 3.60 % at a tenth of it; 30 steps 3.24 % and 2.48 %
-    /// at 0.3 of it; 50 steps 2.16 % and 1.93 % at half of it; 100 steps at
-    /// the full rate 1.47 %.
+    /// ones (the measurements are in training/LOG.md).
     pub fn steps(steps: usize) -> Refine {
         let scale = (steps as f32 / Self::FULL_RATE_STEPS as f32).min(1.0);
         Refine {
