@@ -481,16 +481,14 @@ fn graph_report(e: &GraphError) -> miette::Report {
 fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
     let graph = &a.run.graph;
     let json = a.run.message_format == MessageFormat::Json;
-    let g = match styledem::graph::load(graph) {
-        Ok(g) => g,
-        Err(e) => {
-            let e = anyhow::Error::from(e);
-            if json {
-                messages::failed(&e);
-            }
-            return Err(e);
+    // A failed load or build also ends the JSON messages.
+    let failed = |e: anyhow::Error| {
+        if json {
+            messages::failed(&e);
         }
+        e
     };
+    let g = styledem::graph::load(graph).map_err(|e| failed(e.into()))?;
     let cache = a.run.cache();
     let opts = a.run.options(a.explain, a.locked);
     // A progress bar on a terminal; plain lines otherwise (CI logs).
@@ -544,16 +542,7 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let r = match r {
-        Ok(r) => r,
-        Err(e) => {
-            let e = anyhow::Error::from(e);
-            if json {
-                messages::failed(&e);
-            }
-            return Err(e);
-        }
-    };
+    let r = r.map_err(|e| failed(e.into()))?;
     if json {
         messages::finished(&r, r.ms);
     }

@@ -43,14 +43,16 @@ styledem_blender.register()
 scene = bpy.context.scene
 scene.styledem.graph = graph
 
-info = json.loads(
-    subprocess.run(
+
+def dem_info():
+    """`styledem info --json` of the GeoTIFF the graph's `dem` node wrote."""
+    r = subprocess.run(
         [exe, "info", "--json", os.path.join(work, "out", "dem.tif")],
         capture_output=True,
         text=True,
-    ).stdout
-    or "null"
-)
+    )
+    return json.loads(r.stdout)
+
 
 failures = []
 for node in ["dem", "mesh"]:
@@ -60,14 +62,7 @@ for node in ["dem", "mesh"]:
     if result != {"FINISHED"}:
         failures.append(f"{node}: the operator returned {result}: {scene.styledem.status}")
         continue
-    if info is None:
-        info = json.loads(
-            subprocess.run(
-                [exe, "info", "--json", os.path.join(work, "out", "dem.tif")],
-                capture_output=True,
-                text=True,
-            ).stdout
-        )
+    info = dem_info()
     obj = bpy.data.objects[f"terrain-{node}"]
     verts = obj.data.vertices
     w, h = info["width"], info["height"]

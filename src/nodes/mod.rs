@@ -572,7 +572,8 @@ impl Node {
                 max_vertices: Some(m),
                 ..
             } => {
-                if !path.to_ascii_lowercase().ends_with(".glb") {
+                let format = crate::io::Format::from_path(std::path::Path::new(path));
+                if !matches!(format, Ok(crate::io::Format::Glb)) {
                     Err((
                         "max_vertices",
                         "max_vertices applies to a mesh: give a .glb path".into(),
