@@ -19,6 +19,7 @@ pub mod io;
 pub mod nets;
 pub mod nodes;
 pub mod safetensors_file;
+pub mod serve;
 pub mod terrain;
 
 pub use error::{Error, Result};

@@ -201,7 +201,8 @@ enum Command {
     /// last good outputs.
     #[command(after_help = "Examples:
   styledem watch graphs/brush-super-resolve-90m.ron     # then edit the graph and save
-  styledem watch terrain.ron --out /tmp/out --poll      # on file systems without events")]
+  styledem watch terrain.ron --out /tmp/out --poll      # on file systems without events
+  styledem watch graphs/style-brush-540m.ron --serve    # and open the printed address")]
     Watch {
         #[command(flatten)]
         run: RunArgs,
@@ -211,6 +212,11 @@ enum Command {
         /// Quiet time that ends a burst of changes, in milliseconds.
         #[arg(long, default_value_t = 20)]
         debounce_ms: u64,
+        /// Serve a live page of the exports (hillshade, 3D view, brush
+        /// strokes and sliders that edit the graph file) at ADDR (default
+        /// 127.0.0.1 on a free port; the address is printed).
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:0")]
+        serve: Option<std::net::SocketAddr>,
     },
     /// Parse and validate a graph without building it.
     Check {
@@ -344,6 +350,11 @@ mod messages {
         if let Some(h) = &g.help {
             v["help"] = json!(h);
         }
+    }
+
+    /// `watch --serve` is listening.
+    pub fn serving(url: &str) {
+        emit(json!({ "reason": "serving", "url": url }));
     }
 
     /// A rebuild of `watch` given up for a newer change.
@@ -722,6 +733,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             run,
             poll,
             debounce_ms,
+            serve,
         } => {
             let cache = run.cache();
             let opts = styledem::graph::watch::WatchOptions {
@@ -732,11 +744,26 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let json = run.message_format == MessageFormat::Json;
             let graph = run.graph;
             use std::io::Write;
+            let server = match serve {
+                Some(addr) => {
+                    let s = styledem::serve::Server::start(addr, &graph)
+                        .with_context(|| format!("cannot serve the live page on {addr}"))?;
+                    eprintln!("serving the live page at {}", s.url());
+                    if json {
+                        messages::serving(&s.url());
+                    }
+                    Some(s)
+                }
+                None => None,
+            };
             styledem::graph::watch::watch(&graph, &cache, &opts, |ev| {
                 use styledem::graph::watch::WatchEvent;
+                if let Some(s) = &server {
+                    s.update(&ev);
+                }
                 if json {
                     match &ev {
-                        WatchEvent::Built(r, t) => {
+                        WatchEvent::Built(r, _, t) => {
                             for n in &r.nodes {
                                 messages::node(n);
                             }
@@ -747,7 +774,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     }
                 }
                 match ev {
-                    WatchEvent::Built(r, t) => {
+                    WatchEvent::Built(r, _, t) => {
                         let written = r
                             .outputs
                             .iter()

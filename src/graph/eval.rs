@@ -103,6 +103,9 @@ pub struct BuildReport {
     pub computed: usize,
     pub cached: usize,
     pub ms: f64,
+    /// Every node's value, by name, for viewers of the build (the live page).
+    #[serde(skip)]
+    pub values: BTreeMap<String, Arc<Value>>,
 }
 
 impl BuildReport {
@@ -322,6 +325,7 @@ pub fn build_cancellable(
         nodes,
         outputs,
         ms: t0.elapsed().as_secs_f64() * 1e3,
+        values: done.into_iter().map(|(k, d)| (k, d.value)).collect(),
     })
 }
 

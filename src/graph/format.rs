@@ -37,6 +37,8 @@ pub struct NodeLoc {
     pub key: Range<usize>,
     /// The node's kind identifier.
     pub kind: Range<usize>,
+    /// The whole value, `Kind(` to its closing `)`.
+    pub value: Range<usize>,
     /// Each field's value.
     pub fields: HashMap<String, Range<usize>>,
 }
@@ -264,7 +266,7 @@ struct Scan {
 }
 
 #[derive(Debug, Clone, PartialEq)]
-enum Tok {
+pub(super) enum Tok {
     Str(String),
     Ident(String),
     Open(char),
@@ -274,7 +276,7 @@ enum Tok {
     Other,
 }
 
-fn tokenize(s: &str) -> Vec<(Tok, Range<usize>)> {
+pub(super) fn tokenize(s: &str) -> Vec<(Tok, Range<usize>)> {
     let b = s.as_bytes();
     let mut out = Vec::new();
     let mut i = 0;
@@ -393,6 +395,9 @@ fn scan(source: &str) -> Scan {
                             let vend = value_end(j + 2);
                             if let Some((Tok::Ident(_), r)) = toks.get(j + 2) {
                                 loc.kind = r.clone();
+                                if vend > j + 2 {
+                                    loc.value = r.start..toks[vend - 1].1.end;
+                                }
                                 // Fields inside Kind( … ) at depth 1 of its parens.
                                 let mut k = j + 4;
                                 while k < vend {

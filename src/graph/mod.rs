@@ -6,6 +6,7 @@
 //! blake3 hash of a value's canonical bytes.
 
 pub mod cache;
+pub mod edit;
 pub mod error;
 pub mod eval;
 pub mod format;

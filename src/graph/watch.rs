@@ -22,12 +22,12 @@ use notify::{EventKind, RecursiveMode, Watcher};
 use super::cache::Cache;
 use super::error::{GraphError, GraphErrorKind};
 use super::eval::{BuildOptions, BuildReport, build_cancellable};
-use super::format::load;
+use super::format::{Graph, load};
 
 /// What the watcher reports.
 pub enum WatchEvent<'a> {
-    /// A build finished.
-    Built(&'a BuildReport, Duration),
+    /// A build of the graph finished.
+    Built(&'a BuildReport, &'a Graph, Duration),
     /// The graph could not be parsed, validated or built; outputs were kept.
     Failed(&'a GraphError),
     /// A rebuild was cancelled by a newer change.
@@ -136,7 +136,7 @@ pub fn watch(
                     }
                 }
                 match build_cancellable(&g, cache, &opts.build, &|_| {}, Some(&dirty)) {
-                    Ok(r) => on_event(WatchEvent::Built(&r, t.elapsed())),
+                    Ok(r) => on_event(WatchEvent::Built(&r, &g, t.elapsed())),
                     Err(e) if e.kind == GraphErrorKind::Superseded => {
                         on_event(WatchEvent::Superseded);
                         std::thread::sleep(opts.debounce);
