@@ -338,7 +338,7 @@ impl FileDigests {
         if let Some(d) = self.0.lock().ok().and_then(|m| m.get(path).copied()) {
             return Ok(d);
         }
-        let d = blake3::hash(&std::fs::read(path)?);
+        let d = super::files::digest(path)?;
         if let Ok(mut m) = self.0.lock() {
             m.insert(path.to_path_buf(), d);
         }

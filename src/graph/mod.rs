@@ -9,6 +9,7 @@ pub mod cache;
 pub mod edit;
 pub mod error;
 pub mod eval;
+pub mod files;
 pub mod format;
 pub mod hash;
 pub mod validate;

@@ -54,7 +54,7 @@ fn snapshot(files: &[PathBuf]) -> BTreeMap<PathBuf, Option<[u8; 32]>> {
         .map(|f| {
             (
                 f.clone(),
-                std::fs::read(f).ok().map(|b| *blake3::hash(&b).as_bytes()),
+                super::files::digest(f).ok().map(|d| *d.as_bytes()),
             )
         })
         .collect()

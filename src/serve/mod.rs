@@ -248,21 +248,23 @@ fn handle(s: &Shared, mut req: tiny_http::Request) {
     let _ = req.respond(response);
 }
 
+/// What `/api/state` answers and each build event carries.
+fn state_json(s: &Shared, st: &State) -> Json {
+    json!({
+        "graph": s.graph.file_name().map(|n| n.to_string_lossy().to_string()),
+        "version": st.version,
+        "status": st.status,
+        "views": st.views.views_json(),
+        "editable": st.views.editable_json(),
+        "params": st.views.params_json(),
+    })
+}
+
 fn state(s: &Shared) -> Reply {
-    let Ok(st) = s.state.lock() else {
-        return refuse(500, "the server's state is unavailable");
-    };
-    json_reply(
-        200,
-        &json!({
-            "graph": s.graph.file_name().map(|n| n.to_string_lossy().to_string()),
-            "version": st.version,
-            "status": st.status,
-            "views": st.views.views_json(),
-            "editable": st.views.editable_json(),
-            "params": st.views.params_json(),
-        }),
-    )
+    match s.state.lock() {
+        Ok(st) => json_reply(200, &state_json(s, &st)),
+        Err(_) => refuse(500, "the server's state is unavailable"),
+    }
 }
 
 /// `GET /api/view?name=EXPORT`: the view's heights, f32 little-endian,
@@ -317,8 +319,8 @@ fn percent_decode(s: &str) -> String {
     String::from_utf8_lossy(&out).into_owned()
 }
 
-/// `GET /api/events`: a server-sent event `build` (with the build's version)
-/// after every finished build, and a comment every 15 s to keep it open.
+/// `GET /api/events`: a server-sent event `build` (the build's version and
+/// what `/api/state` would answer) after every finished build, and a comment every 15 s to keep it open.
 fn events(s: &Shared, req: tiny_http::Request) {
     {
         let Ok(mut st) = s.state.lock() else { return };
@@ -349,7 +351,7 @@ fn events(s: &Shared, req: tiny_http::Request) {
                 seen = st.version;
                 format!(
                     "event: build\ndata: {}\n\n",
-                    json!({ "version": st.version, "status": st.status })
+                    json!({ "version": st.version, "state": state_json(s, &st) })
                 )
             }
         };

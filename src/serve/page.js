@@ -296,8 +296,12 @@ async function post(url, body) {
   return j.ok;
 }
 
-async function refresh() {
-  const st = await (await fetch('/api/state')).json();
+// Where the time of the last update went (ms), for the benchmark.
+S.timing = {};
+async function refresh(pushed) {
+  const t0 = performance.now();
+  const st = pushed || (await (await fetch('/api/state')).json());
+  const t1 = performance.now();
   state = st;
   $('graph').textContent = st.graph || '';
   showStatus(st.status);
@@ -305,12 +309,16 @@ async function refresh() {
   const info = st.views.find((v) => v.name === $('view').value);
   if (info && (!view || info.name !== view.name || info.digest !== view.digest)) {
     const buf = await (await fetch(`/api/view?name=${encodeURIComponent(info.name)}`)).arrayBuffer();
+    const t2 = performance.now();
     heights = new Float32Array(buf);
     view = info;
     drawHill();
+    const t3 = performance.now();
     if (gl) { buildMesh(); drawGl(); }
+    const t4 = performance.now();
     $('viewinfo').textContent = `${info.full_width}×${info.full_height} cells, ${Math.round(info.min)}–${Math.round(info.max)} m`;
     S.imageUpdates++; S.imageDigest = info.digest; S.lastImageAt = performance.now();
+    S.timing = { state: t1 - t0, view: t2 - t1, hillshade: t3 - t2, gl: t4 - t3 };
   }
   updatePaint();
   updateParams();
@@ -318,7 +326,7 @@ async function refresh() {
   S.ready = !!view;
 }
 
-$('view').addEventListener('change', () => { view = null; refresh(); });
+$('view').addEventListener('change', () => { view = null; refresh().catch((err) => { S.lastError = String(err); }); });
 $('node').addEventListener('change', updatePaint);
 
 // --- painting --------------------------------------------------------------
@@ -367,10 +375,11 @@ overlay.addEventListener('pointerup', async () => {
     radius: Number($('radius').value) / 100, falloff: Number($('falloff').value) / 100,
     elevation: Number($('elev').value),
   });
+  if (!pts) clearOverlay();
 });
 
 // --- live updates ------------------------------------------------------------
 const events = new EventSource('/api/events');
-events.addEventListener('build', () => { refresh().catch((err) => { S.lastError = String(err); }); });
+events.addEventListener('build', (e) => { S.lastEventAt = performance.now(); refresh(JSON.parse(e.data).state).catch((err) => { S.lastError = String(err); }); });
 events.onerror = () => { $('status').textContent = 'disconnected from styledem watch; retrying…'; };
 refresh().catch((err) => { S.lastError = String(err); });

@@ -4,7 +4,7 @@
 // hillshade (waiting for each one's rebuild to reach the page), and prints
 // one JSON line of what it saw. Run by tests/browser.rs and benches/page.rs.
 //
-//   node page-test.cjs URL [--strokes N] [--screenshot PNG]
+//   node page-test.cjs URL [--view EXPORT] [--strokes N] [--screenshot PNG]
 //
 // PUPPETEER: the puppeteer-core package directory; CHROMIUM: the browser.
 'use strict';
@@ -19,6 +19,7 @@ const opt = (name, dflt) => {
 };
 const strokes = Number(opt('--strokes', '1'));
 const screenshot = opt('--screenshot', null);
+const viewName = opt('--view', null);
 
 (async () => {
   const browser = await puppeteer.launch({
@@ -34,6 +35,11 @@ const screenshot = opt('--screenshot', null);
     await page.setViewport({ width: 1480, height: 600 });
     await page.goto(url);
     await page.waitForFunction(() => window.styledem.ready && window.styledem.glReady, { timeout: 120000 });
+    if (viewName) {
+      const updates = await page.evaluate(() => window.styledem.imageUpdates);
+      await page.select('#view', viewName);
+      await page.waitForFunction((u) => window.styledem.imageUpdates > u, { timeout: 120000 }, updates);
+    }
     const snap = () => page.evaluate(() => {
       const gl = document.getElementById('gl');
       // The 3D canvas, read back: how many distinct colours it shows.
@@ -56,19 +62,31 @@ const screenshot = opt('--screenshot', null);
     });
     const before = await snap();
     const box = await (await page.$('#overlay')).boundingBox();
-    const times = [];
+    const times = [], eventTimes = [], pageTimes = [];
     for (let s = 0; s < strokes; s++) {
       const updates = await page.evaluate(() => window.styledem.imageUpdates);
-      // A short drag near the north-west corner, a little further east each time.
-      const x0 = box.x + box.width * (0.1 + 0.02 * (s % 10)), y0 = box.y + box.height * 0.12;
+      // A short drag in the north-east quarter (free of the example graphs'
+      // strokes), each reaching ground no earlier one painted: a stroke
+      // inside painted ground changes nothing, so no new image comes.
+      const x0 = box.x + box.width * (0.5 + 0.08 * (s % 5)), y0 = box.y + box.height * (0.04 + 0.1 * Math.floor(s / 5));
       await page.mouse.move(x0, y0);
       await page.mouse.down();
       for (let i = 1; i <= 8; i++) await page.mouse.move(x0 + box.width * 0.012 * i, y0 + box.height * 0.008 * i);
       await page.mouse.up();
-      await page.waitForFunction((u) => window.styledem.imageUpdates > u || window.styledem.lastError,
-        { timeout: 120000, polling: 5 }, updates);
-      // From the stroke's end (pointer up) to its new image on the page.
-      times.push(await page.evaluate(() => window.styledem.lastImageAt - window.styledem.strokeSentAt));
+      try {
+        await page.waitForFunction((u) => window.styledem.imageUpdates > u || window.styledem.lastError,
+          { timeout: 120000, polling: 5 }, updates);
+      } catch (e) {
+        throw new Error(`stroke ${s + 1} of ${strokes}: no new image (${e.message}); page log: ${logs.join(' | ')}; `
+          + `status: ${await page.evaluate(() => document.getElementById('status').textContent)}`);
+      }
+      // From the stroke's end (pointer up) to the rebuild's event, and to
+      // its new image on the page.
+      const [total, event] = await page.evaluate(() => [window.styledem.lastImageAt - window.styledem.strokeSentAt,
+        window.styledem.lastEventAt - window.styledem.strokeSentAt]);
+      times.push(total);
+      eventTimes.push(event);
+      pageTimes.push(await page.evaluate(() => window.styledem.timing));
     }
     const after = await snap();
     if (screenshot) await page.screenshot({ path: screenshot });
@@ -78,6 +96,8 @@ const screenshot = opt('--screenshot', null);
       after: { ...after, hill: undefined },
       hill_changed: before.hill !== after.hill,
       stroke_to_image_ms: times,
+      stroke_to_event_ms: eventTimes,
+      page_ms: pageTimes,
       last_error: lastError,
       logs,
     }));
