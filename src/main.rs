@@ -230,6 +230,23 @@ enum Command {
         /// As Graphviz DOT.
         #[arg(long)]
         dot: bool,
+        /// As JSON: each node's kind, parameters and inputs, in build order.
+        #[arg(long, conflicts_with = "dot")]
+        json: bool,
+    },
+    /// Set one field of a node in a graph file, keeping the file's comments
+    /// and layout (the edit is checked by parsing and validating the result).
+    #[command(after_help = "Examples:
+  styledem set graphs/style-brush-540m.ron style.seed 18
+  styledem set terrain.ron sr.level 6
+  styledem set terrain.ron brushed.strokes '[Circle(x: 10.0, y: 12.0, radius: 4.0)]'")]
+    Set {
+        /// The graph file (RON).
+        graph: PathBuf,
+        /// NODE.FIELD
+        target: String,
+        /// The new value, as RON (a number, a string in quotes, a list …).
+        value: String,
     },
     /// Cut a training dataset from real DEM tiles.
     ///
@@ -805,10 +822,29 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             println!("{}: ok, {} nodes", graph.display(), g.nodes.len());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Graph { graph, dot } => {
+        Command::Graph { graph, dot, json } => {
             let g = styledem::graph::load(&graph)?;
             let order = styledem::graph::validate::validate(&g)?;
-            if dot {
+            if json {
+                let nodes: Vec<serde_json::Value> = order
+                    .iter()
+                    .map(|id| {
+                        let n = &g.nodes[id];
+                        let params = serde_json::to_value(n)
+                            .ok()
+                            .and_then(|v| v.as_object()?.values().next().cloned())
+                            .unwrap_or_default();
+                        let inputs: Vec<&str> = n.inputs().iter().map(|i| i.node).collect();
+                        serde_json::json!({
+                            "id": id, "kind": n.kind(), "params": params, "inputs": inputs,
+                        })
+                    })
+                    .collect();
+                println!(
+                    "{}",
+                    serde_json::json!({ "graph": graph.display().to_string(), "nodes": nodes })
+                );
+            } else if dot {
                 println!("digraph styledem {{");
                 println!("  rankdir=LR;");
                 for id in &order {
@@ -826,6 +862,23 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     println!("{id} ({}) <- {}", g.nodes[id].kind(), ins.join(", "));
                 }
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Set {
+            graph,
+            target,
+            value,
+        } => {
+            let Some((node, field)) = target.split_once('.') else {
+                anyhow::bail!("{target:?}: name the field as NODE.FIELD, such as style.seed");
+            };
+            let edit = styledem::graph::edit::Edit::Set {
+                node: node.to_string(),
+                field: field.to_string(),
+                value: value.clone(),
+            };
+            styledem::graph::edit::apply_to_file(&graph, &edit)?;
+            println!("{}: {node}.{field} = {value}", graph.display());
             Ok(ExitCode::SUCCESS)
         }
         Command::Info { file, json } => info(&file, json).map(|_| ExitCode::SUCCESS),

@@ -8,7 +8,10 @@ heightfield format: one that is not a glTF mesh is converted with `styledem
 convert … .glb` first). "Follow watch" runs `styledem watch` on the graph and
 re-imports the mesh each time a rebuild finishes, so editing and saving the
 graph updates the scene. The mesh replaces the object of the same name,
-keeping its transform.
+keeping its transform. "Load parameters" lists the graph's seeds, levels
+and mixing weights; changing one writes it into the graph file with
+`styledem set` (keeping the file's comments), which a followed watch then
+rebuilds.
 
 The add-on only starts the `styledem` binary (the add-on preferences say
 where it is) and reads its JSON messages; the graph file stays the source of
@@ -54,18 +57,59 @@ def messages(lines):
     return out
 
 
-def export_nodes(exe, graph):
-    """The ids of the graph's Export nodes (from `styledem graph`)."""
-    r = subprocess.run([exe, "graph", graph], capture_output=True, text=True)
+def graph_nodes(exe, graph):
+    """The graph's nodes in build order (`styledem graph --json`)."""
+    r = subprocess.run([exe, "graph", graph, "--json"], capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(r.stderr.strip() or f"styledem graph {graph} failed")
-    ids = []
-    for line in r.stdout.splitlines():
-        # "id (Kind) <- inputs"
-        head = line.split(" <- ")[0]
-        if head.endswith("(Export)"):
-            ids.append(head[: -len("(Export)")].strip())
-    return ids
+    return json.loads(r.stdout)["nodes"]
+
+
+def export_nodes(exe, graph):
+    """The ids of the graph's Export nodes."""
+    return [n["id"] for n in graph_nodes(exe, graph) if n["kind"] == "Export"]
+
+
+# The parameters that get a control: field → (integer, min, max), as on the
+# live page of `styledem watch --serve`.
+PARAMS = {
+    "seed": (True, 0, 9999),
+    "noise_seed": (True, 0, 9999),
+    "level": (True, 0, 13),
+    "alpha": (False, 0.0, 1.0),
+    "truncation": (False, 0.0, 1.5),
+    "drainage": (False, 0.0, 2.0),
+}
+
+
+def graph_params(exe, graph):
+    """(node, field, value or None, integer) for each parameter with a control."""
+    out = []
+    for n in graph_nodes(exe, graph):
+        p = n.get("params") or {}
+        for field, (integer, _, _) in PARAMS.items():
+            if field not in p:
+                continue
+            # `level` matters only with a style to mix in.
+            if field == "level" and p.get("style") is None:
+                continue
+            out.append((n["id"], field, p[field], integer))
+    return out
+
+
+def ron_number(v, integer):
+    """A number as RON text (floats keep a decimal point)."""
+    if integer:
+        return str(int(v))
+    t = f"{v:.6g}"
+    return t if any(c in t for c in ".en") else t + ".0"
+
+
+def set_param(exe, graph, node, field, text):
+    """`styledem set GRAPH NODE.FIELD VALUE`; raises with its error."""
+    r = subprocess.run([exe, "set", graph, f"{node}.{field}", text], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(r.stderr.strip() or f"styledem set {node}.{field} failed")
 
 
 def build(exe, graph):
@@ -263,6 +307,62 @@ class STYLEDEM_OT_stop(bpy.types.Operator):
         return {"FINISHED"}
 
 
+_loading = False
+
+
+def _param_changed(item, context):
+    if _loading:
+        return
+    s = context.scene.styledem
+    value = item.int_value if item.integer else item.float_value
+    try:
+        set_param(binary(context), bpy.path.abspath(s.graph), item.node, item.field,
+                  ron_number(value, item.integer))
+        s.status = f"set {item.node}.{item.field} = {ron_number(value, item.integer)}"
+    except RuntimeError as e:
+        s.status = str(e).splitlines()[0]
+
+
+class StyledemParam(bpy.types.PropertyGroup):
+    node: bpy.props.StringProperty()
+    field: bpy.props.StringProperty()
+    integer: bpy.props.BoolProperty()
+    int_value: bpy.props.IntProperty(name="Value", min=0, max=9999, update=_param_changed)
+    float_value: bpy.props.FloatProperty(name="Value", min=0.0, max=2.0, update=_param_changed)
+
+
+class STYLEDEM_OT_load_params(bpy.types.Operator):
+    """List the graph's seeds, levels and weights; changing one writes it into the graph"""
+
+    bl_idname = "styledem.load_params"
+    bl_label = "Load parameters"
+
+    def execute(self, context):
+        global _loading
+        s = context.scene.styledem
+        try:
+            found = graph_params(binary(context), bpy.path.abspath(s.graph))
+        except (RuntimeError, OSError, ValueError) as e:
+            s.status = str(e).splitlines()[0]
+            self.report({"ERROR"}, s.status)
+            return {"CANCELLED"}
+        _loading = True
+        try:
+            s.params.clear()
+            for node, field, value, integer in found:
+                item = s.params.add()
+                item.node, item.field, item.integer = node, field, integer
+                default = 0 if value is None else value
+                if integer:
+                    item.int_value = int(default)
+                else:
+                    item.float_value = float(1.0 if value is None else value)
+        finally:
+            _loading = False
+        s.status = f"{len(found)} parameters"
+        return {"FINISHED"}
+
+
 class StyledemSettings(bpy.types.PropertyGroup):
     graph: bpy.props.StringProperty(name="Graph", subtype="FILE_PATH")
     node: bpy.props.StringProperty(
@@ -273,6 +373,7 @@ class StyledemSettings(bpy.types.PropertyGroup):
     )
     status: bpy.props.StringProperty(name="Status")
     watching: bpy.props.BoolProperty(default=False)
+    params: bpy.props.CollectionProperty(type=StyledemParam)
 
 
 class StyledemPreferences(bpy.types.AddonPreferences):
@@ -304,11 +405,17 @@ class STYLEDEM_PT_panel(bpy.types.Panel):
             col.operator(STYLEDEM_OT_stop.bl_idname)
         else:
             col.operator(STYLEDEM_OT_watch.bl_idname)
+        col.operator(STYLEDEM_OT_load_params.bl_idname)
+        for item in s.params:
+            col.prop(item, "int_value" if item.integer else "float_value",
+                     text=f"{item.node}.{item.field}")
         if s.status:
             col.label(text=s.status)
 
 
 CLASSES = (
+    StyledemParam,
+    STYLEDEM_OT_load_params,
     StyledemSettings,
     StyledemPreferences,
     STYLEDEM_OT_build,

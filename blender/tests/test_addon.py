@@ -6,7 +6,9 @@
 It enables the add-on, builds a graph of the shipped Annapurna crop through
 its operator (an Export to GeoTIFF, converted to a mesh, and one straight to
 .glb), and checks each imported mesh's vertex count, extent in metres and
-height range against the GeoTIFF that `styledem info --json` describes.
+height range against the GeoTIFF that `styledem info --json` describes;
+then lists the graph's parameters and sets one, which must land in the
+graph file with its comments kept.
 `tests/blender.rs` runs it.
 """
 
@@ -34,6 +36,9 @@ with open(graph, "w") as f:
         "square": Resample(input: "tile", cell_size: 540.0),
         "dem":    Export(input: "square", path: "out/dem.tif", preview: "out/dem.png"),
         "mesh":   Export(input: "square", path: "out/mesh.glb"),
+        // A weight for the parameter controls (a = b: the heights are square's).
+        "mixed":  Lerp(a: "square", b: "square", alpha: 0.5),
+        "both":   Export(input: "mixed", path: "out/mixed.tif"),
     }},
 )
 """
@@ -90,6 +95,20 @@ bpy.ops.styledem.build()
 meshes = [o.name for o in bpy.data.objects if o.name.startswith("terrain-mesh")]
 if meshes != ["terrain-mesh"]:
     failures.append(f"a rebuild added objects: {meshes}")
+
+# The parameter controls list the graph's weight and write a change into it.
+if bpy.ops.styledem.load_params() != {"FINISHED"}:
+    failures.append(f"load_params: {scene.styledem.status}")
+params = {(p.node, p.field): p for p in scene.styledem.params}
+if set(params) != {("mixed", "alpha")}:
+    failures.append(f"parameters listed: {sorted(params)}")
+else:
+    params[("mixed", "alpha")].float_value = 0.25
+    text = open(graph).read()
+    if "Lerp(a: \"square\", b: \"square\", alpha: 0.25)" not in text or "// A weight" not in text:
+        failures.append(f"the graph after setting alpha: {text}")
+    if bpy.ops.styledem.build() != {"FINISHED"}:
+        failures.append(f"build after the change: {scene.styledem.status}")
 
 styledem_blender.unregister()
 if failures:

@@ -90,6 +90,24 @@ pub fn apply(path: &Path, source: &str, edit: &Edit) -> Result<String, GraphErro
     Ok(new)
 }
 
+/// Applies `edit` to the graph file at `path` as it is on disk now, and
+/// writes the result atomically, once it parses and validates.
+pub fn apply_to_file(path: &Path, edit: &Edit) -> Result<(), GraphError> {
+    let g = super::format::load(path)?;
+    let new = apply(path, &g.source, edit)?;
+    super::validate::validate(&parse(path, &new)?)?;
+    crate::io::write_atomic(path, |w| {
+        std::io::Write::write_all(w, new.as_bytes()).map_err(|e| crate::Error::io(path, e))
+    })
+    .map_err(|e| {
+        g.error(
+            GraphErrorKind::Io,
+            None,
+            format!("cannot write the graph: {e}"),
+        )
+    })
+}
+
 fn splice(source: &str, span: Range<usize>, with: &str) -> String {
     let mut s = String::with_capacity(source.len() + with.len());
     s.push_str(&source[..span.start]);

@@ -422,17 +422,10 @@ fn change(s: &Shared, path: &str, body: &[u8]) -> Reply {
 }
 
 /// Applies `edit` to the graph file as it is on disk now (the user may have
-/// saved it from an editor since the last build) and writes it atomically.
+/// saved it from an editor since the last build).
 fn write_edit(graph: &Path, edit: &Edit) -> Result<(), String> {
-    let source = std::fs::read_to_string(graph)
-        .map_err(|e| format!("{}: cannot read the graph: {e}", graph.display()))?;
-    let new = edit::apply(graph, &source, edit).map_err(|e| match e.line_col() {
+    edit::apply_to_file(graph, edit).map_err(|e| match e.line_col() {
         Some((l, c)) => format!("{}:{l}:{c}: {}", e.file.display(), e.message),
         None => format!("{}: {}", e.file.display(), e.message),
-    })?;
-    crate::io::write_atomic(graph, |w| {
-        w.write_all(new.as_bytes())
-            .map_err(|e| crate::Error::io(graph, e))
     })
-    .map_err(|e| e.to_string())
 }
