@@ -2,7 +2,8 @@
 //! `blender`, which `.ci/test` installs), in background mode: it builds a
 //! graph of the shipped Annapurna crop through the add-on's operator and
 //! checks the imported meshes' vertex counts, extents in metres and height
-//! ranges against the exported GeoTIFF (`blender/tests/test_addon.py`).
+//! ranges against the exported GeoTIFF, its parameter controls, and its
+//! following of `styledem watch` (`blender/tests/test_addon.py`).
 //! Without Blender the test says so and skips, except in CI.
 
 mod common;

@@ -296,3 +296,26 @@ fn build_messages_are_json_lines() {
         "{last}"
     );
 }
+
+#[test]
+fn set_edits_one_field_and_refuses_what_would_not_build() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    let text = "// my terrain\nGraph(\n    format: 1,\n    nodes: {\n        \"s\": Sketch(width: 8, height: 8, cell_size: 90.0), // flat\n        \"m\": Lerp(a: \"s\", b: \"s\", alpha: 0.5),\n        \"out\": Export(input: \"m\", path: \"o.tif\"),\n    },\n)\n";
+    std::fs::write(&g, text).unwrap();
+    let out = styledem(&[os("set"), g.as_os_str(), os("m.alpha"), os("0.25")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let after = std::fs::read_to_string(&g).unwrap();
+    assert_eq!(after, text.replace("alpha: 0.5", "alpha: 0.25"));
+    // A wrong type, an unknown node, a missing input: refused, file kept.
+    for (target, value) in [("m.alpha", "\"x\""), ("nope.alpha", "1.0"), ("m.a", "\"gone\"")] {
+        let out = styledem(&[os("set"), g.as_os_str(), os(target), os(value)]);
+        assert_eq!(out.status.code(), Some(2), "{target} {value}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("g.ron"));
+        assert_eq!(std::fs::read_to_string(&g).unwrap(), after);
+    }
+    let out = styledem(&[os("graph"), g.as_os_str(), os("--json")]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["nodes"][1]["params"]["alpha"], 0.25);
+    assert_eq!(v["nodes"][1]["inputs"], serde_json::json!(["s", "s"]));
+}

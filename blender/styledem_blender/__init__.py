@@ -239,6 +239,31 @@ class Watcher:
             self.proc.kill()
 
 
+def follow(context, watcher, pending):
+    """Takes the watcher's new messages; at each finished rebuild, imports the
+    Export node's result again. Returns the messages of the rebuild under way."""
+    s = context.scene.styledem
+    while True:
+        try:
+            m = watcher.queue.get_nowait()
+        except queue.Empty:
+            return pending
+        pending.append(m)
+        if m.get("reason") != "build-finished":
+            continue
+        msgs, pending = pending, []
+        if not m.get("success"):
+            s.status = failure(m)
+            continue
+        try:
+            exe = binary(context)
+            node = s.node or (export_nodes(exe, bpy.path.abspath(s.graph)) or [""])[0]
+            import_mesh(context, mesh_file(exe, msgs, node), s.object_name or node)
+            s.status = f"rebuilt: {m['computed']} computed, {m['cached']} cached"
+        except (RuntimeError, OSError) as e:
+            s.status = str(e)
+
+
 class STYLEDEM_OT_watch(bpy.types.Operator):
     """Follow `styledem watch`: re-import the mesh whenever the graph rebuilds"""
 
@@ -255,25 +280,7 @@ class STYLEDEM_OT_watch(bpy.types.Operator):
             return self.finish(context)
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
-        while True:
-            try:
-                m = self._watcher.queue.get_nowait()
-            except queue.Empty:
-                break
-            self._msgs.append(m)
-            if m.get("reason") != "build-finished":
-                continue
-            msgs, self._msgs = self._msgs, []
-            if not m.get("success"):
-                s.status = failure(m)
-                continue
-            try:
-                exe = binary(context)
-                node = s.node or (export_nodes(exe, bpy.path.abspath(s.graph)) or [""])[0]
-                import_mesh(context, mesh_file(exe, msgs, node), s.object_name or node)
-                s.status = f"rebuilt: {m['computed']} computed, {m['cached']} cached"
-            except (RuntimeError, OSError) as e:
-                s.status = str(e)
+        self._msgs = follow(context, self._watcher, self._msgs)
         if self._watcher.proc.poll() is not None:
             s.status = "styledem watch stopped"
             return self.finish(context)

@@ -110,6 +110,45 @@ else:
     if bpy.ops.styledem.build() != {"FINISHED"}:
         failures.append(f"build after the change: {scene.styledem.status}")
 
+# Following watch: a change to the graph re-imports the mesh. (The panel's
+# operator is modal and runs on a timer, which background mode has not, so
+# the test drives the same message handling the timer calls.)
+import time  # noqa: E402
+
+scene.styledem.node = "mesh"
+scene.styledem.object_name = "terrain-mesh"
+watcher = styledem_blender.Watcher(exe, graph)
+pending = []
+
+
+def wait_rebuild(what):
+    global pending
+    before = scene.styledem.status
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        pending = styledem_blender.follow(bpy.context, watcher, pending)
+        if scene.styledem.status != before and scene.styledem.status.startswith("rebuilt"):
+            return True
+        time.sleep(0.1)
+    failures.append(f"no rebuild {what}: {scene.styledem.status}")
+    return False
+
+
+scene.styledem.status = "waiting"
+try:
+    if wait_rebuild("at start"):
+        n0 = len(bpy.data.objects["terrain-mesh"].data.vertices)
+        styledem_blender.set_param(exe, graph, "square", "cell_size", "1080.0")
+        scene.styledem.status = "waiting"
+        if wait_rebuild("after the change"):
+            n1 = len(bpy.data.objects["terrain-mesh"].data.vertices)
+            # Cells twice as large: about a quarter of the vertices.
+            if not 0.2 < n1 / n0 < 0.3:
+                failures.append(f"followed rebuild: {n0} → {n1} vertices")
+            print(f"styledem add-on test: following watch: {n0} → {n1} vertices")
+finally:
+    watcher.stop()
+
 styledem_blender.unregister()
 if failures:
     print("styledem add-on test FAILED:\n" + "\n".join(failures))
