@@ -304,11 +304,19 @@ fn set_edits_one_field_and_refuses_what_would_not_build() {
     let text = "// my terrain\nGraph(\n    format: 1,\n    nodes: {\n        \"s\": Sketch(width: 8, height: 8, cell_size: 90.0), // flat\n        \"m\": Lerp(a: \"s\", b: \"s\", alpha: 0.5),\n        \"out\": Export(input: \"m\", path: \"o.tif\"),\n    },\n)\n";
     std::fs::write(&g, text).unwrap();
     let out = styledem(&[os("set"), g.as_os_str(), os("m.alpha"), os("0.25")]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let after = std::fs::read_to_string(&g).unwrap();
     assert_eq!(after, text.replace("alpha: 0.5", "alpha: 0.25"));
     // A wrong type, an unknown node, a missing input: refused, file kept.
-    for (target, value) in [("m.alpha", "\"x\""), ("nope.alpha", "1.0"), ("m.a", "\"gone\"")] {
+    for (target, value) in [
+        ("m.alpha", "\"x\""),
+        ("nope.alpha", "1.0"),
+        ("m.a", "\"gone\""),
+    ] {
         let out = styledem(&[os("set"), g.as_os_str(), os(target), os(value)]);
         assert_eq!(out.status.code(), Some(2), "{target} {value}");
         assert!(String::from_utf8_lossy(&out.stderr).contains("g.ron"));
@@ -318,4 +326,26 @@ fn set_edits_one_field_and_refuses_what_would_not_build() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["nodes"][1]["params"]["alpha"], 0.25);
     assert_eq!(v["nodes"][1]["inputs"], serde_json::json!(["s", "s"]));
+}
+
+#[test]
+fn a_fifo_is_refused_not_waited_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("pipe.tif");
+    let made = Command::new("mkfifo").arg(&fifo).status();
+    if !made.is_ok_and(|s| s.success()) {
+        eprintln!("skipping: mkfifo is not available");
+        return;
+    }
+    // Reading it would block forever; the readers look before they open.
+    assert_bad_input(&[os("info"), fifo.as_os_str()], &fifo, "not a regular file");
+    let g = dir.path().join("g.ron");
+    std::fs::write(
+        &g,
+        "Graph(format: 1, nodes: { \"a\": Load(path: \"pipe.tif\"), \"o\": Export(input: \"a\", path: \"o.tif\") })",
+    )
+    .unwrap();
+    let out = styledem(&[os("build"), g.as_os_str()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a regular file"));
 }

@@ -21,7 +21,7 @@ use super::cache::{Cache, Lookup};
 use super::error::{GraphError, GraphErrorKind};
 use super::format::{FORMAT_VERSION, Graph};
 use super::hash::hash_params;
-use super::validate::{check_export_paths, validate};
+use super::validate::{check_export_paths, check_export_targets, validate};
 use super::value::{Digest, VALUE_FORMAT_VERSION, Value, hex};
 use crate::heightfield::Heightfield;
 use crate::nodes::export::{
@@ -182,6 +182,7 @@ pub fn build_cancellable(
     };
     let order = validate(g)?;
     check_export_paths(g, opts.allow_outside_out)?;
+    check_export_targets(g, &opts.out_dir, opts.allow_outside_out)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.jobs.unwrap_or(0))
         .build()

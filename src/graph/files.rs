@@ -57,7 +57,7 @@ pub fn digest(path: &Path) -> std::io::Result<blake3::Hash> {
         return Ok(e.digest);
     }
     let hashed_at = SystemTime::now();
-    let digest = blake3::hash(&std::fs::read(path)?);
+    let digest = blake3::hash(&crate::io::read_file(path)?);
     // Trusted later only if nothing changed while it was read and it had
     // settled before.
     let after = meta(path)?;

@@ -3,6 +3,7 @@
 //! directory. Returns the evaluation order.
 
 use std::collections::HashMap;
+use std::path::PathBuf;
 use std::path::{Component, Path};
 
 use petgraph::graph::{DiGraph, NodeIndex};
@@ -145,7 +146,12 @@ pub fn check_export_paths(g: &Graph, allow_outside: bool) -> Result<(), GraphErr
                 );
                 return Err(e);
             }
-            if let Some(other) = seen.insert(p.clone(), id) {
+            // "o.tif", "./o.tif" and "a//o.tif"-style spellings of one file.
+            let key: std::path::PathBuf = Path::new(p)
+                .components()
+                .filter(|c| !matches!(c, Component::CurDir))
+                .collect();
+            if let Some(other) = seen.insert(key.display().to_string(), id) {
                 return Err(g.error(
                     GraphErrorKind::ExportPath,
                     g.field_span(id, field),
@@ -155,4 +161,134 @@ pub fn check_export_paths(g: &Graph, allow_outside: bool) -> Result<(), GraphErr
         }
     }
     Ok(())
+}
+
+/// Checks where the exports land on disk, under `out_dir`: no export may
+/// overwrite the graph file or a file the graph reads (a Load input, an
+/// image, a model's weights), and, unless `allow_outside`, none may leave
+/// `out_dir` through a symbolic link inside it.
+pub fn check_export_targets(
+    g: &Graph,
+    out_dir: &Path,
+    allow_outside: bool,
+) -> Result<(), GraphError> {
+    let canonical = |p: &Path| std::fs::canonicalize(p).ok();
+    let mut reads: Vec<PathBuf> = canonical(&g.path).into_iter().collect();
+    for node in g.nodes.values() {
+        reads.extend(node.files(&g.dir).iter().filter_map(|f| canonical(f)));
+    }
+    let out = canonical(out_dir);
+    for (id, node) in &g.nodes {
+        let Node::Export {
+            path,
+            preview,
+            metrics,
+            ..
+        } = node
+        else {
+            continue;
+        };
+        for (field, p) in std::iter::once(("path", path))
+            .chain(preview.iter().map(|p| ("preview", p)))
+            .chain(metrics.iter().map(|p| ("metrics", p)))
+        {
+            let target = out_dir.join(p);
+            if let Some(t) = canonical(&target)
+                && reads.contains(&t)
+            {
+                return Err(g.error(
+                    GraphErrorKind::ExportPath,
+                    g.field_span(id, field),
+                    format!(
+                        "node {id:?} (Export) would overwrite {}, which the graph reads",
+                        target.display()
+                    ),
+                ));
+            }
+            // The deepest directory of the target that exists, resolved.
+            let Some(out) = &out else { continue };
+            if allow_outside {
+                continue;
+            }
+            let mut dir = target.parent();
+            while let Some(d) = dir {
+                if let Some(real) = canonical(d) {
+                    if !real.starts_with(out) {
+                        let mut e = g.error(
+                            GraphErrorKind::ExportPath,
+                            g.field_span(id, field),
+                            format!(
+                                "node {id:?} (Export): {p:?} leads outside the output directory \
+                                 (through the link {})",
+                                d.display()
+                            ),
+                        );
+                        e.help = Some("pass --allow-outside-out to permit this".into());
+                        return Err(e);
+                    }
+                    break;
+                }
+                dir = d.parent();
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod export_tests {
+    use super::*;
+
+    fn graph(dir: &Path, nodes: &str) -> Graph {
+        let p = dir.join("g.ron");
+        let text = format!("Graph(format: 1, nodes: {{ {nodes} }})");
+        std::fs::write(&p, &text).unwrap();
+        super::super::format::parse(&p, &text).unwrap()
+    }
+
+    #[test]
+    fn exports_may_not_overwrite_inputs_or_leave_through_links() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path();
+        std::fs::write(d.join("in.tif"), b"x").unwrap();
+        let load = r#""a": Load(path: "in.tif"),"#;
+        let g = graph(
+            d,
+            &format!(r#"{load} "o": Export(input: "a", path: "in.tif")"#),
+        );
+        let e = check_export_targets(&g, d, false).unwrap_err();
+        assert!(e.message.contains("which the graph reads"), "{}", e.message);
+        let g = graph(
+            d,
+            &format!(r#"{load} "o": Export(input: "a", path: "x.tif", metrics: "g.ron")"#),
+        );
+        assert!(check_export_targets(&g, d, false).is_err());
+        // The same file spelled two ways.
+        let g = graph(
+            d,
+            &format!(
+                r#"{load} "o": Export(input: "a", path: "o.tif"), "p": Export(input: "a", path: "./o.tif")"#
+            ),
+        );
+        assert!(check_export_paths(&g, false).is_err());
+        // A directory link inside the output directory that leads out of it.
+        let elsewhere = tempfile::tempdir().unwrap();
+        std::os::unix::fs::symlink(elsewhere.path(), d.join("link")).unwrap();
+        let g = graph(
+            d,
+            &format!(r#"{load} "o": Export(input: "a", path: "link/x.tif")"#),
+        );
+        let e = check_export_targets(&g, d, false).unwrap_err();
+        assert!(
+            e.message.contains("outside the output directory"),
+            "{}",
+            e.message
+        );
+        assert!(check_export_targets(&g, d, true).is_ok());
+        let g = graph(
+            d,
+            &format!(r#"{load} "o": Export(input: "a", path: "sub/x.tif")"#),
+        );
+        assert!(check_export_targets(&g, d, false).is_ok());
+    }
 }

@@ -110,7 +110,7 @@ pub fn read(path: &Path) -> Result<Heightfield> {
     if format == Format::Glb {
         return Err(glb_unreadable(path));
     }
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = read_file(path).map_err(|e| Error::io(path, e))?;
     match format {
         Format::GeoTiff => geotiff::read_bytes(&bytes, path),
         Format::Hgt => hgt::read_bytes(&bytes, path),
@@ -119,6 +119,20 @@ pub fn read(path: &Path) -> Result<Heightfield> {
         Format::Raw16 => raw16::read_bytes(&bytes, path, sidecar::read_optional(path)?),
         Format::Glb => Err(glb_unreadable(path)),
     }
+}
+
+/// The bytes of a regular file. Anything else (a FIFO, which would block
+/// forever; a device such as `/dev/zero`, which never ends; a directory) is
+/// refused before it is opened for reading.
+pub fn read_file(path: &Path) -> std::io::Result<Vec<u8>> {
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file (a FIFO, device or directory)",
+        ));
+    }
+    std::fs::read(path)
 }
 
 fn glb_unreadable(path: &Path) -> Error {

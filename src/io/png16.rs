@@ -12,7 +12,7 @@ use crate::heightfield::{Heightfield, check_size};
 /// Reads a grayscale PNG (a painted sketch or mask): width, height, codes,
 /// and the largest code of its bit depth (255 or 65535).
 pub fn read_gray(path: &Path) -> Result<(usize, usize, Vec<u16>, u16)> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = super::read_file(path).map_err(|e| Error::io(path, e))?;
     let (w, h, codes, depth) = decode_gray(&bytes, path)?;
     let max = if depth == png::BitDepth::Sixteen {
         u16::MAX

@@ -73,7 +73,7 @@ impl Model {
         for f in MODEL_FILES {
             let p = dir.join(f);
             hasher.update(f.as_bytes());
-            match std::fs::read(&p) {
+            match crate::io::read_file(&p) {
                 Ok(bytes) => {
                     hasher.update(&(bytes.len() as u64).to_le_bytes());
                     hasher.update(&bytes);

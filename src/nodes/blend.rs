@@ -41,7 +41,7 @@ pub fn mask_blend(
     let mut alpha = match mask {
         Some(m) => {
             let path = graph_dir.join(m);
-            let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+            let bytes = crate::io::read_file(&path).map_err(|e| Error::io(&path, e))?;
             let (mw, mh, codes, depth) = crate::io::png16::decode_gray(&bytes, &path)?;
             let max = if depth == png::BitDepth::Sixteen {
                 65535.0

@@ -26,7 +26,7 @@ pub fn run(
     let hf = match image {
         Some(img) => {
             let path = graph_dir.join(img);
-            let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+            let bytes = crate::io::read_file(&path).map_err(|e| Error::io(&path, e))?;
             let (w, h, codes, depth) = crate::io::png16::decode_gray(&bytes, &path)?;
             let max = if depth == png::BitDepth::Sixteen {
                 u16::MAX
