@@ -2,8 +2,9 @@
 //!
 //! - Memory: recently used values, bounded in bytes (least recently used out).
 //! - Disk: a content-addressed store under the cache directory: `ac/KEY`
-//!   holds the digest of the value computed for a cache key, `cas/DI/DIGEST`
-//!   the value's canonical bytes. Every file is written to a temporary and
+//!   holds the key itself and the digest of the value computed for it (an
+//!   entry moved or copied under another key's name is refused: it is bound
+//!   to its key), `cas/DI/DIGEST` the value's canonical bytes. Every file is written to a temporary and
 //!   renamed, so concurrent builds sharing a directory never see half an
 //!   entry; a value read back is checked against its digest, and a corrupt or
 //!   truncated entry is deleted and reported as a miss, never trusted.
@@ -105,7 +106,12 @@ impl Cache {
         let Ok(text) = std::fs::read_to_string(&ac) else {
             return Lookup::Miss { corrupt: false };
         };
-        let digest = parse_hex(text.trim());
+        // "KEY DIGEST"; anything else (another key's entry, an entry of an
+        // older format, garbage) is dropped.
+        let digest = match text.trim().split_once(' ') {
+            Some((k, d)) if parse_hex(k) == Some(*key) => parse_hex(d),
+            _ => None,
+        };
         let Some(digest) = digest else {
             let _ = std::fs::remove_file(&ac);
             return Lookup::Miss { corrupt: true };
@@ -171,7 +177,7 @@ impl Cache {
             if !cas.exists() {
                 write_atomic(&cas, &bytes)?;
             }
-            write_atomic(&ac, hex(&digest).as_bytes())?;
+            write_atomic(&ac, format!("{} {}", hex(key), hex(&digest)).as_bytes())?;
         }
         self.put_mem(*key, value, digest);
         Ok(digest)
@@ -204,4 +210,38 @@ fn parse_hex(s: &str) -> Option<Digest> {
         *byte = u8::from_str_radix(s.get(2 * i..2 * i + 2)?, 16).ok()?;
     }
     Some(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::heightfield::Heightfield;
+
+    #[test]
+    fn an_entry_under_another_keys_name_is_a_miss() {
+        let dir = tempfile::tempdir().unwrap();
+        let value = |n: usize| {
+            Arc::new(Value::Heightfield(
+                Heightfield::new(n, n, vec![1.0; n * n], 30.0).unwrap(),
+            ))
+        };
+        let (k1, k2) = ([1u8; 32], [2u8; 32]);
+        {
+            let c = Cache::new(Some(dir.path().to_path_buf()), 0);
+            c.put(&k1, value(4)).unwrap();
+            c.put(&k2, value(8)).unwrap();
+        }
+        // Swap the two action-cache entries on disk.
+        let ac = dir.path().join("ac");
+        let (p1, p2) = (ac.join(hex(&k1)), ac.join(hex(&k2)));
+        let (b1, b2) = (std::fs::read(&p1).unwrap(), std::fs::read(&p2).unwrap());
+        std::fs::write(&p1, b2).unwrap();
+        std::fs::write(&p2, b1).unwrap();
+        let c = Cache::new(Some(dir.path().to_path_buf()), 0);
+        assert!(matches!(c.get(&k1), Lookup::Miss { corrupt: true }));
+        assert!(matches!(c.get(&k2), Lookup::Miss { corrupt: true }));
+        // Written again, they are found.
+        c.put(&k1, value(4)).unwrap();
+        assert!(matches!(c.get(&k1), Lookup::Hit(..)));
+    }
 }
