@@ -349,3 +349,31 @@ fn a_fifo_is_refused_not_waited_on() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("not a regular file"));
 }
+
+#[test]
+fn int16_exports_and_sketches_refuse_what_they_cannot_hold() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    let graph = |elevation: &str| {
+        format!(
+            "Graph(format: 1, nodes: {{\n  \"s\": Sketch(width: 16, height: 16, cell_size: 90.0, strokes: [Peak(x: 8.0, y: 8.0, elevation: {elevation}, radius: 4.0)]),\n  \"o\": Export(input: \"s\", path: \"o.tif\", sample_type: Int16),\n}})"
+        )
+    };
+    // 100 km high: clipped to 32,767 m before; now refused, nothing written.
+    std::fs::write(&g, graph("100000.0")).unwrap();
+    let out = styledem(&[os("build"), g.as_os_str()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("do not fit 16-bit integer samples") && err.contains("o.tif"),
+        "{err}"
+    );
+    assert!(!dir.path().join("o.tif").exists());
+    // A NaN elevation made void cells before; now `check` refuses it.
+    std::fs::write(&g, graph("NaN")).unwrap();
+    let out = styledem(&[os("check"), g.as_os_str()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a finite number"));
+    std::fs::write(&g, graph("3000.0")).unwrap();
+    assert!(styledem(&[os("build"), g.as_os_str()]).status.success());
+}

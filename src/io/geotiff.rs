@@ -469,6 +469,9 @@ fn geokey_directory(georef: &GeoRef) -> Vec<u16> {
 
 /// Writes a GeoTIFF.
 pub fn write(hf: &Heightfield, path: &Path, options: &WriteOptions) -> Result<()> {
+    if options.sample_type == SampleType::Int16 {
+        super::check_int16_range(hf, path)?;
+    }
     super::write_atomic(path, |w| {
         encode(hf, w, options).map_err(|e| Error::io(path, e))
     })

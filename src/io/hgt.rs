@@ -119,6 +119,7 @@ pub fn write(hf: &Heightfield, path: &Path) -> Result<()> {
             "the heightfield is not the EPSG:4326 tile that this file name describes",
         ));
     }
+    super::check_int16_range(hf, path)?;
     let mut bytes = Vec::with_capacity(side * side * 2);
     for &h in hf.data() {
         let v = if h.is_nan() {

@@ -135,6 +135,28 @@ pub fn read_file(path: &Path) -> std::io::Result<Vec<u8>> {
     std::fs::read(path)
 }
 
+/// Refuses, before anything is written, heights that 16-bit integer samples
+/// cannot hold (they would be clipped to ±32,767 m without a word).
+pub fn check_int16_range(hf: &Heightfield, path: &Path) -> Result<()> {
+    let (lo, hi) = hf
+        .data()
+        .iter()
+        .filter(|v| !v.is_nan())
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    if lo < -32767.5 || hi >= 32767.5 {
+        return Err(Error::encode(
+            path,
+            format!(
+                "heights from {lo} to {hi} m do not fit 16-bit integer samples \
+                 (−32,767 to 32,767 m); write float32 instead"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn glb_unreadable(path: &Path) -> Error {
     Error::unsupported_with_hint(
         path,

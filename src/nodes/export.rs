@@ -85,6 +85,12 @@ pub fn write_if_changed(
     dry_run: bool,
 ) -> Result<(Outcome, [u8; 32])> {
     let hf = super::heightfield(value)?;
+    // Checked against the target's name before a temporary is written.
+    let int16 = options.sample_type == crate::io::SampleType::Int16
+        || crate::io::Format::from_path(target).ok() == Some(crate::io::Format::Hgt);
+    if artifact == Artifact::Heightfield && int16 {
+        crate::io::check_int16_range(hf, target)?;
+    }
     let dir = target.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let name = target

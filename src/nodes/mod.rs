@@ -598,6 +598,8 @@ impl Node {
                 width,
                 height,
                 image,
+                base,
+                strokes,
                 ..
             } => {
                 if !(cell_size.is_finite() && *cell_size > 0.0) {
@@ -607,6 +609,16 @@ impl Node {
                     ))
                 } else if image.is_none() && (width.is_none() || height.is_none()) {
                     Err(("width", "a vector sketch needs width and height".into()))
+                } else if !base.is_finite() {
+                    Err(("base", "base must be a finite elevation".into()))
+                } else if let Some(i) = strokes.iter().position(|s| !s.is_finite()) {
+                    Err((
+                        "strokes",
+                        format!(
+                            "stroke {} has a coordinate, elevation or size that is not a finite number",
+                            i + 1
+                        ),
+                    ))
                 } else {
                     Ok(())
                 }

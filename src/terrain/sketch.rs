@@ -57,6 +57,37 @@ fn one() -> f64 {
     1.0
 }
 
+impl SketchStroke {
+    /// Every coordinate, elevation and size is a finite number (a NaN
+    /// elevation would otherwise become void cells).
+    pub fn is_finite(&self) -> bool {
+        let f = |v: f64| v.is_finite();
+        match self {
+            SketchStroke::Ridge { points, width } | SketchStroke::Valley { points, width } => {
+                f(*width)
+                    && points
+                        .iter()
+                        .all(|&(x, y, e)| f(x) && f(y) && e.is_finite())
+            }
+            SketchStroke::Peak {
+                x,
+                y,
+                elevation,
+                radius,
+            }
+            | SketchStroke::Basin {
+                x,
+                y,
+                elevation,
+                radius,
+            } => f(*x) && f(*y) && elevation.is_finite() && f(*radius),
+            SketchStroke::LevelSet { points, elevation } => {
+                elevation.is_finite() && points.iter().all(|&(x, y)| f(x) && f(y))
+            }
+        }
+    }
+}
+
 /// What the grid's border does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum Edges {
