@@ -47,7 +47,9 @@ pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
             dag.add_edge(idx[input.node], idx[id.as_str()], ());
         }
     }
-    for scc in petgraph::algo::tarjan_scc(&dag) {
+    // Kosaraju: iterative (Tarjan's recursion overflowed the stack on a
+    // chain of 100,000 nodes).
+    for scc in petgraph::algo::kosaraju_scc(&dag) {
         let self_loop = scc.len() == 1 && dag.contains_edge(scc[0], scc[0]);
         if scc.len() > 1 || self_loop {
             let mut on: Vec<&str> = scc.iter().map(|i| dag[*i]).collect();
@@ -244,6 +246,24 @@ mod export_tests {
         let text = format!("Graph(format: 1, nodes: {{ {nodes} }})");
         std::fs::write(&p, &text).unwrap();
         super::super::format::parse(&p, &text).unwrap()
+    }
+
+    #[test]
+    fn a_long_chain_validates_without_recursion() {
+        // Tarjan's recursive SCC overflowed the stack at 100,000 nodes.
+        let mut text = String::from("Graph(format: 1, nodes: { \"n0\": Load(path: \"in.tif\"),");
+        for i in 1..50_000 {
+            text += &format!(" \"n{i}\": FillVoids(input: \"n{}\"),", i - 1);
+        }
+        text += " })";
+        let g = super::super::format::parse(Path::new("chain.ron"), &text).unwrap();
+        let order = std::thread::Builder::new()
+            .stack_size(1 << 20)
+            .spawn(move || validate(&g).map(|o| o.len()))
+            .unwrap()
+            .join()
+            .expect("no stack overflow");
+        assert_eq!(order.unwrap(), 50_000);
     }
 
     #[test]
