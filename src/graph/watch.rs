@@ -99,9 +99,10 @@ pub fn watch(
     let mut watcher: Box<dyn Watcher> = if opts.poll {
         Box::new(notify::PollWatcher::new(
             handler,
-            notify::Config::default()
-                .with_poll_interval(Duration::from_millis(100))
-                .with_compare_contents(true),
+            // Modification times only: the snapshot below hashes what changed
+            // (comparing contents re-read every watched file, model weights
+            // included, ten times a second).
+            notify::Config::default().with_poll_interval(Duration::from_millis(100)),
         )?)
     } else {
         Box::new(notify::recommended_watcher(handler)?)
@@ -129,10 +130,12 @@ pub fn watch(
                 before = snapshot(&files);
                 for f in &files {
                     if let Some(d) = f.parent()
-                        && dirs.insert(d.to_path_buf())
+                        && !dirs.contains(d)
+                        && watcher.watch(d, RecursiveMode::NonRecursive).is_ok()
                     {
-                        // A directory that does not exist yet is skipped.
-                        let _ = watcher.watch(d, RecursiveMode::NonRecursive);
+                        // A directory that does not exist yet is tried again
+                        // at the next rebuild.
+                        dirs.insert(d.to_path_buf());
                     }
                 }
                 match build_cancellable(&g, cache, &opts.build, &|_| {}, Some(&dirty)) {
@@ -148,9 +151,10 @@ pub fn watch(
             }
             Err(e) => {
                 if let Some(d) = graph.parent()
-                    && dirs.insert(d.to_path_buf())
+                    && !dirs.contains(d)
+                    && watcher.watch(d, RecursiveMode::NonRecursive).is_ok()
                 {
-                    let _ = watcher.watch(d, RecursiveMode::NonRecursive);
+                    dirs.insert(d.to_path_buf());
                 }
                 on_event(WatchEvent::Failed(&e));
             }
