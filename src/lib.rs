@@ -11,6 +11,7 @@
 //! The library never prints; errors are [`Error`], grouped by cause.
 
 pub mod dataset;
+pub mod digest;
 pub mod error;
 pub mod eval;
 pub mod graph;

@@ -8,8 +8,7 @@ use crate::heightfield::{Crs, GeoRef, Heightfield, check_size};
 use crate::nets::{Feature, Latent};
 use crate::terrain::tiling::{Layout, Tiles};
 
-/// A blake3 digest.
-pub type Digest = [u8; 32];
+pub use crate::digest::{Digest, hex};
 
 /// Bumped whenever the serialisation (and so every digest) changes, so old
 /// cache entries can never be mistaken for new ones.
@@ -51,10 +50,6 @@ pub enum Value {
     Tiles(Tiles),
 }
 
-/// Hex form of a digest.
-pub fn hex(d: &Digest) -> String {
-    d.iter().map(|b| format!("{b:02x}")).collect()
-}
 
 impl Value {
     pub fn value_type(&self) -> ValueType {

@@ -3,7 +3,7 @@
 //! latents of different models are refused.
 
 use crate::error::{Error, Result};
-use crate::graph::Digest;
+use crate::digest::Digest;
 use crate::heightfield::GeoRef;
 
 /// The feature correction that an encoder with a feature head predicts: added

@@ -18,7 +18,7 @@ use super::ops::Backend;
 use super::rng::normal_vec;
 use super::weights::Weights;
 use crate::error::{Error, Result};
-use crate::graph::Digest;
+use crate::digest::Digest;
 use crate::heightfield::Heightfield;
 
 /// The files of a model directory that define its networks, in digest order.
