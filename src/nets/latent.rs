@@ -56,8 +56,8 @@ impl Latent {
         if self.model != other.model || self.num_ws != other.num_ws || self.w_dim != other.w_dim {
             return Err(Error::parameter(format!(
                 "{op}: the latents come from different models ({}… and {}…)",
-                &crate::graph::value::hex(&self.model)[..12],
-                &crate::graph::value::hex(&other.model)[..12]
+                &crate::digest::hex(&self.model)[..12],
+                &crate::digest::hex(&other.model)[..12]
             )));
         }
         Ok(())

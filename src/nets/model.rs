@@ -426,9 +426,9 @@ impl Model {
         {
             return Err(Error::parameter(format!(
                 "the latent was made with another model ({}…), not {} ({}…)",
-                &crate::graph::value::hex(&latent.model)[..12],
+                &crate::digest::hex(&latent.model)[..12],
                 self.card.name,
-                &crate::graph::value::hex(&self.digest)[..12]
+                &crate::digest::hex(&self.digest)[..12]
             )));
         }
         if let Some(f) = &latent.feature {
