@@ -320,3 +320,81 @@ fn a_stroke_on_the_page_lands_in_the_graph_and_rebuilds_its_patches() {
     let _ = child.kill();
     let _ = child.wait();
 }
+
+#[test]
+fn sketch_strokes_from_the_page_land_in_a_vector_sketch() {
+    let tmp = tempfile::tempdir().unwrap();
+    let graph = tmp.path().join("sketch.ron");
+    std::fs::write(
+        &graph,
+        r#"Graph(
+    format: 1,
+    nodes: {
+        // Drawn on the page.
+        "sketch": Sketch(width: 48, height: 32, cell_size: 540.0, base: 400.0),
+        "view":   Export(input: "sketch", path: "sketch.tif"),
+    },
+)
+"#,
+    )
+    .unwrap();
+    let (mut child, rx) = serve(&graph, &tmp.path().join("out"));
+    let url = next(&rx, "serving")["url"].as_str().unwrap().to_string();
+    let addr = url
+        .trim_start_matches("http://")
+        .trim_end_matches('/')
+        .to_string();
+    assert_eq!(next_build(&rx).1["success"], true);
+    let post = |body: &str| {
+        http(
+            &addr,
+            &format!("POST /api/stroke HTTP/1.0\r\nHost: {addr}\r\nOrigin: http://{addr}"),
+            body,
+        )
+    };
+    let (code, body) = post(
+        r#"{"node":"sketch","view":"view","tool":"ridge","points":[[0.1,0.5],[0.5,0.4],[0.9,0.5]],"radius":0.05,"elevation":2500}"#,
+    );
+    assert_eq!(code, 200, "{}", String::from_utf8_lossy(&body));
+    let (nodes, done) = next_build(&rx);
+    assert_eq!(done["success"], true, "{done}");
+    assert!(
+        nodes
+            .iter()
+            .any(|n| n["id"] == "sketch" && n["status"] == "computed")
+    );
+    let (code, _) = post(
+        r#"{"node":"sketch","view":"view","tool":"peak","points":[[0.5,0.4]],"radius":0.1,"elevation":3000}"#,
+    );
+    assert_eq!(code, 200);
+    let text = std::fs::read_to_string(&graph).unwrap();
+    // The view is 48 cells wide: radius 0.05 → a ridge 4.8 cells wide.
+    assert!(
+        text.contains("Ridge(points: [(4.8, 16.0, 2500.0), (24.0, 12.8, 2500.0), (43.2, 16.0, 2500.0)], width: 4.8)"),
+        "{text}"
+    );
+    assert!(
+        text.contains("Peak(x: 24.0, y: 12.8, elevation: 3000.0, radius: 4.8)"),
+        "{text}"
+    );
+    assert!(text.contains("// Drawn on the page."));
+    let g = styledem::graph::load(&graph).unwrap();
+    match &g.nodes["sketch"] {
+        styledem::nodes::Node::Sketch { strokes, .. } => assert_eq!(strokes.len(), 2),
+        _ => panic!("not a Sketch"),
+    }
+    // The rebuilt sketch rises to the peak (cell centres lie beside it).
+    assert_eq!(next_build(&rx).1["success"], true);
+    let (_, heights) = http(
+        &addr,
+        &format!("GET /api/view?name=view HTTP/1.0\r\nHost: {addr}"),
+        "",
+    );
+    let max = heights
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .fold(f32::MIN, f32::max);
+    assert!(max > 2900.0 && max <= 3000.5, "highest {max}");
+    let _ = child.kill();
+    let _ = child.wait();
+}

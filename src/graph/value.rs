@@ -50,7 +50,6 @@ pub enum Value {
     Tiles(Tiles),
 }
 
-
 impl Value {
     pub fn value_type(&self) -> ValueType {
         match self {

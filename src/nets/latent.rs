@@ -2,8 +2,8 @@
 //! interpolation. A latent names its model by digest, so operations on
 //! latents of different models are refused.
 
-use crate::error::{Error, Result};
 use crate::digest::Digest;
+use crate::error::{Error, Result};
 use crate::heightfield::GeoRef;
 
 /// The feature correction that an encoder with a feature head predicts: added

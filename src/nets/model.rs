@@ -17,8 +17,8 @@ use super::latent::{Feature, Latent};
 use super::ops::Backend;
 use super::rng::normal_vec;
 use super::weights::Weights;
-use crate::error::{Error, Result};
 use crate::digest::Digest;
+use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 
 /// The files of a model directory that define its networks, in digest order.
