@@ -546,8 +546,11 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
                 .reason
                 .as_ref()
                 .map_or(String::new(), |r| format!(": {r}"));
+            let warn = n.warning.as_ref().map_or(String::new(), |w| {
+                format!("\nwarning: node {:?}: {w}", n.id)
+            });
             format!(
-                "computed {} ({}) in {:.1} ms{parts}{why}",
+                "computed {} ({}) in {:.1} ms{parts}{why}{warn}",
                 n.id, n.kind, n.ms
             )
         });

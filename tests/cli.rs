@@ -377,3 +377,25 @@ fn int16_exports_and_sketches_refuse_what_they_cannot_hold() {
     std::fs::write(&g, graph("3000.0")).unwrap();
     assert!(styledem(&[os("build"), g.as_os_str()]).status.success());
 }
+
+#[test]
+fn a_cache_that_cannot_be_written_warns_and_builds() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    std::fs::write(
+        &g,
+        "Graph(format: 1, nodes: { \"s\": Sketch(width: 8, height: 8, cell_size: 90.0, base: 5.0), \"o\": Export(input: \"s\", path: \"o.tif\") })",
+    )
+    .unwrap();
+    // A file where the cache directory should be: nothing can be written there.
+    let cache = dir.path().join("not-a-dir");
+    std::fs::write(&cache, b"x").unwrap();
+    let out = styledem(&[os("build"), g.as_os_str(), os("--cache"), cache.as_os_str()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("warning: node \"s\": cannot write the cache"),
+        "{err}"
+    );
+    assert!(dir.path().join("o.tif").exists());
+}

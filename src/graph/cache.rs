@@ -58,10 +58,13 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         std::process::id(),
         TMP.fetch_add(1, Ordering::Relaxed)
     ));
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path).inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })
+    // A temporary left by a failed write (a full disk) is removed, so it
+    // does not hold the space that later builds need.
+    std::fs::write(&tmp, bytes)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .inspect_err(|_| {
+            let _ = std::fs::remove_file(&tmp);
+        })
 }
 
 impl Cache {
@@ -181,6 +184,14 @@ impl Cache {
         }
         self.put_mem(*key, value, digest);
         Ok(digest)
+    }
+
+    /// Keeps a value in the memory tier only (when the disk tier cannot be
+    /// written); returns its digest.
+    pub fn put_memory_only(&self, key: &Digest, value: Arc<Value>) -> Digest {
+        let digest = *blake3::hash(&value.to_bytes()).as_bytes();
+        self.put_mem(*key, value, digest);
+        digest
     }
 
     /// Bytes held by the memory tier.

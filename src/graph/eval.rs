@@ -65,6 +65,9 @@ pub struct NodeReport {
     /// For nodes that work tile by tile: tiles computed and taken from the cache.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tiles: Option<TileCounts>,
+    /// Something the user should know that did not stop the build.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub warning: Option<String>,
 }
 
 /// Per-tile work of one node.
@@ -463,6 +466,7 @@ fn run_node(
         files,
     };
     let mut tile_counts = None;
+    let mut warning = None;
     let (value, digest, status, corrupt) = match cache.get(&key) {
         Lookup::Hit(v, d) => (v, d, Status::Cached, false),
         Lookup::Miss { corrupt } => {
@@ -477,9 +481,17 @@ fn run_node(
                     .map_err(|e| node_err("input", e.to_string()))?,
             );
             tile_counts = memo.counts();
-            let d = cache
-                .put(&key, v.clone())
-                .map_err(|e| node_err("input", format!("cannot write the cache: {e}")))?;
+            // A cache that cannot be written (read-only, full) costs the
+            // next build this value, not this build.
+            let d = match cache.put(&key, v.clone()) {
+                Ok(d) => d,
+                Err(e) => {
+                    warning = Some(format!(
+                        "cannot write the cache ({e}); the value is kept in memory only"
+                    ));
+                    cache.put_memory_only(&key, v.clone())
+                }
+            };
             (v, d, Status::Computed, corrupt)
         }
     };
@@ -494,6 +506,7 @@ fn run_node(
             digest: hex(&digest),
             reason,
             tiles: tile_counts,
+            warning,
         },
         value,
         digest,
