@@ -248,6 +248,14 @@ enum Command {
         /// The new value, as RON (a number, a string in quotes, a list …).
         value: String,
     },
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
+    #[command(after_help = "Example:
+  styledem completions bash > ~/.local/share/bash-completion/completions/styledem")]
+    Completions { shell: clap_complete::Shell },
+    /// Print the manual page (roff), for `man -l -` or a man directory.
+    #[command(after_help = "Example:
+  styledem man > ~/.local/share/man/man1/styledem.1")]
+    Man,
     /// Cut a training dataset from real DEM tiles.
     ///
     /// Mosaic neighbours, fill voids, make square cells, cut patches, drop
@@ -268,7 +276,7 @@ struct RunArgs {
     #[arg(long, value_name = "DIR")]
     cache: Option<PathBuf>,
     /// Worker threads (default: one per core).
-    #[arg(long, value_name = "N")]
+    #[arg(short = 'j', long, value_name = "N")]
     jobs: Option<usize>,
     /// Allow Export paths outside the output directory.
     #[arg(long)]
@@ -816,6 +824,18 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
                 let _ = std::io::stderr().flush();
             })?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Completions { shell } => {
+            let mut cmd = <Cli as clap::CommandFactory>::command();
+            clap_complete::generate(shell, &mut cmd, "styledem", &mut std::io::stdout());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Man => {
+            let cmd = <Cli as clap::CommandFactory>::command();
+            clap_mangen::Man::new(cmd)
+                .render(&mut std::io::stdout())
+                .context("cannot write the manual page")?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Check { graph } => {

@@ -399,3 +399,38 @@ fn a_cache_that_cannot_be_written_warns_and_builds() {
     );
     assert!(dir.path().join("o.tif").exists());
 }
+
+#[test]
+fn completions_and_the_man_page_come_from_the_cli() {
+    let out = styledem(&[os("completions"), os("bash")]);
+    assert!(out.status.success());
+    let script = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        script.contains("_styledem") && script.contains("watch"),
+        "{script}"
+    );
+    // A script bash can read.
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("styledem.bash");
+    std::fs::write(&f, script.as_bytes()).unwrap();
+    assert!(
+        Command::new("bash")
+            .arg("-n")
+            .arg(&f)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let man = styledem(&[os("man")]);
+    let man = String::from_utf8_lossy(&man.stdout);
+    assert!(
+        man.contains(".TH styledem 1") && man.contains("watch"),
+        "{man}"
+    );
+    assert_eq!(
+        styledem(&[os("completions"), os("nosuchshell")])
+            .status
+            .code(),
+        Some(2)
+    );
+}
