@@ -36,7 +36,10 @@ CAPTION = 22
 #       their edge pixels (as engine tiles share their edge samples), drawn apart at HEIGHT px
 #   ("cascade", HEIGHT, SMALL, LARGE): SMALL at half HEIGHT beside LARGE, top-aligned
 IMAGES = {
-    "graph-sketch": ("sketch", ("copy", "sketch/sketch.png")),
+    "graph-sketch": (
+        "sketch",
+        ("row", 160, [("sketch/sketch.png", None), ("sketch/drained.png", None)]),
+    ),
     "graph-style-brush": ("style-brush", ("preview", "graphs/out/style-brush.tif", 256)),
     "graph-tile-retarget-stitch": (
         "tile-retarget-stitch",
