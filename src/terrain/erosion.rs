@@ -113,7 +113,9 @@ fn incise(d: &mut [f32], w: usize, cell: f64, r: &Routing, p: &StreamPower) {
             continue;
         }
         let len = receiver_distance(w, c, rc) * cell;
-        let f = p.k * p.dt * (r.area[c] * cell_area).powf(p.m) / len.powf(p.n);
+        // pow(x, 1) is x exactly: skipped for the linear law.
+        let len_n = if p.n == 1.0 { len } else { len.powf(p.n) };
+        let f = p.k * p.dt * (r.area[c] * cell_area).powf(p.m) / len_n;
         let new_drop = if p.n == 1.0 {
             drop / (1.0 + f)
         } else {
