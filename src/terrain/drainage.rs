@@ -13,6 +13,7 @@
 
 use std::cmp::Reverse;
 
+use dary_heap::QuaternaryHeap as BinaryHeap;
 use serde::Serialize;
 
 use super::hydrology::{breach_depressions, entry, fill_depressions, neighbours};
@@ -46,27 +47,17 @@ pub fn route(d: &[f32], w: usize, h: usize) -> Routing {
     let n = w * h;
     let mut filled = d.to_vec();
     let mut visited = vec![false; n];
-    // Every cell pushed lies strictly above the cell just popped (it is
-    // raised to just above that level when lower), so the keys (height,
-    // then push order) leave the queue in increasing order: a monotone
-    // radix queue pops them in exactly the order a heap would, in O(1)
-    // amortised per push (the heap's pops were a third of the drainage
-    // stage's time). It pops the largest key, so keys are complemented.
-    let mut pq = radix_heap::RadixHeapMap::<u64, u32>::new();
+    let mut pq = BinaryHeap::new();
     let mut seq = 0u32;
-    let push = |pq: &mut radix_heap::RadixHeapMap<u64, u32>, v: f32, seq: &mut u32, i: usize| {
-        let Reverse((k, c)) = entry(v, seq, i);
-        pq.push(!k, c);
-    };
     for i in 0..n {
         let (x, y) = (i % w, i / w);
         if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
             visited[i] = true;
-            push(&mut pq, d[i], &mut seq, i);
+            pq.push(entry(d[i], &mut seq, i));
         }
     }
     let mut order = Vec::with_capacity(n);
-    while let Some((_, c)) = pq.pop() {
+    while let Some(Reverse((_, c))) = pq.pop() {
         let c = c as usize;
         order.push(c as u32);
         let level = filled[c];
@@ -78,7 +69,7 @@ pub fn route(d: &[f32], w: usize, h: usize) -> Routing {
             if filled[m] <= level {
                 filled[m] = level.next_up();
             }
-            push(&mut pq, filled[m], &mut seq, m);
+            pq.push(entry(filled[m], &mut seq, m));
         }
     }
     let receiver = receivers(&filled, w, h);
