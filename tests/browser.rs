@@ -129,6 +129,26 @@ fn http(addr: &str, head: &str, body: &str) -> (u16, Vec<u8>) {
     (code, resp[at..].to_vec())
 }
 
+/// The address `watch --serve` says it serves at (`host:port`).
+fn serving_addr(rx: &mpsc::Receiver<Value>) -> String {
+    let url = next(rx, "serving")["url"].as_str().unwrap().to_string();
+    url.trim_start_matches("http://")
+        .trim_end_matches('/')
+        .to_string()
+}
+
+/// A POST to the server at `addr`, with `origin` as its Origin header.
+fn post(addr: &str, origin: Option<&str>, path: &str, body: &str) -> (u16, Vec<u8>) {
+    let o = origin
+        .map(|o| format!("\r\nOrigin: {o}"))
+        .unwrap_or_default();
+    http(
+        addr,
+        &format!("POST {path} HTTP/1.0\r\nHost: {addr}{o}"),
+        body,
+    )
+}
+
 fn strokes_of(graph: &Path) -> usize {
     let g = styledem::graph::load(graph).unwrap();
     match &g.nodes["edited"] {
@@ -142,11 +162,7 @@ fn the_server_refuses_other_hosts_origins_and_names() {
     let tmp = tempfile::tempdir().unwrap();
     let graph = write_graph(tmp.path());
     let (mut child, rx) = serve(&graph, &tmp.path().join("out"));
-    let url = next(&rx, "serving")["url"].as_str().unwrap().to_string();
-    let addr = url
-        .trim_start_matches("http://")
-        .trim_end_matches('/')
-        .to_string();
+    let addr = serving_addr(&rx);
     assert!(
         addr.starts_with("127.0.0.1:"),
         "loopback by default: {addr}"
@@ -173,16 +189,7 @@ fn the_server_refuses_other_hosts_origins_and_names() {
 
     let stroke =
         r#"{"node":"edited","view":"a_view","tool":"circle","points":[[0.2,0.2]],"radius":0.05}"#;
-    let post = |origin: Option<&str>, path: &str, body: &str| {
-        let o = origin
-            .map(|o| format!("\r\nOrigin: {o}"))
-            .unwrap_or_default();
-        http(
-            &addr,
-            &format!("POST {path} HTTP/1.0\r\nHost: {addr}{o}"),
-            body,
-        )
-    };
+    let post = |origin: Option<&str>, path: &str, body: &str| post(&addr, origin, path, body);
     let own = format!("http://{addr}");
     // Changes only from the page's own origin.
     assert_eq!(post(None, "/api/stroke", stroke).0, 403);
@@ -339,19 +346,10 @@ fn sketch_strokes_from_the_page_land_in_a_vector_sketch() {
     )
     .unwrap();
     let (mut child, rx) = serve(&graph, &tmp.path().join("out"));
-    let url = next(&rx, "serving")["url"].as_str().unwrap().to_string();
-    let addr = url
-        .trim_start_matches("http://")
-        .trim_end_matches('/')
-        .to_string();
+    let addr = serving_addr(&rx);
     assert_eq!(next_build(&rx).1["success"], true);
-    let post = |body: &str| {
-        http(
-            &addr,
-            &format!("POST /api/stroke HTTP/1.0\r\nHost: {addr}\r\nOrigin: http://{addr}"),
-            body,
-        )
-    };
+    let own = format!("http://{addr}");
+    let post = |body: &str| post(&addr, Some(&own), "/api/stroke", body);
     let (code, body) = post(
         r#"{"node":"sketch","view":"view","tool":"ridge","points":[[0.1,0.5],[0.5,0.4],[0.9,0.5]],"radius":0.05,"elevation":2500}"#,
     );

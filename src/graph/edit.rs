@@ -11,7 +11,7 @@ use std::ops::Range;
 use std::path::Path;
 
 use super::error::{GraphError, GraphErrorKind};
-use super::format::{Tok, parse, tokenize};
+use super::format::{Graph, Tok, parse, tokenize};
 
 /// One change to a node of a graph file; values and items are RON text.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,7 +41,12 @@ impl Edit {
 
 /// The text of the graph `source` (read from `path`) with `edit` applied.
 pub fn apply(path: &Path, source: &str, edit: &Edit) -> Result<String, GraphError> {
-    let g = parse(path, source)?;
+    apply_to(&parse(path, source)?, edit).map(|(new, _)| new)
+}
+
+/// `edit` applied to the parsed graph `g`: the new text, and its parse.
+fn apply_to(g: &Graph, edit: &Edit) -> Result<(String, Graph), GraphError> {
+    let (path, source) = (g.path.as_path(), &*g.source);
     let id = edit.node();
     let refuse = |span: Option<Range<usize>>, message: String| {
         g.error(GraphErrorKind::Parameter, span, message)
@@ -87,15 +92,15 @@ pub fn apply(path: &Path, source: &str, edit: &Edit) -> Result<String, GraphErro
             format!("the edit of node {id:?} would change other nodes"),
         ));
     }
-    Ok(new)
+    Ok((new, edited))
 }
 
 /// Applies `edit` to the graph file at `path` as it is on disk now, and
 /// writes the result atomically, once it parses and validates.
 pub fn apply_to_file(path: &Path, edit: &Edit) -> Result<(), GraphError> {
     let g = super::format::load(path)?;
-    let new = apply(path, &g.source, edit)?;
-    super::validate::validate(&parse(path, &new)?)?;
+    let (new, edited) = apply_to(&g, edit)?;
+    super::validate::validate(&edited)?;
     crate::io::write_atomic(path, |w| {
         std::io::Write::write_all(w, new.as_bytes()).map_err(|e| crate::Error::io(path, e))
     })

@@ -113,23 +113,28 @@ pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
     Ok(order)
 }
 
+/// An Export's file fields and their paths (none for other kinds).
+fn export_files(node: &Node) -> Vec<(&'static str, &String)> {
+    let Node::Export {
+        path,
+        preview,
+        metrics,
+        ..
+    } = node
+    else {
+        return Vec::new();
+    };
+    std::iter::once(("path", path))
+        .chain(preview.iter().map(|p| ("preview", p)))
+        .chain(metrics.iter().map(|p| ("metrics", p)))
+        .collect()
+}
+
 /// Refuses Export (and preview) paths that leave the output directory, unless allowed.
 pub fn check_export_paths(g: &Graph, allow_outside: bool) -> Result<(), GraphError> {
     let mut seen: HashMap<String, &str> = HashMap::new();
     for (id, node) in &g.nodes {
-        let Node::Export {
-            path,
-            preview,
-            metrics,
-            ..
-        } = node
-        else {
-            continue;
-        };
-        for (field, p) in std::iter::once(("path", path))
-            .chain(preview.iter().map(|p| ("preview", p)))
-            .chain(metrics.iter().map(|p| ("metrics", p)))
-        {
+        for (field, p) in export_files(node) {
             let escapes = Path::new(p).components().any(|c| {
                 matches!(
                     c,
@@ -181,19 +186,7 @@ pub fn check_export_targets(
     }
     let out = canonical(out_dir);
     for (id, node) in &g.nodes {
-        let Node::Export {
-            path,
-            preview,
-            metrics,
-            ..
-        } = node
-        else {
-            continue;
-        };
-        for (field, p) in std::iter::once(("path", path))
-            .chain(preview.iter().map(|p| ("preview", p)))
-            .chain(metrics.iter().map(|p| ("metrics", p)))
-        {
+        for (field, p) in export_files(node) {
             let target = out_dir.join(p);
             if let Some(t) = canonical(&target)
                 && reads.contains(&t)

@@ -104,12 +104,18 @@ impl Server {
     /// Takes in a watcher event: a finished build replaces the views and
     /// tells every open page.
     pub fn update(&self, ev: &WatchEvent<'_>) {
+        // The views are made (shrunk, copied) before the lock is taken, so
+        // the page's requests do not wait on them.
+        let views = match ev {
+            WatchEvent::Built(report, graph, _) => Some(ViewSet::of_build(graph, report)),
+            _ => None,
+        };
         let Ok(mut st) = self.shared.state.lock() else {
             return;
         };
         match ev {
-            WatchEvent::Built(report, graph, took) => {
-                st.views = ViewSet::of_build(graph, report);
+            WatchEvent::Built(report, _, took) => {
+                st.views = views.unwrap_or_default();
                 let patches: Vec<Json> = report
                     .nodes
                     .iter()
