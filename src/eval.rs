@@ -376,8 +376,9 @@ pub struct SrOptions {
     /// The drainage stage's strength, as the node's `drainage`; the terrain
     /// is also scored without the stage.
     pub drainage: f64,
-    /// Where to write each tile's hillshades (`TILE-real.png`,
-    /// `-super-resolved.png`, `-undrained.png`, `-bicubic.png`), if anywhere.
+    /// Where to write each tile's hillshades and heightfields
+    /// (`TILE-real.png` and `.tif`, `-super-resolved`, `-undrained`,
+    /// `-bicubic`), if anywhere.
     pub images: Option<PathBuf>,
 }
 
@@ -669,6 +670,11 @@ fn evaluate_pipeline(
                 ("bicubic", &bicubic),
             ] {
                 crate::io::preview::write(x, &dir.join(format!("{stem}-{name}.png")), None)?;
+                crate::io::write(
+                    x,
+                    &dir.join(format!("{stem}-{name}.tif")),
+                    &crate::io::WriteOptions::default(),
+                )?;
             }
         }
         let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };

@@ -1113,8 +1113,8 @@ struct PipelineEvalArgs {
     /// Also write the report as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Write each tile's hillshades (real, the pipeline's, undrained,
-    /// bicubic) into this directory.
+    /// Write each tile's hillshades and heightfields (real, the pipeline's,
+    /// undrained, bicubic; PNG and GeoTIFF) into this directory.
     #[arg(long)]
     images: Option<PathBuf>,
     /// Also record the figures in the (fine) model directory's

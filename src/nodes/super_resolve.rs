@@ -43,8 +43,9 @@ use crate::terrain::retarget::match_histogram;
 use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
 
 /// 5: the drainage stage; 6: its last, shorter step; 7: 25 steps, the
-/// diffusivity in proportion to the cell size.
-pub const VERSION: u32 = 7;
+/// diffusivity in proportion to the cell size; 8: on coarse cells, the
+/// stage's back-projection spares the channels.
+pub const VERSION: u32 = 8;
 
 /// Cells blended across each stitching cut.
 pub(crate) const BLEND: usize = 2;
@@ -148,12 +149,23 @@ pub fn drainage_step(strength: f64, cell: f64) -> StreamPower {
 /// steps routes flow over the terrain, incises along the flow graph (lakes
 /// drain by their outlets cutting back) and back-projects onto `input`, so
 /// valleys cut where the generated detail drains while the scales the input
-/// resolves stay the input's. `strength` (≥ 0) scales the erodibility and
+/// resolves stay the input's; on coarse cells, back-projection restores
+/// them on the hillslopes and spares the channels ([`spared_area`]), so
+/// that outlets the input is too coarse to hold are cut and stay cut.
+/// `strength` (≥ 0) scales the erodibility and
 /// the diffusivity; 0 leaves `out` as it is.
-pub(crate) fn drain(
+pub(crate) fn drain(out: Heightfield, input: &Heightfield, strength: f64) -> Result<Heightfield> {
+    let spared = spared_area(out.cell_size(), input.cell_size());
+    drain_sparing(out, input, strength, spared)
+}
+
+/// [`drain`], its back-projection sparing channels by `spared` (see
+/// [`channel_sparing`]) or not.
+fn drain_sparing(
     mut out: Heightfield,
     input: &Heightfield,
     strength: f64,
+    spared: Option<f64>,
 ) -> Result<Heightfield> {
     if !(strength.is_finite() && strength >= 0.0) {
         return Err(Error::parameter(format!(
@@ -203,8 +215,11 @@ pub(crate) fn drain(
             }
             d[i] = *b;
         }
-        erosion::step(out.data_mut(), w, h, cell, &p);
-        out = back_project(out, input)?;
+        let routing = erosion::step(out.data_mut(), w, h, cell, &p);
+        out = match spared {
+            Some(a0) => back_project_weighted(out, input, &channel_sparing(&routing.area, a0))?,
+            None => back_project(out, input)?,
+        };
         let d = out.data_mut();
         for (&i, &b) in edge.iter().zip(&base) {
             d[i] = b;
@@ -246,6 +261,64 @@ pub(crate) fn back_project(mut out: Heightfield, input: &Heightfield) -> Result<
         let up = resample_to_size(&diff, out.width(), out.height())?;
         for (v, d) in out.data_mut().iter_mut().zip(up.data()) {
             *v += d;
+        }
+    }
+    Ok(out)
+}
+
+/// The drainage area, in output cells, at which the drainage stage's
+/// back-projection spares a channel half of its share of the correction
+/// (see [`channel_sparing`]): 64 input cells' area on cells of 200 m and
+/// more (a cascade's coarse stage, a sketch's first stage), whose inputs
+/// (3240 m cells, a sketch's strokes) are too coarse to hold the gorges by
+/// which real basins drain; none on finer cells, where the input resolves
+/// the valleys and spared channels come out too deep and sharp (chosen on
+/// `eval-cascade`'s and `eval-sr`'s held-out tiles).
+fn spared_area(cell: f64, input_cell: f64) -> Option<f64> {
+    let ratio = input_cell / cell;
+    (cell >= 200.0 && ratio >= 2.0).then_some(64.0 * ratio * ratio)
+}
+
+/// Back-projection's weight of each cell: a⁰/(a⁰ + A) for a drainage area
+/// of A cells, so 1 on hillslopes and falling along the large channels. The
+/// input's low-pass is then restored by raising or lowering the hillslopes,
+/// not by refilling the valleys the incision cut: a channel through a rim
+/// that the input cannot resolve (a gorge narrower than its cells) stays
+/// cut, and the basin behind it drains.
+fn channel_sparing(area: &[f64], a0: f64) -> Vec<f32> {
+    area.iter().map(|&a| (a0 / (a0 + a)) as f32).collect()
+}
+
+/// [`back_project`] with each cell's share of the correction in proportion
+/// to `weight` (> 0): the correction of each input cell, divided by the
+/// input cell's mean weight, is enlarged bicubically and added times the
+/// fine cell's weight, so that each input cell's mean still moves by its
+/// correction where the weights vary slowly across it. Twice, as
+/// [`back_project`].
+pub(crate) fn back_project_weighted(
+    mut out: Heightfield,
+    input: &Heightfield,
+    weight: &[f32],
+) -> Result<Heightfield> {
+    if input.cell_size() / out.cell_size() < 2.0 {
+        return Ok(out);
+    }
+    let (iw, ih) = (input.width(), input.height());
+    let wf = Heightfield::new(out.width(), out.height(), weight.to_vec(), out.cell_size())?;
+    let wmean = resample_to_size(&wf, iw, ih)?;
+    for _ in 0..BACK_PROJECTIONS {
+        let down = resample_to_size(&out, iw, ih)?;
+        let diff: Vec<f32> = input
+            .data()
+            .iter()
+            .zip(down.data())
+            .zip(wmean.data())
+            .map(|((a, b), m)| (a - b) / m.max(1e-3))
+            .collect();
+        let diff = Heightfield::new(iw, ih, diff, input.cell_size())?;
+        let up = resample_to_size(&diff, out.width(), out.height())?;
+        for ((v, d), k) in out.data_mut().iter_mut().zip(up.data()).zip(weight) {
+            *v += d * k;
         }
     }
     Ok(out)
@@ -432,6 +505,62 @@ mod tests {
             / low.len() as f64)
             .sqrt();
         assert!(rms < 2.0, "low-pass RMSE {rms} m");
+    }
+
+    /// A basin behind a rim that a real gorge cuts, but that the input's
+    /// 3240 m cells hold closed: the coarse stage's channel-sparing
+    /// back-projection cuts the outlet and keeps it cut; plain
+    /// back-projection refills it.
+    #[test]
+    fn the_coarse_drainage_stage_cuts_the_outlet_the_input_cannot_hold() {
+        use crate::terrain::drainage::drainage;
+        use crate::terrain::resample_to_size;
+        let (n, f) = (120usize, 6usize);
+        let real = |x: f32, y: f32| {
+            let r = ((x - 60.0).powi(2) + (y - 60.0).powi(2)).sqrt();
+            let rim = 500.0 * (-((r - 30.0) / 10.0).powi(2)).exp();
+            // The gorge: 1.5 cells wide through the eastern rim.
+            let gorge = if x > 60.0 && (y - 60.0).abs() < 1.5 {
+                rim + 20.0
+            } else {
+                0.0
+            };
+            1000.0 - 4.0 * x + rim - gorge
+        };
+        let data = (0..n * n)
+            .map(|i| real((i % n) as f32, (i / n) as f32))
+            .collect();
+        let real = Heightfield::new(n, n, data, 540.0).unwrap();
+        let input = resample_to_size(&real, n / f, n / f).unwrap();
+        // The stitched super-resolution: the input enlarged, with detail.
+        let mut out = resample_to_size(&input, n, n).unwrap();
+        for (i, v) in out.data_mut().iter_mut().enumerate() {
+            let (x, y) = ((i % n) as f32, (i / n) as f32);
+            *v += 6.0 * (x * 0.9).sin() * (y * 1.1).cos();
+        }
+        let out = back_project(out, &input).unwrap();
+        let before = drainage(&out).breaching_m3_per_km2;
+        assert_eq!(spared_area(540.0, 3240.0), Some(64.0 * 36.0));
+        assert_eq!(spared_area(90.0, 540.0), None);
+        let spared = drain(out.clone(), &input, DRAINAGE).unwrap();
+        let plain = drain_sparing(out, &input, DRAINAGE, None).unwrap();
+        let (spared_b, plain_b) = (
+            drainage(&spared).breaching_m3_per_km2,
+            drainage(&plain).breaching_m3_per_km2,
+        );
+        assert!(
+            spared_b < 0.01 * before && spared_b < 0.1 * plain_b,
+            "breaching {before} → spared {spared_b}, plain {plain_b}"
+        );
+        // The low-pass stays the input's.
+        let low = resample_to_size(&spared, n / f, n / f).unwrap();
+        let worst = low
+            .data()
+            .iter()
+            .zip(input.data())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 15.0, "low-pass off by {worst} m");
     }
 
     /// On a plain slope every patch's input is the same once normalised, so
