@@ -9,7 +9,8 @@ use crate::error::{Error, Result};
 use crate::graph::Value;
 use crate::terrain::sketch::{self, Edges, SketchStroke};
 
-pub const VERSION: u32 = 1;
+/// 2: strokes drawn and solved 4× finer, then averaged onto the cells.
+pub const VERSION: u32 = 2;
 
 #[allow(clippy::too_many_arguments)]
 pub fn run(

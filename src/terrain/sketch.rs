@@ -6,7 +6,9 @@
 //! level set along its closed curve); with `edges: Base` the grid's border is
 //! fixed at the base elevation. Every other cell solves Laplace's equation
 //! with the multigrid membrane solver of [`super::fill`], so the surface meets
-//! every stroke exactly and is smooth between them. Peaks and basins are then
+//! every stroke and is smooth between them. Strokes are drawn and solved on a
+//! grid up to 4× finer and averaged onto the sketch's cells (antialiased): a
+//! cell a stroke crosses takes its mean over the cell. Peaks and basins are then
 //! raised or lowered onto the solved surface with a smooth bump of their
 //! radius, reaching their elevation exactly at their centre.
 
@@ -58,6 +60,29 @@ fn one() -> f64 {
 }
 
 impl SketchStroke {
+    /// The stroke on a grid `k` times finer (coordinates and widths times
+    /// `k`; peaks and basins, applied on the sketch's own grid, unchanged).
+    fn scaled(&self, k: f64) -> SketchStroke {
+        let line = |points: &[(f64, f64, f32)]| -> Vec<(f64, f64, f32)> {
+            points.iter().map(|&(x, y, e)| (x * k, y * k, e)).collect()
+        };
+        match self {
+            SketchStroke::Ridge { points, width } => SketchStroke::Ridge {
+                points: line(points),
+                width: width * k,
+            },
+            SketchStroke::Valley { points, width } => SketchStroke::Valley {
+                points: line(points),
+                width: width * k,
+            },
+            SketchStroke::LevelSet { points, elevation } => SketchStroke::LevelSet {
+                points: points.iter().map(|&(x, y)| (x * k, y * k)).collect(),
+                elevation: *elevation,
+            },
+            other => other.clone(),
+        }
+    }
+
     /// Every coordinate, elevation and size is a finite number (a NaN
     /// elevation would otherwise become void cells).
     pub fn is_finite(&self) -> bool {
@@ -143,25 +168,40 @@ pub fn sketch(
     edges: Edges,
     strokes: &[SketchStroke],
 ) -> Result<Heightfield> {
-    let n = check_size(width as u64, height as u64).map_err(Error::parameter)?;
+    check_size(width as u64, height as u64).map_err(Error::parameter)?;
     if !(cell_size.is_finite() && cell_size > 0.0) {
         return Err(Error::parameter(
             "cell_size must be a positive number of metres",
         ));
     }
-    let (w, h) = (width, height);
-    let mut fixed: Vec<Option<f32>> = vec![None; n];
+    let (cw, ch) = (width, height);
+    // Drawn and solved on a grid `k` times finer, then averaged onto the
+    // sketch's cells (antialiased): the cells a stroke covers only partly
+    // take a partial share of it, so a diagonal ridge is a smooth crest, not
+    // a staircase of cells whose corners the solved surface (and then
+    // SuperResolve, which keeps every cell's mean) would carry as bumps and
+    // saddles at the cell spacing, each draining its own parallel gully.
+    let k = SUPERSAMPLE
+        .into_iter()
+        .find(|k| (cw * k) as u64 * (ch * k) as u64 <= SUPERSAMPLED_CELLS)
+        .unwrap_or(1);
+    let (w, h) = (cw * k, ch * k);
+    let scaled: Vec<SketchStroke> = strokes.iter().map(|s| s.scaled(k as f64)).collect();
+    let mut fixed: Vec<Option<f32>> = vec![None; w * h];
     if edges == Edges::Base {
-        for x in 0..w {
-            fixed[x] = Some(base);
-            fixed[(h - 1) * w + x] = Some(base);
-        }
-        for y in 0..h {
-            fixed[y * w] = Some(base);
-            fixed[y * w + w - 1] = Some(base);
+        // The border cells of the sketch, all k fine rows and columns of them.
+        for b in 0..k {
+            for x in 0..w {
+                fixed[b * w + x] = Some(base);
+                fixed[(h - 1 - b) * w + x] = Some(base);
+            }
+            for y in 0..h {
+                fixed[y * w + b] = Some(base);
+                fixed[y * w + w - 1 - b] = Some(base);
+            }
         }
     }
-    for s in strokes {
+    for s in &scaled {
         match s {
             SketchStroke::Ridge { points, width } | SketchStroke::Valley { points, width } => {
                 if points.is_empty() {
@@ -178,7 +218,7 @@ pub fn sketch(
                 let mut closed: Vec<(f64, f64, f32)> =
                     points.iter().map(|&(x, y)| (x, y, *elevation)).collect();
                 closed.push(closed[0]);
-                rasterise_line(&closed, 0.5, w, h, &mut fixed);
+                rasterise_line(&closed, 0.5 * k as f64, w, h, &mut fixed);
             }
             SketchStroke::Peak { .. } | SketchStroke::Basin { .. } => {}
         }
@@ -186,15 +226,17 @@ pub fn sketch(
     let any_fixed = fixed.iter().any(Option::is_some);
     let data: Vec<f32> = fixed.iter().map(|v| v.unwrap_or(f32::NAN)).collect();
     let voids: Vec<bool> = fixed.iter().map(Option::is_none).collect();
-    let mut hf = Heightfield::new(w, h, data, cell_size)?;
+    let mut fine = Heightfield::new(w, h, data, cell_size / k as f64)?;
     if any_fixed {
         if voids.iter().any(|&v| v) {
-            hf = hf.with_voids(voids)?;
-            super::fill_voids(&mut hf)?;
+            fine = fine.with_voids(voids)?;
+            super::fill_voids(&mut fine)?;
         }
     } else {
-        hf.data_mut().fill(base);
+        fine.data_mut().fill(base);
     }
+    let mut hf = block_mean(&fine, k, cw, ch, cell_size)?;
+    let (w, h) = (cw, ch);
     // Peaks and basins: a smooth bump onto the solved surface.
     for s in strokes {
         let (x, y, elevation, radius) = match s {
@@ -235,6 +277,38 @@ pub fn sketch(
         }
     }
     Ok(hf.with_georef(Some(GeoRef::local(h, cell_size))))
+}
+
+/// How many times finer than the sketch its strokes are drawn and solved:
+/// the first of these whose grid stays within [`SUPERSAMPLED_CELLS`].
+const SUPERSAMPLE: [usize; 2] = [4, 2];
+
+/// The largest supersampled grid (cells; the solve takes about 0.8 s on
+/// two cores at this size): sketches up to 256² are drawn 4× finer, up to
+/// 512² 2×, larger ones at their own resolution, where a staircase of cells
+/// is too fine to matter.
+const SUPERSAMPLED_CELLS: u64 = 1 << 20;
+
+/// The mean of each `k`×`k` block of `fine`: a `w`×`h` grid of `cell` metres.
+fn block_mean(fine: &Heightfield, k: usize, w: usize, h: usize, cell: f64) -> Result<Heightfield> {
+    if k == 1 {
+        return Heightfield::new(w, h, fine.data().to_vec(), cell);
+    }
+    let fw = fine.width();
+    let d = fine.data();
+    let data = (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let mut sum = 0.0f64;
+            for yy in y * k..(y + 1) * k {
+                for v in &d[yy * fw + x * k..yy * fw + (x + 1) * k] {
+                    sum += *v as f64;
+                }
+            }
+            (sum / (k * k) as f64) as f32
+        })
+        .collect();
+    Heightfield::new(w, h, data, cell)
 }
 
 fn bilinear(hf: &Heightfield, x: f64, y: f64) -> f32 {
@@ -308,12 +382,14 @@ mod tests {
         ];
         let hf = sketch(64, 64, 90.0, 0.0, Edges::Base, &strokes).unwrap();
         let at = |x: usize, y: usize| hf.get(x, y);
-        // On the ridge: its endpoints and its midpoint (interpolated elevation).
-        assert!((at(10, 20) - 800.0).abs() < 1e-3);
-        assert!((at(50, 30) - 1200.0).abs() < 1e-3);
+        // On the ridge: its endpoints and its midpoint (interpolated
+        // elevation), to within the stroke's own change across the cell
+        // (each cell is the mean of its supersamples).
+        assert!((at(10, 20) - 800.0).abs() < 1.5, "{}", at(10, 20));
+        assert!((at(50, 30) - 1200.0).abs() < 1.5, "{}", at(50, 30));
         assert!((at(30, 25) - 1000.0).abs() < 1.0);
         // On the valley and the level set.
-        assert!((at(5, 55) - 100.0).abs() < 1e-3);
+        assert!((at(5, 55) - 100.0).abs() < 1.5, "{}", at(5, 55));
         assert!((at(25, 40) - 400.0).abs() < 1e-3);
         // The peak reaches its elevation at its centre.
         assert!((at(40, 10) - 1500.0).abs() < 1e-2, "{}", at(40, 10));
@@ -325,6 +401,36 @@ mod tests {
         let lap = at(45, 50) - 0.25 * (at(44, 50) + at(46, 50) + at(45, 49) + at(45, 51));
         assert!(lap.abs() < 5.0, "laplacian {lap}");
         assert_eq!(hf.cell_size(), 90.0);
+    }
+
+    /// A straight ridge drawn diagonally: its flank, averaged from the
+    /// supersamples, falls away evenly along it, without the bump and
+    /// saddle at every cell that a staircase of whole covered cells makes
+    /// (which SuperResolve, keeping every cell's mean, would carry down as
+    /// parallel gullies at the cell spacing).
+    #[test]
+    fn a_diagonal_ridge_has_even_flanks() {
+        let ridge = [SketchStroke::Ridge {
+            points: vec![(0.0, 30.0, 1000.0), (48.0, 6.0, 1000.0)],
+            width: 1.5,
+        }];
+        let hf = sketch(48, 48, 3240.0, 0.0, Edges::Base, &ridge).unwrap();
+        // The flank 2 cells south of the ridge, interpolated between rows,
+        // along the ridge: a smooth profile, its second differences small
+        // (1.4 m) next to the staircase's (6.3 m drawn on whole cells),
+        // which repeats every 2 cells.
+        let flank: Vec<f64> = (10..38)
+            .map(|x| {
+                let y = 30.0 - 0.5 * (x as f64 + 0.5) + 2.0 - 0.5;
+                let (y0, t) = (y.floor() as usize, y - y.floor());
+                hf.get(x, y0) as f64 * (1.0 - t) + hf.get(x, y0 + 1) as f64 * t
+            })
+            .collect();
+        let bumps = flank
+            .windows(3)
+            .map(|v| (v[0] - 2.0 * v[1] + v[2]).abs())
+            .fold(0.0, f64::max);
+        assert!(bumps < 3.0, "the flank bumps by {bumps} m: {flank:?}");
     }
 
     #[test]
