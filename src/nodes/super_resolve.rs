@@ -295,7 +295,7 @@ fn channel_sparing(area: &[f64], a0: f64) -> Vec<f32> {
 /// fine cell's weight, so that each input cell's mean still moves by its
 /// correction where the weights vary slowly across it. Twice, as
 /// [`back_project`].
-pub(crate) fn back_project_weighted(
+fn back_project_weighted(
     mut out: Heightfield,
     input: &Heightfield,
     weight: &[f32],
