@@ -133,6 +133,9 @@ def main():
     en.add_argument("--device", default="cpu", help="cpu or cuda")
     en.add_argument("--threads", type=int, default=2)
     en.add_argument("--ckpt-minutes", type=float, default=5.0)
+    en.add_argument("--snapshot-kimg", type=float, default=0.0,
+                    help="also keep the weights (without the optimiser state) every K thousand images, "
+                         "in RUN/snapshots/kimg-NNNNNNN/, which export --encoder-run reads as a run (0 = off)")
     en.add_argument("--print-seconds", type=float, default=60.0)
     r = sub.add_parser("export-random", help="a randomly initialised model, for parity tests")
     r.add_argument("--preset", default="tiny")

@@ -491,6 +491,21 @@ def train_encoder(args):
             ckpt_path,
         )
 
+    snapshot_kimg = getattr(args, "snapshot_kimg", 0.0) or 0.0
+
+    def snapshot():
+        """The weights alone (no optimiser state) at this point, as a run
+        directory of their own (RUN/snapshots/kimg-NNNNN/checkpoint.pt) that
+        `export --encoder-run` and `--init` read like the run itself."""
+        d = os.path.join(args.run, "snapshots", f"kimg-{round(kimg * 1000):07d}")
+        os.makedirs(d, exist_ok=True)
+        save_atomic(
+            {"cfg": cfg, "E": E.state_dict(), "kimg": kimg, "step": step,
+             "generator_kimg": gck["kimg"], "kimg_before": kimg_before,
+             **({"E_ema": E_ema.state_dict()} if E_ema is not None else {})},
+            os.path.join(d, "checkpoint.pt"),
+        )
+
     # The generator's output for W+ alone, as the residual head last saw it
     # (with gradients in a joint run).
     plain = {}
@@ -576,7 +591,10 @@ def train_encoder(args):
                 for be, b in zip(E_ema.buffers(), E.buffers()):
                     be.copy_(b)
         step += 1
+        before = kimg
         kimg += n / 1000
+        if snapshot_kimg > 0 and int(kimg / snapshot_kimg) > int(before / snapshot_kimg):
+            snapshot()
         losses.append(float(loss.detach()))
         now = time.time()
         if now - t_print >= args.print_seconds:

@@ -376,9 +376,17 @@ def test_tiny_training_runs_resumes_and_exports():
         out = subprocess.run([sys.executable, "-m", "styledem_train", "train-encoder", "--generator-run", run3,
                               "--data", data, "--run", erun3, "--kimg", "0.008", "--init", erun,
                               "--slope-weight", "2", "--depression-weight", "100", "--curvature-weight", "1",
-                              "--batch", "4", "--print-seconds", "0"],
+                              "--batch", "4", "--print-seconds", "0", "--snapshot-kimg", "0.004"],
                              check=True, env=env, capture_output=True, text=True)
         assert "from the encoder in" in out.stdout and "slope W1" in out.stdout
+        # Snapshots: the weights alone every 4 images, each a run of its own.
+        from styledem_train.encoder import encoder_state
+        snaps = sorted(os.listdir(os.path.join(erun3, "snapshots")))
+        assert snaps == ["kimg-0000004", "kimg-0000008"], snaps
+        snap = torch.load(os.path.join(erun3, "snapshots", snaps[0], "checkpoint.pt"), map_location="cpu",
+                          weights_only=False)
+        assert "opt" not in snap and abs(snap["kimg"] - 0.004) < 1e-9
+        assert set(encoder_state(os.path.join(erun3, "snapshots", snaps[0]))[0]) == set(snap["E"])
         assert "excess depth" in out.stdout and "curvature W1" in out.stdout
         e1 = torch.load(os.path.join(erun, "checkpoint.pt"), map_location="cpu", weights_only=False)["E"]
         e3 = torch.load(os.path.join(erun3, "checkpoint.pt"), map_location="cpu", weights_only=False)["E"]
