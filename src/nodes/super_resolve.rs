@@ -216,10 +216,8 @@ fn drain_sparing(
             d[i] = *b;
         }
         let routing = erosion::step(out.data_mut(), w, h, cell, &p);
-        out = match spared {
-            Some(a0) => back_project_weighted(out, input, &channel_sparing(&routing.area, a0))?,
-            None => back_project(out, input)?,
-        };
+        let weight = spared.map(|a0| channel_sparing(&routing.area, a0));
+        out = back_project_weighted(out, input, weight.as_deref())?;
         let d = out.data_mut();
         for (&i, &b) in edge.iter().zip(&base) {
             d[i] = b;
@@ -245,25 +243,8 @@ const BACK_PROJECTIONS: usize = 2;
 /// than `input`, `out` averaged down to the input's grid is compared with the
 /// input, and the difference, enlarged bicubically, is added back; twice.
 /// Only scales the input holds change; a same-size input is left alone.
-pub(crate) fn back_project(mut out: Heightfield, input: &Heightfield) -> Result<Heightfield> {
-    if input.cell_size() / out.cell_size() < 2.0 {
-        return Ok(out);
-    }
-    for _ in 0..BACK_PROJECTIONS {
-        let down = resample_to_size(&out, input.width(), input.height())?;
-        let diff: Vec<f32> = input
-            .data()
-            .iter()
-            .zip(down.data())
-            .map(|(a, b)| a - b)
-            .collect();
-        let diff = Heightfield::new(input.width(), input.height(), diff, input.cell_size())?;
-        let up = resample_to_size(&diff, out.width(), out.height())?;
-        for (v, d) in out.data_mut().iter_mut().zip(up.data()) {
-            *v += d;
-        }
-    }
-    Ok(out)
+pub(crate) fn back_project(out: Heightfield, input: &Heightfield) -> Result<Heightfield> {
+    back_project_weighted(out, input, None)
 }
 
 /// The drainage area, in output cells, at which the drainage stage's
@@ -289,36 +270,57 @@ fn channel_sparing(area: &[f64], a0: f64) -> Vec<f32> {
     area.iter().map(|&a| (a0 / (a0 + a)) as f32).collect()
 }
 
-/// [`back_project`] with each cell's share of the correction in proportion
-/// to `weight` (> 0): the correction of each input cell, divided by the
-/// input cell's mean weight, is enlarged bicubically and added times the
-/// fine cell's weight, so that each input cell's mean still moves by its
-/// correction where the weights vary slowly across it. Twice, as
-/// [`back_project`].
+/// [`back_project`], with `weight` (> 0 per cell) each cell's share of the
+/// correction in proportion to it: the correction of each input cell,
+/// divided by the input cell's mean weight, is enlarged bicubically and
+/// added times the fine cell's weight, so that each input cell's mean still
+/// moves by its correction where the weights vary slowly across it.
 fn back_project_weighted(
     mut out: Heightfield,
     input: &Heightfield,
-    weight: &[f32],
+    weight: Option<&[f32]>,
 ) -> Result<Heightfield> {
     if input.cell_size() / out.cell_size() < 2.0 {
         return Ok(out);
     }
     let (iw, ih) = (input.width(), input.height());
-    let wf = Heightfield::new(out.width(), out.height(), weight.to_vec(), out.cell_size())?;
-    let wmean = resample_to_size(&wf, iw, ih)?;
+    let wmean = match weight {
+        Some(w) => {
+            let wf = Heightfield::new(out.width(), out.height(), w.to_vec(), out.cell_size())?;
+            Some(resample_to_size(&wf, iw, ih)?)
+        }
+        None => None,
+    };
     for _ in 0..BACK_PROJECTIONS {
         let down = resample_to_size(&out, iw, ih)?;
-        let diff: Vec<f32> = input
-            .data()
-            .iter()
-            .zip(down.data())
-            .zip(wmean.data())
-            .map(|((a, b), m)| (a - b) / m.max(1e-3))
-            .collect();
+        let diff: Vec<f32> = match &wmean {
+            Some(m) => input
+                .data()
+                .iter()
+                .zip(down.data())
+                .zip(m.data())
+                .map(|((a, b), m)| (a - b) / m.max(1e-3))
+                .collect(),
+            None => input
+                .data()
+                .iter()
+                .zip(down.data())
+                .map(|(a, b)| a - b)
+                .collect(),
+        };
         let diff = Heightfield::new(iw, ih, diff, input.cell_size())?;
         let up = resample_to_size(&diff, out.width(), out.height())?;
-        for ((v, d), k) in out.data_mut().iter_mut().zip(up.data()).zip(weight) {
-            *v += d * k;
+        match weight {
+            Some(w) => {
+                for ((v, d), k) in out.data_mut().iter_mut().zip(up.data()).zip(w) {
+                    *v += d * k;
+                }
+            }
+            None => {
+                for (v, d) in out.data_mut().iter_mut().zip(up.data()) {
+                    *v += d;
+                }
+            }
         }
     }
     Ok(out)

@@ -83,17 +83,9 @@ impl SketchStroke {
         }
     }
 
-    /// Every coordinate, elevation and size is a finite number (a NaN
-    /// elevation would otherwise become void cells).
-    pub fn is_finite(&self) -> bool {
-        let f = |v: f64| v.is_finite();
+    /// A peak's or basin's centre, elevation and radius; none for a line.
+    fn bump(&self) -> Option<(f64, f64, f32, f64)> {
         match self {
-            SketchStroke::Ridge { points, width } | SketchStroke::Valley { points, width } => {
-                f(*width)
-                    && points
-                        .iter()
-                        .all(|&(x, y, e)| f(x) && f(y) && e.is_finite())
-            }
             SketchStroke::Peak {
                 x,
                 y,
@@ -105,7 +97,25 @@ impl SketchStroke {
                 y,
                 elevation,
                 radius,
-            } => f(*x) && f(*y) && elevation.is_finite() && f(*radius),
+            } => Some((*x, *y, *elevation, *radius)),
+            _ => None,
+        }
+    }
+
+    /// Every coordinate, elevation and size is a finite number (a NaN
+    /// elevation would otherwise become void cells).
+    pub fn is_finite(&self) -> bool {
+        let f = |v: f64| v.is_finite();
+        match self {
+            SketchStroke::Ridge { points, width } | SketchStroke::Valley { points, width } => {
+                f(*width)
+                    && points
+                        .iter()
+                        .all(|&(x, y, e)| f(x) && f(y) && e.is_finite())
+            }
+            SketchStroke::Peak { .. } | SketchStroke::Basin { .. } => self
+                .bump()
+                .is_some_and(|(x, y, e, r)| f(x) && f(y) && e.is_finite() && f(r)),
             SketchStroke::LevelSet { points, elevation } => {
                 elevation.is_finite() && points.iter().all(|&(x, y)| f(x) && f(y))
             }
@@ -239,20 +249,8 @@ pub fn sketch(
     let (w, h) = (cw, ch);
     // Peaks and basins: a smooth bump onto the solved surface.
     for s in strokes {
-        let (x, y, elevation, radius) = match s {
-            SketchStroke::Peak {
-                x,
-                y,
-                elevation,
-                radius,
-            }
-            | SketchStroke::Basin {
-                x,
-                y,
-                elevation,
-                radius,
-            } => (*x, *y, *elevation, *radius),
-            _ => continue,
+        let Some((x, y, elevation, radius)) = s.bump() else {
+            continue;
         };
         if radius.is_nan() || radius <= 0.0 {
             return Err(Error::parameter("a peak or basin needs a positive radius"));
