@@ -1,7 +1,10 @@
 //! Terrain tools against their peers, in one run on the same data:
 //! Retarget (exact histogram matching) on 4096² against scikit-image's
 //! `match_histograms`; priority-flood filling and complete breaching on a
-//! 3601² grid against RichDEM; Stitch of a 6×6 tiling of 128² patches.
+//! 3601² grid against RichDEM; flow routing (the depression-resolved
+//! surface, D8 receivers and drainage areas: each step of SuperResolve's
+//! drainage stage) against RichDEM's `FillDepressions(epsilon=True)` +
+//! `FlowAccumulation(method="D8")`; Stitch of a 6×6 tiling of 128² patches.
 //! `cargo bench --bench terrain` (needs Python with numpy, scikit-image and
 //! richdem for the peers; prints "skipped" for a peer that is missing).
 
@@ -10,6 +13,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use styledem::heightfield::Heightfield;
+use styledem::terrain::drainage::route;
 use styledem::terrain::hydrology::{breach_depressions, fill_depressions};
 use styledem::terrain::retarget::match_histogram;
 use styledem::terrain::tiling::{stitch, tile};
@@ -69,7 +73,11 @@ ts = []
 for _ in range(3):
     d = rd.rdarray(a.copy(), no_data=-3.0e38)
     t = time.time()
-    (rd.FillDepressions if op == "fill" else rd.BreachDepressions)(d, in_place=True)
+    if op == "route":
+        rd.FillDepressions(d, epsilon=True, in_place=True)
+        rd.FlowAccumulation(d, method="D8")
+    else:
+        (rd.FillDepressions if op == "fill" else rd.BreachDepressions)(d, in_place=True)
     ts.append((time.time() - t) * 1000)
 print("MS", sorted(ts)[1])
 "#;
@@ -119,13 +127,12 @@ fn main() {
     for (name, op) in [
         ("priority-flood fill", "fill"),
         ("complete breaching", "breach"),
+        ("flow routing (fill+ε, D8, areas)", "route"),
     ] {
-        let ours = time(3, || {
-            if op == "fill" {
-                fill_depressions(&g)
-            } else {
-                breach_depressions(&g)
-            }
+        let ours = time(3, || match op {
+            "fill" => fill_depressions(&g).1.cells,
+            "breach" => breach_depressions(&g).1.cells,
+            _ => route(g.data(), g.width(), g.height()).order.len(),
         });
         match python(
             RICHDEM,

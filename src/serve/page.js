@@ -33,6 +33,10 @@ function ramp(t) {
   return RAMP[RAMP.length - 1][1];
 }
 
+// Multidirectional hillshade (four azimuths, each weighted by how square it
+// stands to the slope's aspect), written without trigonometry per cell:
+// with g the gradient's length, cos(slope) = 1/√(1+g²), sin(slope) = g/√(1+g²),
+// and the aspect's sine and cosine are the gradient's components over g.
 function shade(h, w, ht, cell) {
   const out = new Float32Array(w * ht);
   const zen = (45 * Math.PI) / 180, cz = Math.cos(zen), sz = Math.sin(zen);
@@ -42,6 +46,7 @@ function shade(h, w, ht, cell) {
     return Number.isNaN(v) ? 0 : v;
   };
   const azs = [225, 270, 315, 360].map((a) => (a * Math.PI) / 180);
+  const caz = azs.map(Math.cos), saz = azs.map(Math.sin);
   for (let y = 0; y < ht; y++) {
     for (let x = 0; x < w; x++) {
       const a = at(x - 1, y - 1), b = at(x, y - 1), c = at(x + 1, y - 1);
@@ -49,12 +54,15 @@ function shade(h, w, ht, cell) {
       const g = at(x - 1, y + 1), hh = at(x, y + 1), i = at(x + 1, y + 1);
       const gx = (c + 2 * f + i - (a + 2 * d + g)) / (8 * cell);
       const gy = (a + 2 * b + c - (g + 2 * hh + i)) / (8 * cell);
-      const slope = Math.atan(Math.hypot(gx, gy));
-      const aspect = Math.atan2(-gx, -gy);
+      const g2 = gx * gx + gy * gy, gl = Math.sqrt(g2), inv = 1 / Math.sqrt(1 + g2);
+      const cs = inv, ss = gl * inv;
+      // aspect = atan2(−gx, −gy): its sine and cosine (north when flat).
+      const sa = gl > 0 ? -gx / gl : 0, ca = gl > 0 ? -gy / gl : 1;
       let sum = 0, wsum = 0;
-      for (const az of azs) {
-        const wt = Math.sin(aspect - az) ** 2 + 1e-3;
-        sum += wt * Math.max(0, cz * Math.cos(slope) + sz * Math.sin(slope) * Math.cos(az - aspect));
+      for (let k = 0; k < 4; k++) {
+        const sin = sa * caz[k] - ca * saz[k], cos = caz[k] * ca + saz[k] * sa;
+        const wt = sin * sin + 1e-3;
+        sum += wt * Math.max(0, cz * cs + sz * ss * cos);
         wsum += wt;
       }
       out[y * w + x] = sum / wsum;
@@ -62,6 +70,13 @@ function shade(h, w, ht, cell) {
   }
   return out;
 }
+
+// The colour ramp at 1024 steps, as bytes.
+const RAMP_LUT = (() => {
+  const lut = new Float32Array(1024 * 3);
+  for (let k = 0; k < 1024; k++) lut.set(ramp(k / 1023), 3 * k);
+  return lut;
+})();
 
 function drawHill() {
   const { width: w, height: h, min, max, cell_size } = view;
@@ -74,11 +89,18 @@ function drawHill() {
   overlay.width = Math.round(w * side); overlay.height = Math.round(h * side);
   const sh = shade(heights, w, h, cell_size);
   const img = new ImageData(w, h);
+  const px = img.data;
   const range = Math.max(1e-6, max - min);
   for (let k = 0; k < w * h; k++) {
     const v = heights[k];
-    const px = Number.isNaN(v) ? [40, 40, 40] : ramp((v - min) / range).map((c) => c * (0.25 + 0.85 * sh[k]));
-    img.data.set([px[0], px[1], px[2], 255], k * 4);
+    if (Number.isNaN(v)) {
+      px[4 * k] = px[4 * k + 1] = px[4 * k + 2] = 40;
+    } else {
+      const j = 3 * Math.round(Math.min(1, Math.max(0, (v - min) / range)) * 1023);
+      const s = 0.25 + 0.85 * sh[k];
+      px[4 * k] = RAMP_LUT[j] * s; px[4 * k + 1] = RAMP_LUT[j + 1] * s; px[4 * k + 2] = RAMP_LUT[j + 2] * s;
+    }
+    px[4 * k + 3] = 255;
   }
   hill.getContext('2d').putImageData(img, 0, 0);
   clearOverlay();

@@ -102,6 +102,12 @@ const CLOCKWISE: [(isize, isize); 8] = [
     (-1, -1),
 ];
 
+/// The distance to each of [`CLOCKWISE`], in cells.
+const CLOCKWISE_DISTANCE: [f64; 8] = {
+    let d = std::f64::consts::SQRT_2;
+    [1.0, d, 1.0, d, 1.0, d, 1.0, d]
+};
+
 /// Steepest strictly lower D8 neighbour of every cell of `f`; edge cells
 /// and cells with no lower neighbour are their own receivers.
 fn receivers(f: &[f32], w: usize, h: usize) -> Vec<u32> {
@@ -114,9 +120,9 @@ fn receivers(f: &[f32], w: usize, h: usize) -> Vec<u32> {
         for (x, r) in row.iter_mut().enumerate().take(w - 1).skip(1) {
             let i = y * w + x;
             let mut best = (0.0f64, i);
-            for (dx, dy) in CLOCKWISE {
+            for ((dx, dy), dist) in CLOCKWISE.into_iter().zip(CLOCKWISE_DISTANCE) {
                 let m = (y as isize + dy) as usize * w + (x as isize + dx) as usize;
-                let s = (f[i] as f64 - f[m] as f64) / receiver_distance(w, i, m);
+                let s = (f[i] as f64 - f[m] as f64) / dist;
                 if s > best.0 {
                     best = (s, m);
                 }

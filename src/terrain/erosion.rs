@@ -97,9 +97,22 @@ pub fn step(d: &mut [f32], w: usize, h: usize, cell: f64, p: &StreamPower) -> Ro
     r
 }
 
+/// Drainage areas, in cells, below which [`incise`] looks (A·cell²)^m up.
+const POW_TABLE: usize = 4096;
+
 /// The implicit stream-power update along `r`, receivers first.
 fn incise(d: &mut [f32], w: usize, cell: f64, r: &Routing, p: &StreamPower) {
     let cell_area = cell * cell;
+    // (A·cell²)^m for the small areas of most cells, each computed as the
+    // loop would (areas are whole numbers of cells): powf was a third of
+    // the step's time.
+    let small: Vec<f64> = (0..POW_TABLE)
+        .map(|a| (a as f64 * cell_area).powf(p.m))
+        .collect();
+    let area_m = |a: f64| match small.get(a as usize) {
+        Some(v) if a == (a as usize) as f64 => *v,
+        _ => (a * cell_area).powf(p.m),
+    };
     for &c in &r.order {
         let c = c as usize;
         let rc = r.receiver[c] as usize;
@@ -115,7 +128,7 @@ fn incise(d: &mut [f32], w: usize, cell: f64, r: &Routing, p: &StreamPower) {
         let len = receiver_distance(w, c, rc) * cell;
         // pow(x, 1) is x exactly: skipped for the linear law.
         let len_n = if p.n == 1.0 { len } else { len.powf(p.n) };
-        let f = p.k * p.dt * (r.area[c] * cell_area).powf(p.m) / len_n;
+        let f = p.k * p.dt * area_m(r.area[c]) / len_n;
         let new_drop = if p.n == 1.0 {
             drop / (1.0 + f)
         } else {
@@ -267,6 +280,33 @@ mod tests {
         let f = 1e-4 * 100.0 * (100.0f64 * 100.0).sqrt() / 100.0;
         let want = 10.0 / (1.0 + f);
         assert!((e.height.get(1, 1) as f64 - want).abs() < 1e-4);
+    }
+
+    #[test]
+    fn a_long_channel_incises_as_the_formula_below_and_above_the_table() {
+        // One interior row draining west into the fixed edge, each cell
+        // 1 m above the next: cell x drains the x cells east of and at it
+        // (areas from 1 to past POW_TABLE), each solved after its receiver.
+        let w = POW_TABLE + 200;
+        let (cell, m) = (90.0, 0.45);
+        let hf = plane(w, 3, cell, |x, _| x as f32);
+        let p = StreamPower {
+            k: 2e-4,
+            m,
+            n: 1.0,
+            dt: 1000.0,
+            steps: 1,
+            ..StreamPower::default()
+        };
+        let e = erode(&hf, &p).unwrap();
+        let mut below = 0.0f64;
+        for x in 1..w - 1 {
+            let area = (w - 1 - x) as f64;
+            let f = p.k * p.dt * (area * cell * cell).powf(m) / cell;
+            let want = (below + (x as f64 - below) / (1.0 + f)) as f32;
+            assert_eq!(e.height.get(x, 1), want, "x = {x}, area {area}");
+            below = want as f64;
+        }
     }
 
     #[test]
