@@ -11,12 +11,10 @@
 //!   comparing generated terrain with real terrain of the same window and
 //!   resolution (`styledem eval-sr`, `eval-cascade`).
 
-use std::cmp::Reverse;
-
 use dary_heap::QuaternaryHeap as BinaryHeap;
 use serde::Serialize;
 
-use super::hydrology::{breach_depressions, entry, fill_depressions, neighbours};
+use super::hydrology::{breach_depressions, entry, entry_value, fill_depressions, neighbours};
 use crate::heightfield::Heightfield;
 
 /// The flow graph of a grid (see [`route`]).
@@ -57,10 +55,13 @@ pub fn route(d: &[f32], w: usize, h: usize) -> Routing {
         }
     }
     let mut order = Vec::with_capacity(n);
-    while let Some(Reverse((_, c))) = pq.pop() {
-        let c = c as usize;
+    while let Some(e) = pq.pop() {
+        // The height from the entry, not from `filled`: on large grids the
+        // popped cell is far from the last one, and that read was a third
+        // of the flood's time.
+        let level = entry_value(&e);
+        let c = e.0.1 as usize;
         order.push(c as u32);
-        let level = filled[c];
         for m in neighbours(w, h, c) {
             if visited[m] {
                 continue;

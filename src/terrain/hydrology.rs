@@ -43,6 +43,20 @@ fn key(v: f32) -> u32 {
     }
 }
 
+/// The height whose [`key`] is `k`, to the bit.
+pub(super) fn key_value(k: u32) -> f32 {
+    f32::from_bits(if k & 0x8000_0000 != 0 {
+        k & 0x7fff_ffff
+    } else {
+        !k
+    })
+}
+
+/// The height of a queue entry (see [`entry`]).
+pub(super) fn entry_value(e: &Entry) -> f32 {
+    key_value((e.0.0 >> 32) as u32)
+}
+
 /// A queue entry: elevation key and insertion order packed in one u64 (grids
 /// hold fewer than 2^32 cells, see `MAX_CELLS`), then the cell.
 pub(super) type Entry = Reverse<(u64, u32)>;
