@@ -71,7 +71,7 @@ function shade(h, w, ht, cell) {
   return out;
 }
 
-// The colour ramp at 1024 steps, as bytes.
+// The colour ramp at 1024 steps (RGB, 0–255).
 const RAMP_LUT = (() => {
   const lut = new Float32Array(1024 * 3);
   for (let k = 0; k < 1024; k++) lut.set(ramp(k / 1023), 3 * k);

@@ -285,8 +285,9 @@ mod tests {
     #[test]
     fn a_long_channel_incises_as_the_formula_below_and_above_the_table() {
         // One interior row draining west into the fixed edge, each cell
-        // 1 m above the next: cell x drains the x cells east of and at it
-        // (areas from 1 to past POW_TABLE), each solved after its receiver.
+        // 1 m above the next: cell x drains itself and every interior cell
+        // east of it (areas from 1 to past POW_TABLE), each solved after
+        // its receiver.
         let w = POW_TABLE + 200;
         let (cell, m) = (90.0, 0.45);
         let hf = plane(w, 3, cell, |x, _| x as f32);
