@@ -13,7 +13,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use styledem::heightfield::Heightfield;
-use styledem::terrain::drainage::route;
+use styledem::terrain::drainage::{route, route_basins};
 use styledem::terrain::hydrology::{breach_depressions, fill_depressions};
 use styledem::terrain::retarget::match_histogram;
 use styledem::terrain::tiling::{stitch, tile};
@@ -128,15 +128,19 @@ fn main() {
         ("priority-flood fill", "fill"),
         ("complete breaching", "breach"),
         ("flow routing (fill+ε, D8, areas)", "route"),
+        ("flow routing on the basin graph (D8, areas)", "basins"),
     ] {
         let ours = time(3, || match op {
             "fill" => fill_depressions(&g).1.cells,
             "breach" => breach_depressions(&g).1.cells,
-            _ => route(g.data(), g.width(), g.height()).order.len(),
+            "route" => route(g.data(), g.width(), g.height()).order.len(),
+            _ => route_basins(g.data(), g.width(), g.height()).order.len(),
         });
+        // RichDEM has no basin-graph router: its flood router is the peer.
+        let peer = if op == "basins" { "route" } else { op };
         match python(
             RICHDEM,
-            &[pg.display().to_string(), "3601".into(), op.into()],
+            &[pg.display().to_string(), "3601".into(), peer.into()],
         ) {
             Some(t) => println!(
                 "{name} 3601²: styledem {ours:.0} ms, RichDEM {t:.0} ms: ratio {:.2}",
@@ -147,6 +151,16 @@ fn main() {
             ),
         }
     }
+
+    // The drainage stage's grid: 384² (SuperResolve of 25 fine patches).
+    let small = resample_to_size(&sq, 384, 384).expect("resample");
+    let (w, h) = (small.width(), small.height());
+    let flood = time(20, || route(small.data(), w, h).order.len());
+    let basins = time(20, || route_basins(small.data(), w, h).order.len());
+    println!(
+        "flow routing 384²: priority flood {flood:.1} ms, basin graph {basins:.1} ms: ratio {:.2}",
+        basins / flood
+    );
 
     // Stitch a 6×6 tiling of 128² patches (121 patches).
     let src = resample_to_size(&sq, 768, 768).expect("resample");

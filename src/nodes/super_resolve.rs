@@ -44,8 +44,9 @@ use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
 
 /// 5: the drainage stage; 6: its last, shorter step; 7: 25 steps, the
 /// diffusivity in proportion to the cell size; 8: on coarse cells, the
-/// stage's back-projection spares the channels.
-pub const VERSION: u32 = 8;
+/// stage's back-projection spares the channels; 9: the stage routes flow on
+/// the basin graph.
+pub const VERSION: u32 = 9;
 
 /// Cells blended across each stitching cut.
 pub(crate) const BLEND: usize = 2;

@@ -7,6 +7,10 @@
 //!   spill point. This is the flow graph that erosion ([`super::erosion`])
 //!   solves along and that RichDEM's `FillDepressions(epsilon=True)` +
 //!   `FlowAccumulation(method="D8")` computes (`tests/richdem.rs`).
+//! - [`route_basins`]: a flow graph with the same spill points, found in
+//!   linear time on the basin graph (Cordonnier et al. 2019), each closed
+//!   basin's pit draining back up through its lowest pass: the router of
+//!   the erosion steps, run dozens of times per SuperResolve.
 //! - [`drainage`]: what a drainage network looks like in figures, for
 //!   comparing generated terrain with real terrain of the same window and
 //!   resolution (`styledem eval-sr`, `eval-cascade`).
@@ -14,7 +18,7 @@
 use dary_heap::QuaternaryHeap as BinaryHeap;
 use serde::Serialize;
 
-use super::hydrology::{breach_depressions, entry, entry_value, fill_depressions, neighbours};
+use super::hydrology::{breach_depressions, entry, entry_value, fill_depressions, key, neighbours};
 use crate::heightfield::Heightfield;
 
 /// The flow graph of a grid (see [`route`]).
@@ -26,8 +30,9 @@ pub struct Routing {
     /// Every cell once, each receiver before its donors (outlets first).
     pub order: Vec<u32>,
     /// The depression-resolved surface: the heights with every closed
-    /// depression filled to its spill level plus the smallest increments
-    /// that make each cell strictly higher than its receiver.
+    /// depression filled to its spill level ([`route`]: plus the smallest
+    /// increments that make each cell strictly higher than its receiver;
+    /// [`route_basins`]: without them).
     pub filled: Vec<f32>,
     /// Drainage area of each cell, in cells (itself included).
     pub area: Vec<f64>,
@@ -74,7 +79,177 @@ pub fn route(d: &[f32], w: usize, h: usize) -> Routing {
         }
     }
     let receiver = receivers(&filled, w, h);
-    let mut area = vec![1.0f64; n];
+    let area = drainage_areas(&receiver, &order);
+    Routing {
+        receiver,
+        order,
+        filled,
+        area,
+    }
+}
+
+/// Routes flow over the `w`×`h` heights `d` (no NaN) as [`route`] does, on
+/// the basin graph instead of a priority flood (Cordonnier, Bovy & Braun
+/// 2019, the router of fastscapelib): each cell's receiver is its steepest
+/// strictly lower neighbour on the heights themselves; the cells that drain
+/// to the same pit form a basin; the lowest pass between each pair of
+/// adjacent basins (the higher of its two cells) weighs the edge between
+/// them, every basin that reaches the grid's edge being one node; the
+/// minimum spanning tree of that graph, rooted at the edge, gives each
+/// closed basin the pass it spills through, and the path from that pass to
+/// the basin's pit is reversed so that the pit drains through it
+/// ("carving"). Linear in the cells but for sorting the passes, against
+/// the flood's heap of every cell. On terrain without closed depressions
+/// the receivers are [`route`]'s; where there are some, flow leaves each
+/// through the same spill point by another path (down to the pit, then
+/// back up), and no cell's path to the edge rises above its spill level.
+///
+/// `filled` is the heights with every closed depression filled to its
+/// spill level (exactly [`super::hydrology::fill_depressions`]'s, without
+/// increments): a cell under it lies in a lake.
+pub fn route_basins(d: &[f32], w: usize, h: usize) -> Routing {
+    use petgraph::unionfind::UnionFind;
+    assert_eq!(
+        d.len(),
+        w * h,
+        "route_basins: {} heights for {w}×{h}",
+        d.len()
+    );
+    let n = w * h;
+    let mut receiver = receivers(d, w, h);
+    // Basins: node 0 is every basin rooted on the grid's edge, pits 1…, each
+    // cell labelled by walking its receivers to a labelled cell or a root.
+    let mut node = vec![u32::MAX; n];
+    let mut pits = 1u32;
+    let mut walk = Vec::new();
+    for s in 0..n {
+        let mut x = s;
+        while node[x] == u32::MAX {
+            let r = receiver[x] as usize;
+            if r == x {
+                node[x] = if is_edge(w, h, x) {
+                    0
+                } else {
+                    pits += 1;
+                    pits - 1
+                };
+                break;
+            }
+            walk.push(x);
+            x = r;
+        }
+        let label = node[x];
+        for c in walk.drain(..) {
+            node[c] = label;
+        }
+    }
+    let basins = pits as usize;
+    let mut level = vec![f32::NEG_INFINITY; basins];
+    if basins > 1 {
+        // The lowest pass between each pair of adjacent nodes, over every
+        // pair of 8-neighbours in different nodes (each cell pair once: the
+        // first cell's east, south-west, south and south-east neighbours),
+        // packed as the pass height's key, the first cell (< 2^30, see
+        // MAX_CELLS) and which of the four neighbours: one u64, least first.
+        // Kept under the pair's higher node, a pit, which borders few.
+        let offsets = [1, w - 1, w, w + 1];
+        let mut lowest: Vec<Vec<(u32, u64)>> = vec![Vec::new(); basins];
+        for y in 0..h {
+            for x in 0..w {
+                let c = y * w + x;
+                let forward = [
+                    x + 1 < w,
+                    x > 0 && y + 1 < h,
+                    y + 1 < h,
+                    x + 1 < w && y + 1 < h,
+                ];
+                for (k, _) in forward.iter().enumerate().filter(|(_, f)| **f) {
+                    let m = c + offsets[k];
+                    let (a, b) = (node[c].min(node[m]), node[c].max(node[m]));
+                    if a == b {
+                        continue;
+                    }
+                    let pass = d[c].max(d[m]);
+                    let p = ((key(pass) as u64) << 32) | ((c as u64) << 2) | k as u64;
+                    let list = &mut lowest[b as usize];
+                    match list.iter_mut().find(|(o, _)| *o == a) {
+                        Some((_, q)) => *q = (*q).min(p),
+                        None => list.push((a, p)),
+                    }
+                }
+            }
+        }
+        let mut passes: Vec<u64> = lowest.into_iter().flatten().map(|(_, p)| p).collect();
+        passes.sort_unstable();
+        // Kruskal: the passes that join two parts of the basin graph.
+        let mut sets = UnionFind::<u32>::new(basins);
+        let mut tree: Vec<Vec<(u32, u32, u32)>> = vec![Vec::new(); basins];
+        let mut joined = 1;
+        for &p in &passes {
+            let c = ((p & 0xffff_ffff) >> 2) as usize;
+            let m = c + offsets[(p & 3) as usize];
+            let (a, b) = (node[c], node[m]);
+            let (c, m) = (c as u32, m as u32);
+            if sets.union(a, b) {
+                // (the other node, the cell on this side, the cell on that)
+                tree[a as usize].push((b, c, m));
+                tree[b as usize].push((a, m, c));
+                joined += 1;
+                if joined == basins {
+                    break;
+                }
+            }
+        }
+        // From the edge inwards: each basin spills through the pass that
+        // joins it to its parent, and its lake stands at the highest pass
+        // on the way to the edge.
+        let mut seen = vec![false; basins];
+        seen[0] = true;
+        let mut queue = std::collections::VecDeque::from([0u32]);
+        let mut path = Vec::new();
+        while let Some(p) = queue.pop_front() {
+            for &(b, outer, inner) in &tree[p as usize] {
+                if seen[b as usize] {
+                    continue;
+                }
+                seen[b as usize] = true;
+                queue.push_back(b);
+                // `outer` lies in the parent `p`, `inner` in the child `b`.
+                let pass = d[inner as usize].max(d[outer as usize]);
+                level[b as usize] = pass.max(level[p as usize]);
+                path.clear();
+                let mut x = inner as usize;
+                while receiver[x] as usize != x {
+                    path.push(x);
+                    x = receiver[x] as usize;
+                }
+                path.push(x);
+                for k in (1..path.len()).rev() {
+                    receiver[path[k]] = path[k - 1] as u32;
+                }
+                receiver[inner as usize] = outer;
+            }
+        }
+    }
+    let order = flow_order(&receiver);
+    let area = drainage_areas(&receiver, &order);
+    let filled = d
+        .iter()
+        .zip(&node)
+        .map(|(&v, &b)| v.max(level[b as usize]))
+        .collect();
+    Routing {
+        receiver,
+        order,
+        filled,
+        area,
+    }
+}
+
+/// Drainage area of each cell, in cells (itself included), accumulated
+/// donors first along `order` (receivers before donors).
+fn drainage_areas(receiver: &[u32], order: &[u32]) -> Vec<f64> {
+    let mut area = vec![1.0f64; receiver.len()];
     for &c in order.iter().rev() {
         let c = c as usize;
         let r = receiver[c] as usize;
@@ -82,12 +257,48 @@ pub fn route(d: &[f32], w: usize, h: usize) -> Routing {
             area[r] += area[c];
         }
     }
-    Routing {
-        receiver,
-        order,
-        filled,
-        area,
+    area
+}
+
+fn is_edge(w: usize, h: usize, i: usize) -> bool {
+    let (x, y) = (i % w, i / w);
+    x == 0 || y == 0 || x + 1 == w || y + 1 == h
+}
+
+/// Every cell of a flow forest once, each receiver before its donors: the
+/// roots (cells that are their own receivers) in index order, then their
+/// donors breadth-first.
+fn flow_order(receiver: &[u32]) -> Vec<u32> {
+    let n = receiver.len();
+    // Donors of each cell, grouped by receiver (counting sort): cell c's
+    // are donors[start[c]..start[c + 1]].
+    let mut start = vec![0u32; n + 1];
+    for (c, &r) in receiver.iter().enumerate() {
+        if r as usize != c {
+            start[r as usize] += 1;
+        }
     }
+    for i in 1..=n {
+        start[i] += start[i - 1];
+    }
+    let mut donors = vec![0u32; start[n] as usize];
+    for (c, &r) in receiver.iter().enumerate().rev() {
+        if r as usize != c {
+            start[r as usize] -= 1;
+            donors[start[r as usize] as usize] = c as u32;
+        }
+    }
+    let mut order: Vec<u32> = (0..n as u32)
+        .filter(|&c| receiver[c as usize] == c)
+        .collect();
+    order.reserve(n - order.len());
+    let mut at = 0;
+    while at < order.len() {
+        let c = order[at] as usize;
+        order.extend_from_slice(&donors[start[c] as usize..start[c + 1] as usize]);
+        at += 1;
+    }
+    order
 }
 
 /// The D8 neighbours clockwise from north, the order in which ties of
@@ -347,6 +558,82 @@ mod tests {
         // The pit's donors (itself and the cells east of it that flow into
         // it) do not reach the edge.
         assert!(dr.edge_reaching_share < 1.0 && dr.edge_reaching_share > 0.8);
+    }
+
+    /// Pits, plateaus (quantised heights) and ridges; and a real tile's corner.
+    fn rough_grids() -> Vec<Heightfield> {
+        let (w, h) = (89, 67);
+        let d = grid(w, h, |x, y| {
+            let (x, y) = (x as f32, y as f32);
+            let z = (x * 0.37).sin() * 30.0 + (y * 0.23).cos() * 25.0 + (x * y * 0.011).sin() * 9.0;
+            (z / 3.0).round() * 3.0 + 0.4 * x
+        });
+        let mut grids = vec![Heightfield::new(w, h, d, 90.0).unwrap()];
+        let tile = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/dem/srtm3/N28E083.tif");
+        if let Ok(real) = crate::io::read(&tile) {
+            grids.push(real.crop(100, 200, 300, 200).unwrap());
+        }
+        grids
+    }
+
+    /// The basin router gives a flow forest rooted on the edge whose every
+    /// path to the edge rises no higher than the cell's spill level (the
+    /// filled surface, exactly the priority flood's), with areas that add
+    /// up.
+    #[test]
+    fn basin_routing_drains_every_cell_over_its_lowest_pass() {
+        for hf in rough_grids() {
+            let (w, h) = (hf.width(), hf.height());
+            let d = hf.data();
+            let r = route_basins(d, w, h);
+            let (fill, _) = fill_depressions(&hf);
+            assert_eq!(r.filled, fill.data(), "filled surface");
+            assert!(r.filled.iter().zip(d).filter(|(f, v)| f > v).count() > 10);
+            let mut pos = vec![usize::MAX; w * h];
+            for (k, &c) in r.order.iter().enumerate() {
+                assert_eq!(pos[c as usize], usize::MAX, "cell {c} twice in the order");
+                pos[c as usize] = k;
+            }
+            let mut outlets = 0.0;
+            for c in 0..w * h {
+                let rc = r.receiver[c] as usize;
+                if rc == c {
+                    assert!(is_edge(w, h, c), "an interior root {c}");
+                    outlets += r.area[c];
+                    continue;
+                }
+                assert!(pos[rc] < pos[c], "receiver after donor at {c}");
+                assert!(
+                    receiver_distance(w, c, rc) < 1.5,
+                    "{c} → {rc} is no neighbour"
+                );
+                // The highest cell on the way out is the spill level.
+                let (mut x, mut top) = (c, d[c]);
+                while r.receiver[x] as usize != x {
+                    x = r.receiver[x] as usize;
+                    top = top.max(d[x]);
+                }
+                assert_eq!(
+                    top, r.filled[c],
+                    "path from {c} rises above its spill level"
+                );
+            }
+            assert_eq!(outlets, (w * h) as f64);
+        }
+    }
+
+    /// Where nothing is closed, the basin router is the flood's.
+    #[test]
+    fn basin_routing_is_the_floods_on_open_terrain() {
+        let (w, h) = (40, 30);
+        let d = grid(w, h, |x, y| {
+            3.0 * x as f32 + 2.0 * y as f32 + ((x * 7 + y * 13) % 5) as f32 * 0.3
+        });
+        let (a, b) = (route(&d, w, h), route_basins(&d, w, h));
+        assert_eq!(a.filled, d);
+        assert_eq!(a.receiver, b.receiver);
+        assert_eq!(a.area, b.area);
     }
 
     #[test]

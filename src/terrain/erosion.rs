@@ -5,12 +5,15 @@
 //! One step of `dt` years:
 //! 1. uplift: every interior cell rises by `uplift · dt` (the edge is a
 //!    fixed base level);
-//! 2. flow routing on the depression-resolved surface ([`route`]);
+//! 2. flow routing on the basin graph ([`route_basins`]: steepest descent,
+//!    each closed basin's pit drained through its lowest pass), as
+//!    fastscapelib routes;
 //! 3. incision, ∂h/∂t = −K A^m S^n, implicit along the flow graph, each
 //!    receiver solved before its donors: exact for n = 1, Newton's method per
-//!    cell otherwise. A cell at or below its receiver's new height lies in a
-//!    lake and is not incised, so depressions drain by their outlet cutting
-//!    back into them, not by being dug out;
+//!    cell otherwise. A cell at or below its receiver's new height is not
+//!    incised: inside a closed basin cells wear down towards its pit, never
+//!    below it, and the path from the pit back up to the pass is not cut, so
+//!    a depression drains by its outlet cutting back into it;
 //! 4. diffusion, ∂h/∂t = D ∇²h, implicit (alternating-direction, two
 //!    tridiagonal half steps), the edge fixed.
 //!
@@ -20,7 +23,7 @@
 
 use rayon::prelude::*;
 
-use super::drainage::{Routing, receiver_distance, route};
+use super::drainage::{Routing, receiver_distance, route_basins};
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 
@@ -87,7 +90,7 @@ pub fn step(d: &mut [f32], w: usize, h: usize, cell: f64, p: &StreamPower) -> Ro
             }
         }
     }
-    let r = route(d, w, h);
+    let r = route_basins(d, w, h);
     if p.k > 0.0 {
         incise(d, w, cell, &r, p);
     }

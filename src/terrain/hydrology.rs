@@ -34,7 +34,7 @@ const NEIGHBOURS: [(isize, isize); 8] = [
 ];
 
 /// Total order on f32 for the queue (NaN never enters it).
-fn key(v: f32) -> u32 {
+pub(super) fn key(v: f32) -> u32 {
     let b = v.to_bits();
     if b & 0x8000_0000 != 0 {
         !b

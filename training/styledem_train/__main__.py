@@ -80,6 +80,9 @@ def main():
                    help="also export the W+ path, without its head, of this encoder run, model directory or "
                    "exported encoder file, as encoder-wplus.safetensors: the encoder of W+ alone, which "
                    "SuperResolve uses (it may be in --out)")
+    e.add_argument("--generator", default=None, metavar="MODEL_DIR",
+                   help="take the generator from this model directory's generator.safetensors instead of the "
+                   "run's weights (it may be in --out): a new encoder shipped beside a model's generator, to the bit")
     en = sub.add_parser("train-encoder", help="train (or resume) the pSp encoder against a trained generator")
     en.add_argument("--generator-run", required=True)
     en.add_argument("--data", required=True, help="real patches, for the fine-tuning phase")
@@ -194,7 +197,7 @@ def main():
     elif a.cmd == "export":
         from .export import export
 
-        export(a.run, a.out, a.name, a.encoder_run, a.wplus_encoder)
+        export(a.run, a.out, a.name, a.encoder_run, a.wplus_encoder, a.generator)
     elif a.cmd == "bench-infer":
         from .export import bench_inference
 

@@ -85,15 +85,57 @@ def load_encoder(path, cfg):
     return E, kimg
 
 
-def export(run, out, name, encoder_run=None, wplus_encoder=None):
+def load_effective(G, path):
+    """Sets G's parameters from an exported generator.safetensors (effective
+    tensors, gains baked in): the inverse of `Generator.export`, so that a
+    model's shipped generator is exported again to the bit (its float16
+    values divided by the gains round back to themselves)."""
+    from safetensors.torch import load_file
+
+    from .nets import COND_LR_MUL
+
+    t = {k: v.float() for k, v in load_file(path).items()}
+    want = set(G.export())
+    if set(t) != want:
+        raise SystemExit(f"{path}: not this run's generator (tensors {sorted(set(t) ^ want)[:4]} differ)")
+    with torch.no_grad():
+        for i, fc in enumerate(G.mapping.fcs):
+            fc.weight.copy_(t[f"mapping.fc{i}.weight"] / fc.gain)
+            fc.bias.copy_(t[f"mapping.fc{i}.bias"] / fc.lr_mul)
+        G.mapping.w_avg.copy_(t["mapping.w_avg"])
+        if G.mapping.cond_weight is not None:
+            G.mapping.cond_weight.copy_(t["mapping.cond.weight"] / COND_LR_MUL)
+        for blk in G.blocks:
+            p = f"synthesis.b{blk.res}."
+            convs = [("conv1.", blk.conv1), ("torgb.", blk.torgb)]
+            if blk.res == 4:
+                blk.const.copy_(t[p + "const"])
+            else:
+                convs.insert(0, ("conv0.", blk.conv0))
+            for name, m in convs:
+                q = p + name
+                m.affine.weight.copy_(t[q + "affine.weight"] / m.affine.gain)
+                m.affine.bias.copy_(t[q + "affine.bias"] / m.affine.lr_mul)
+                m.weight.copy_(t[q + "weight"] / m.wgain)
+                m.bias.copy_(t[q + "bias"])
+                if m.use_noise:
+                    m.noise_strength.copy_(t[q + "noise_strength"])
+                    m.noise_const.copy_(t[q + "noise_const"])
+
+
+def export(run, out, name, encoder_run=None, wplus_encoder=None, generator=None):
     """`wplus_encoder`: an encoder run, model directory or exported encoder
     file whose W+ path is exported as encoder-wplus.safetensors, the encoder
     of W+ alone (read before anything in `out` is replaced, so it may be in
-    `out`)."""
+    `out`). `generator`: a model directory whose generator.safetensors
+    replaces the run's weights (it may be `out`), to ship a new encoder
+    beside the generator a model has, to the bit."""
     ck = torch.load(os.path.join(run, "checkpoint.pt"), map_location="cpu", weights_only=False)
     cfg = ck["cfg"]
     G = Generator(cfg)
     G.load_state_dict(ck["G_ema"])
+    if generator:
+        load_effective(G, os.path.join(generator, "generator.safetensors"))
     E, encoder_kimg = None, None
     W, wplus_kimg = None, None
     if wplus_encoder:

@@ -352,6 +352,20 @@ def test_tiny_training_runs_resumes_and_exports():
         from safetensors.numpy import load_file
         assert "mapping.cond.weight" in load_file(os.path.join(model4, "generator.safetensors"))
         assert "c" in load_file(os.path.join(model4, "golden.safetensors"))
+        # --generator ships a model's generator to the bit from a run whose
+        # weights are only near it (here its float16 compact checkpoint).
+        run5 = os.path.join(d, "run5")
+        os.makedirs(run5)
+        subprocess.run([sys.executable, "-m", "styledem_train", "compact", "--run", run4, "--out",
+                        os.path.join(run5, "checkpoint.pt")], check=True, env=env)
+        model5 = os.path.join(d, "model5")
+        subprocess.run([sys.executable, "-m", "styledem_train", "export", "--run", run5, "--out", model5,
+                        "--name", "tiny-cond", "--generator", model4], check=True, env=env)
+        for f in ("generator.safetensors",):
+            with open(os.path.join(model4, f), "rb") as a, open(os.path.join(model5, f), "rb") as b:
+                assert a.read() == b.read()
+        g4, g5 = (load_file(os.path.join(m, "golden.safetensors")) for m in (model4, model5))
+        assert all(np.array_equal(g4[k], g5[k]) for k in ("w", "img", "img_mixed"))
         # Exporting over a model directory leaves nothing of the model it
         # held: not its recorded figures, nor (for a generator alone) its encoder.
         for f in ("evaluation.json", "encoder.safetensors"):
