@@ -315,3 +315,81 @@ fn gdal_reads_what_we_write() {
         assert_eq!(v as f32, hf.get(x, y));
     }
 }
+
+/// A south-up grid (rows running south to north, as `gdal_translate
+/// -a_ullr` writes with the upper edge below the lower) is read turned north
+/// up with its georeferencing moved along: its heights lie where GDAL puts
+/// them, and a converted copy covers the same ground.
+#[test]
+fn south_up_grids_keep_their_ground() {
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
+    if !common::have_gdal() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let north = dir.path().join("n.tif");
+    let south = dir.path().join("s.tif");
+    run_ok(
+        Command::new("gdal_translate")
+            .args(["-q", "-srcwin", "0", "0", "200", "150"])
+            .arg(dem.join("srtm3/N36W114.tif"))
+            .arg(&north),
+    );
+    run_ok(
+        Command::new("gdal_translate")
+            .args(["-q", "-a_ullr", "-114", "35.99", "-113.8333333", "36.125"])
+            .arg(&north)
+            .arg(&south),
+    );
+    let gt = gdalinfo(&south)["geoTransform"].clone();
+    assert!(
+        gt[5].as_f64().unwrap() > 0.0,
+        "GDAL wrote a south-up grid: {gt}"
+    );
+    let ours = io::read(&south).unwrap();
+    let t = ours.georef().unwrap().transform;
+    assert!(t[5] < 0.0 && (t[3] - 36.125).abs() < 1e-9, "{t:?}");
+    let converted = dir.path().join("c.tif");
+    run_ok(
+        Command::new(env!("CARGO_BIN_EXE_styledem"))
+            .arg("convert")
+            .arg(&south)
+            .arg(&converted),
+    );
+    for (lon, lat) in [(-113.9, 36.1), (-113.85, 36.0), (-113.99, 35.995)] {
+        let at = |f: &Path| {
+            run_ok(
+                Command::new("gdallocationinfo")
+                    .args(["-valonly", "-geoloc"])
+                    .arg(f)
+                    .args([lon.to_string(), lat.to_string()]),
+            )
+        };
+        assert_eq!(at(&south), at(&converted), "at {lon}, {lat}");
+        // Our reading puts the same height at the same place.
+        let (x, y) = ((lon - t[0]) / t[1], (lat - t[3]) / t[5]);
+        let v: f32 = at(&south).trim().parse().unwrap();
+        assert_eq!(ours.get(x as usize, y as usize), v, "at {lon}, {lat}");
+    }
+    // A south-up grid written as it is: GDAL reads its transform back (a
+    // negative ModelPixelScale ScaleY, which GDAL takes as north-up, is not
+    // used for it).
+    let mut up = ours.clone();
+    let mut g = *up.georef().unwrap();
+    g.transform[3] = 35.99;
+    g.transform[5] = -g.transform[5];
+    up.set_georef(Some(g));
+    let written = dir.path().join("w.tif");
+    io::write(&up, &written, &WriteOptions::default()).unwrap();
+    let gt: Vec<f64> = gdalinfo(&written)["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    for (a, b) in g.transform.iter().zip(&gt) {
+        assert!((a - b).abs() < 1e-9, "{:?} vs {gt:?}", g.transform);
+    }
+}

@@ -181,6 +181,31 @@ fn formats_that_cannot_hold_voids_refuse_them() {
     assert!(!path.exists(), "nothing is written on error");
 }
 
+/// Infinite heights are refused on both sides, naming the file and the
+/// first such cell: read, they would pass as data; written, nothing is.
+#[test]
+fn infinite_heights_are_refused_reading_and_writing() {
+    let dir = tempfile::tempdir().unwrap();
+    let grid = dir.path().join("inf.asc");
+    std::fs::write(
+        &grid,
+        "ncols 3\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 30\n1 2 3\n4 -inf 6\n",
+    )
+    .unwrap();
+    let err = io::read(&grid).unwrap_err().to_string();
+    assert!(err.contains("inf.asc") && err.contains("infinite"), "{err}");
+    assert!(err.contains("column 1, row 1"), "{err}");
+    let mut data = vec![1.0f32; 16];
+    data[5] = f32::INFINITY;
+    let hf = Heightfield::new(4, 4, data, 30.0).unwrap();
+    for name in ["o.tif", "o.asc", "o.png"] {
+        let path = dir.path().join(name);
+        let err = io::write(&hf, &path, &WriteOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("infinite"), "{name}: {err}");
+        assert!(!path.exists(), "{name}: nothing is written on error");
+    }
+}
+
 #[test]
 fn hgt_round_trips_a_real_tile() {
     let Some(dem) = common::shared_dem() else {

@@ -538,7 +538,9 @@ fn geotags(hf: &Heightfield) -> Vec<(u16, TagValue)> {
         .or((hf.cell_size() != 1.0 && hf.cell_size().is_finite()).then_some(&local));
     if let Some(g) = georef {
         let t = g.transform;
-        if g.is_north_up() {
+        // ModelPixelScale holds a north-up grid only: GDAL reads a negative
+        // ScaleY as north-up too.
+        if g.is_north_up() && t[1] > 0.0 && t[5] < 0.0 {
             let (mut x, mut y) = (t[0], t[3]);
             if g.pixel_is_point {
                 x += 0.5 * t[1];

@@ -29,7 +29,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{Error, Result};
-use crate::heightfield::Heightfield;
+use crate::heightfield::{GeoRef, Heightfield};
 
 const FORMATS_HINT: &str = "use .tif, .hgt, .asc, .png, .r16 or .raw (or .glb to write a mesh)";
 
@@ -111,13 +111,77 @@ pub fn read(path: &Path) -> Result<Heightfield> {
         return Err(glb_unreadable(path));
     }
     let bytes = read_file(path).map_err(|e| Error::io(path, e))?;
-    match format {
+    let hf = match format {
         Format::GeoTiff => geotiff::read_bytes(&bytes, path),
         Format::Hgt => hgt::read_bytes(&bytes, path),
         Format::Asc => asc::read_bytes(&bytes, path),
         Format::Png16 => png16::read_bytes(&bytes, path, sidecar::read_optional(path)?),
         Format::Raw16 => raw16::read_bytes(&bytes, path, sidecar::read_optional(path)?),
         Format::Glb => Err(glb_unreadable(path)),
+    }?;
+    check_finite(&hf, path, Error::decode)?;
+    north_up(hf)
+}
+
+/// A grid whose rows run south to north (a positive north–south step) or
+/// whose columns run east to west, turned so that rows run north to south
+/// and columns west to east, its georeferencing moved with it: every node
+/// (crop windows, square cells, tiles, previews) takes row 0 as the north
+/// edge. Rotated or sheared grids are left as they are.
+fn north_up(hf: Heightfield) -> Result<Heightfield> {
+    let Some(g) = hf.georef().copied() else {
+        return Ok(hf);
+    };
+    let mut t = g.transform;
+    let (flip_rows, flip_cols) = (t[5] > 0.0, t[1] < 0.0);
+    if !g.is_north_up() || !(flip_rows || flip_cols) {
+        return Ok(hf);
+    }
+    let (w, h) = (hf.width(), hf.height());
+    let source = |x: usize, y: usize| {
+        let sx = if flip_cols { w - 1 - x } else { x };
+        let sy = if flip_rows { h - 1 - y } else { y };
+        sy * w + sx
+    };
+    let data: Vec<f32> = (0..w * h)
+        .map(|i| hf.data()[source(i % w, i / w)])
+        .collect();
+    let voids: Option<Vec<bool>> = hf
+        .voids()
+        .map(|v| (0..w * h).map(|i| v[source(i % w, i / w)]).collect());
+    if flip_rows {
+        t[3] += h as f64 * t[5];
+        t[5] = -t[5];
+    }
+    if flip_cols {
+        t[0] += w as f64 * t[1];
+        t[1] = -t[1];
+    }
+    let out = Heightfield::new(w, h, data, hf.cell_size())?
+        .with_georef(Some(GeoRef { transform: t, ..g }));
+    match voids {
+        Some(v) => out.with_voids(v),
+        None => Ok(out),
+    }
+}
+
+/// Refuses infinite heights (voids are NaN, or the file's nodata value):
+/// passed on as data they would poison every mean, slope and network they
+/// reach. `error` is the direction's error, naming `path`.
+fn check_finite(hf: &Heightfield, path: &Path, error: fn(&Path, String) -> Error) -> Result<()> {
+    let infinite = hf.data().iter().filter(|v| v.is_infinite()).count();
+    match hf.data().iter().position(|v| v.is_infinite()) {
+        Some(i) => Err(error(
+            path,
+            format!(
+                "{infinite} cell(s) hold an infinite height, the first at column {}, row {} \
+                 ({}); mark voids with NaN or the file's nodata value",
+                i % hf.width(),
+                i / hf.width(),
+                hf.data()[i]
+            ),
+        )),
+        None => Ok(()),
     }
 }
 
@@ -167,7 +231,9 @@ fn glb_unreadable(path: &Path) -> Error {
 
 /// Writes a heightfield, choosing the format from the extension.
 pub fn write(hf: &Heightfield, path: &Path, options: &WriteOptions) -> Result<()> {
-    match Format::from_path(path)? {
+    let format = Format::from_path(path)?;
+    check_finite(hf, path, Error::encode)?;
+    match format {
         Format::GeoTiff => geotiff::write(hf, path, options),
         Format::Hgt => hgt::write(hf, path),
         Format::Asc => asc::write(hf, path),
