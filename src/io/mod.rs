@@ -169,13 +169,13 @@ fn north_up(hf: Heightfield) -> Result<Heightfield> {
 /// passed on as data they would poison every mean, slope and network they
 /// reach. `error` is the direction's error, naming `path`.
 fn check_finite(hf: &Heightfield, path: &Path, error: fn(&Path, String) -> Error) -> Result<()> {
-    let infinite = hf.data().iter().filter(|v| v.is_infinite()).count();
     match hf.data().iter().position(|v| v.is_infinite()) {
         Some(i) => Err(error(
             path,
             format!(
-                "{infinite} cell(s) hold an infinite height, the first at column {}, row {} \
+                "{} cell(s) hold an infinite height, the first at column {}, row {} \
                  ({}); mark voids with NaN or the file's nodata value",
+                hf.data().iter().filter(|v| v.is_infinite()).count(),
                 i % hf.width(),
                 i / hf.width(),
                 hf.data()[i]
