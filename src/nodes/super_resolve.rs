@@ -37,7 +37,7 @@ use crate::heightfield::Heightfield;
 use crate::nets::{Latent, Model, Noise};
 use crate::terrain::blend::feather;
 use crate::terrain::erosion::{self, StreamPower};
-use crate::terrain::hydrology::neighbours;
+use crate::terrain::hydrology::{is_edge, neighbours};
 use crate::terrain::resample_to_size;
 use crate::terrain::retarget::match_histogram;
 use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
@@ -200,10 +200,7 @@ fn drain_sparing(
     // step while back-projection raised the hillslopes to keep the means).
     // Where a valley leaves the grid, though, the edge cell sinks to the
     // valley floor beside it, as the valley would go on beyond the window.
-    let interior = |i: usize| {
-        let (x, y) = (i % w, i / w);
-        x > 0 && y > 0 && x + 1 < w && y + 1 < h
-    };
+    let interior = |i: usize| !is_edge(w, h, i);
     let edge: Vec<usize> = (0..w * h).filter(|&i| !interior(i)).collect();
     let mut base: Vec<f32> = edge.iter().map(|&i| out.data()[i]).collect();
     for _ in 0..drainage_steps(cell) {

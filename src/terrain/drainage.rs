@@ -18,7 +18,9 @@
 use dary_heap::QuaternaryHeap as BinaryHeap;
 use serde::Serialize;
 
-use super::hydrology::{breach_depressions, entry, entry_value, fill_depressions, key, neighbours};
+use super::hydrology::{
+    breach_depressions, entry, entry_value, fill_depressions, is_edge, key, neighbours,
+};
 use crate::heightfield::Heightfield;
 
 /// The flow graph of a grid (see [`route`]).
@@ -53,8 +55,7 @@ pub fn route(d: &[f32], w: usize, h: usize) -> Routing {
     let mut pq = BinaryHeap::new();
     let mut seq = 0u32;
     for i in 0..n {
-        let (x, y) = (i % w, i / w);
-        if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
+        if is_edge(w, h, i) {
             visited[i] = true;
             pq.push(entry(d[i], &mut seq, i));
         }
@@ -258,11 +259,6 @@ fn drainage_areas(receiver: &[u32], order: &[u32]) -> Vec<f64> {
         }
     }
     area
-}
-
-fn is_edge(w: usize, h: usize, i: usize) -> bool {
-    let (x, y) = (i % w, i / w);
-    x == 0 || y == 0 || x + 1 == w || y + 1 == h
 }
 
 /// Every cell of a flow forest once, each receiver before its donors: the

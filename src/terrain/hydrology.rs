@@ -114,6 +114,12 @@ pub fn neighbours(w: usize, h: usize, i: usize) -> Neighbours {
     n
 }
 
+/// Whether cell `i` of a `w`×`h` grid lies on its edge.
+pub fn is_edge(w: usize, h: usize, i: usize) -> bool {
+    let (x, y) = (i % w, i / w);
+    x == 0 || y == 0 || x + 1 == w || y + 1 == h
+}
+
 pub struct Neighbours {
     cells: [usize; 8],
     len: usize,
@@ -145,12 +151,7 @@ fn seed(hf: &Heightfield, visited: &mut [bool], pq: &mut BinaryHeap<Entry>) -> u
         if visited[i] {
             continue;
         }
-        let (x, y) = (i % w, i / w);
-        let edge = x == 0
-            || y == 0
-            || x + 1 == w
-            || y + 1 == h
-            || neighbours(w, h, i).any(|n| d[n].is_nan());
+        let edge = is_edge(w, h, i) || neighbours(w, h, i).any(|n| d[n].is_nan());
         if edge {
             visited[i] = true;
             pq.push(entry(d[i], &mut order, i));
@@ -298,8 +299,7 @@ pub fn spill_cells(d: &[f32], w: usize, h: usize) -> Vec<u32> {
     let mut pq = BinaryHeap::new();
     let mut order = 0u32;
     for i in 0..w * h {
-        let (x, y) = (i % w, i / w);
-        if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
+        if is_edge(w, h, i) {
             visited[i] = true;
             pq.push(entry(d[i], &mut order, i));
         }
@@ -353,12 +353,7 @@ pub fn breach_depressions(hf: &Heightfield) -> (Heightfield, Change) {
         if cell[i].1 == ROOT {
             continue;
         }
-        let (x, y) = (i % w, i / w);
-        let edge = x == 0
-            || y == 0
-            || x + 1 == w
-            || y + 1 == h
-            || neighbours(w, h, i).any(|n| cell[n].0.is_nan());
+        let edge = is_edge(w, h, i) || neighbours(w, h, i).any(|n| cell[n].0.is_nan());
         if edge {
             cell[i].1 = ROOT;
             pq.push(entry(cell[i].0, &mut order, i));
