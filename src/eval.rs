@@ -427,9 +427,22 @@ pub struct SrTile {
     /// The same patches without the drainage stage.
     pub undrained: SrScores,
     pub bicubic: SrScores,
+    /// The 99th percentile of the gradient magnitude on the seam cells of the
+    /// pipeline's output over that on the same cells of the same patches
+    /// stitched with straight cuts (which lie elsewhere), through the same
+    /// stages: what being a seam does to a cell's slope, whatever ground the
+    /// seam runs over (> 1: the seams are steeper, a step or crease; goal ≤ 1).
+    pub seam_contrast_p99: f64,
+    /// Its 95 % interval (a bootstrap over 16×16-cell blocks: neighbouring
+    /// cells are not independent), for telling a seam from the figure's own
+    /// spread.
+    pub seam_contrast_p99_interval: [f64; 2],
+    /// The same without the drainage stage (for a cascade, its fine stage's).
+    pub undrained_seam_contrast_p99: f64,
     /// The 99th percentile of the gradient magnitude on seam cells over that
-    /// on the other cells of the super-resolved terrain (≤ 1: seams are
-    /// within the interior's range).
+    /// on the other cells of the super-resolved terrain (this mixes the seams
+    /// with the ground they follow: the minimum-error cut prefers where the
+    /// patches agree, often valley floors).
     pub seam_gradient_p99_ratio: f64,
     /// The largest gradient on seam cells over the largest elsewhere.
     pub seam_gradient_max_ratio: f64,
@@ -487,7 +500,13 @@ pub struct SrReport {
     pub real_depressions_per_km2_median: f64,
     pub real_area_exponent_median: f64,
     pub real_edge_reaching_share_median: f64,
-    /// The largest seam gradient ratio (p99) over tiles (goal ≤ 1).
+    /// The largest seam contrast (p99) over tiles (goal ≤ 1), with the
+    /// drainage stage and without it.
+    pub seam_contrast_p99_max: f64,
+    pub undrained_seam_contrast_p99_max: f64,
+    /// The median tile's seam contrast.
+    pub seam_contrast_p99_median: f64,
+    /// The largest seam gradient ratio (p99, seam cells over the others).
     pub seam_gradient_p99_ratio_max: f64,
     /// The largest ratio of the real terrain on the same cells.
     pub real_seam_gradient_p99_ratio_max: f64,
@@ -541,11 +560,12 @@ pub fn evaluate_super_resolution(
         opts,
         |low| {
             use crate::nodes::super_resolve::{back_project, drain, super_resolve_stitched};
-            let (sr, seams) =
+            let (sr, probe) =
                 super_resolve_stitched(&ctx, model, low, None, None, noise, &[], true)?;
             let undrained = back_project(sr, low)?;
             let drained = drain(undrained.clone(), low, opts.drainage)?;
-            Ok((drained, undrained, seams.unwrap_or_default()))
+            let seams = Seams::of(probe, undrained.clone(), low, opts.drainage)?;
+            Ok((drained, undrained, seams))
         },
     )
 }
@@ -588,15 +608,121 @@ pub fn evaluate_cascade(
             // both without it.
             let stage = |m: &Model, low: &Heightfield, drainage: f64, seams: bool| {
                 let (sr, s) = super_resolve_stitched(&ctx, m, low, None, None, noise, &[], seams)?;
-                Ok::<_, Error>((drain(back_project(sr, low)?, low, drainage)?, s))
+                let undrained = back_project(sr, low)?;
+                let drained = drain(undrained.clone(), low, drainage)?;
+                Ok::<_, Error>((drained, undrained, s))
             };
-            let (structure, _) = stage(coarse, low, opts.drainage, false)?;
-            let (drained, seams) = stage(fine, &structure, opts.drainage, true)?;
-            let (structure, _) = stage(coarse, low, 0.0, false)?;
-            let (undrained, _) = stage(fine, &structure, 0.0, false)?;
-            Ok((drained, undrained, seams.unwrap_or_default()))
+            let (structure, _, _) = stage(coarse, low, opts.drainage, false)?;
+            let (drained, fine_undrained, probe) = stage(fine, &structure, opts.drainage, true)?;
+            let seams = Seams::of(probe, fine_undrained, &structure, opts.drainage)?;
+            let (structure, _, _) = stage(coarse, low, 0.0, false)?;
+            let (undrained, _, _) = stage(fine, &structure, 0.0, false)?;
+            Ok((drained, undrained, seams))
         },
     )
+}
+
+/// A pipeline's seam cells and the control: the same patches stitched with
+/// straight cuts, back-projected onto the same input, with and without the
+/// drainage stage (see [`SrTile::seam_contrast_p99`]).
+struct Seams {
+    cells: Vec<bool>,
+    control: Heightfield,
+    /// The stage's output without its drainage stage (for a cascade, the
+    /// fine stage's on the drained coarse one), and the control's.
+    undrained: Heightfield,
+    undrained_control: Heightfield,
+    control_cells: Vec<bool>,
+}
+
+impl Seams {
+    fn of(
+        probe: Option<crate::nodes::super_resolve::SeamProbe>,
+        undrained: Heightfield,
+        low: &Heightfield,
+        drainage: f64,
+    ) -> Result<Seams> {
+        use crate::nodes::super_resolve::{back_project, drain};
+        let p = probe.ok_or_else(|| Error::parameter("the stitch recorded no seams"))?;
+        let undrained_control = back_project(p.control, low)?;
+        Ok(Seams {
+            cells: p.seams,
+            undrained,
+            control: drain(undrained_control.clone(), low, drainage)?,
+            undrained_control,
+            control_cells: p.control_seams,
+        })
+    }
+}
+
+/// The seam contrast of [`SrTile::seam_contrast_p99`] from the gradients of
+/// the pipeline's output and of the control (`width` cells a row), on the
+/// seam cells that are not the control's, with its 95 % interval from a
+/// block bootstrap (deterministic: a fixed seed).
+fn seam_contrast(
+    grad: &[f64],
+    control: &[f64],
+    seams: &[bool],
+    control_seams: &[bool],
+    width: usize,
+) -> (f64, [f64; 2]) {
+    const BLOCK: usize = 16;
+    const RESAMPLES: usize = 200;
+    let bw = width.div_ceil(BLOCK).max(1);
+    let mut blocks: std::collections::BTreeMap<usize, Vec<(f64, f64)>> = Default::default();
+    for (i, ((&a, &b), (&s, &c))) in grad
+        .iter()
+        .zip(control)
+        .zip(seams.iter().zip(control_seams))
+        .enumerate()
+    {
+        if s && !c {
+            let (x, y) = (i % width.max(1), i / width.max(1));
+            blocks
+                .entry((y / BLOCK) * bw + x / BLOCK)
+                .or_default()
+                .push((a, b));
+        }
+    }
+    let blocks: Vec<Vec<(f64, f64)>> = blocks.into_values().collect();
+    let p99 = |v: &mut Vec<f64>| {
+        if v.is_empty() {
+            return 0.0;
+        }
+        let k = ((v.len() - 1) as f64 * 0.99).round() as usize;
+        *v.select_nth_unstable_by(k, f64::total_cmp).1
+    };
+    let of = |pick: &mut dyn FnMut() -> Option<usize>| {
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        while let Some(k) = pick() {
+            for &(u, v) in &blocks[k] {
+                a.push(u);
+                b.push(v);
+            }
+        }
+        let d = p99(&mut b);
+        if d > 0.0 { p99(&mut a) / d } else { 0.0 }
+    };
+    let mut all = 0..blocks.len();
+    let point = of(&mut || all.next());
+    if blocks.is_empty() {
+        return (point, [point, point]);
+    }
+    let mut rng = crate::nets::rng::SplitMix64::new(0x5ea3, 0);
+    let mut draws: Vec<f64> = (0..RESAMPLES)
+        .map(|_| {
+            let mut left = blocks.len();
+            of(&mut || {
+                (left > 0).then(|| {
+                    left -= 1;
+                    (rng.next_u64() % blocks.len() as u64) as usize
+                })
+            })
+        })
+        .collect();
+    draws.sort_by(f64::total_cmp);
+    let at = |q: f64| draws[((RESAMPLES - 1) as f64 * q).round() as usize];
+    (point, [at(0.025), at(0.975)])
 }
 
 fn median(v: impl Iterator<Item = f64>) -> f64 {
@@ -622,7 +748,7 @@ fn evaluate_pipeline(
     reference: &[PathBuf],
     f: usize,
     opts: &SrOptions,
-    run: impl Fn(&Heightfield) -> Result<(Heightfield, Heightfield, Vec<bool>)>,
+    run: impl Fn(&Heightfield) -> Result<(Heightfield, Heightfield, Seams)>,
 ) -> Result<SrReport> {
     use crate::terrain::drainage::drainage;
     use crate::terrain::{resample_to_size, to_square_cells};
@@ -676,11 +802,24 @@ fn evaluate_pipeline(
                     &crate::io::WriteOptions::default(),
                 )?;
             }
+            // The seam cells (1) and the rest (0), on the same grid.
+            let mask: Vec<f32> = seams
+                .cells
+                .iter()
+                .map(|&s| f32::from(u8::from(s)))
+                .collect();
+            let mask =
+                Heightfield::new(n, n, mask, real.cell_size())?.with_georef(real.georef().copied());
+            crate::io::write(
+                &mask,
+                &dir.join(format!("{stem}-seams.tif")),
+                &crate::io::WriteOptions::default(),
+            )?;
         }
         let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
         let split = |x: &Heightfield| {
             let (mut on, mut off) = (Vec::new(), Vec::new());
-            for (v, &s) in gradients(x).iter().zip(&seams) {
+            for (v, &s) in gradients(x).iter().zip(&seams.cells) {
                 if s { on.push(*v) } else { off.push(*v) }
             }
             (on, off)
@@ -690,6 +829,19 @@ fn evaluate_pipeline(
         let (max_on, max_off) = (max(&on), max(&off));
         let (u_on, u_off) = split(&undrained);
         let (r_on, r_off) = split(&real);
+        let contrast = |x: &Heightfield, control: &Heightfield| {
+            seam_contrast(
+                &gradients(x),
+                &gradients(control),
+                &seams.cells,
+                &seams.control_cells,
+                n,
+            )
+        };
+        let (drained_contrast, undrained_contrast) = (
+            contrast(&sr, &seams.control),
+            contrast(&seams.undrained, &seams.undrained_control),
+        );
         tiles.push(SrTile {
             tile: path.file_name().map_or_else(
                 || path.display().to_string(),
@@ -702,6 +854,9 @@ fn evaluate_pipeline(
             super_resolved: score(&sr)?,
             undrained: score(&undrained)?,
             bicubic: score(&bicubic)?,
+            seam_contrast_p99: drained_contrast.0,
+            seam_contrast_p99_interval: drained_contrast.1,
+            undrained_seam_contrast_p99: undrained_contrast.0,
             seam_gradient_max_ratio: ratio(max_on, max_off),
             seam_gradient_p99_ratio: ratio(percentile(on, 0.99), percentile(off, 0.99)),
             undrained_seam_gradient_p99_ratio: ratio(
@@ -759,6 +914,15 @@ fn evaluate_pipeline(
         real_depressions_per_km2_median: real_med(&|d| d.depressions_per_km2),
         real_area_exponent_median: real_med(&|d| d.area_exponent),
         real_edge_reaching_share_median: real_med(&|d| d.edge_reaching_share),
+        seam_contrast_p99_max: tiles
+            .iter()
+            .map(|t| t.seam_contrast_p99)
+            .fold(0.0, f64::max),
+        seam_contrast_p99_median: median(tiles.iter().map(|t| t.seam_contrast_p99)),
+        undrained_seam_contrast_p99_max: tiles
+            .iter()
+            .map(|t| t.undrained_seam_contrast_p99)
+            .fold(0.0, f64::max),
         seam_gradient_p99_ratio_max: tiles
             .iter()
             .map(|t| t.seam_gradient_p99_ratio)
@@ -774,6 +938,43 @@ fn evaluate_pipeline(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seam_contrast_is_one_on_unchanged_cells_and_sees_steepened_seams() {
+        let n = 128;
+        // Gradients varying over the grid; seams along every 32nd column and
+        // row, the control's along others.
+        let grad: Vec<f64> = (0..n * n)
+            .map(|i| 1.0 + ((i % n) as f64 * 0.37).sin().abs() * 3.0 + (i / n) as f64 * 0.01)
+            .collect();
+        let seams: Vec<bool> = (0..n * n)
+            .map(|i| (i % n) % 32 == 5 || (i / n) % 32 == 5)
+            .collect();
+        let control_seams: Vec<bool> = (0..n * n)
+            .map(|i| (i % n) % 32 == 20 || (i / n) % 32 == 20)
+            .collect();
+        let (same, [lo, hi]) = seam_contrast(&grad, &grad, &seams, &control_seams, n);
+        assert_eq!((same, lo, hi), (1.0, 1.0, 1.0));
+        // The pipeline's seams 20 % steeper than the same cells in the control.
+        let steep: Vec<f64> = grad
+            .iter()
+            .zip(&seams)
+            .map(|(&g, &s)| if s { g * 1.2 } else { g })
+            .collect();
+        let (c, [lo, hi]) = seam_contrast(&steep, &grad, &seams, &control_seams, n);
+        assert!((c - 1.2).abs() < 1e-9, "{c}");
+        assert!(lo > 1.1 && hi < 1.3 && lo <= c && c <= hi, "{lo}–{hi}");
+        // Only the control's seams changed: not the pipeline's.
+        let elsewhere: Vec<f64> = grad
+            .iter()
+            .zip(&control_seams)
+            .map(|(&g, &s)| if s { g * 3.0 } else { g })
+            .collect();
+        assert_eq!(
+            seam_contrast(&elsewhere, &grad, &seams, &control_seams, n).0,
+            1.0
+        );
+    }
 
     #[test]
     fn emd_is_the_shift_between_histograms() {

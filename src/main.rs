@@ -1172,19 +1172,20 @@ fn print_sr_report(r: &styledem::eval::SrReport) {
         r.drainage
     );
     println!(
-        "{:<12} {:>6} {:>18} {:>22} {:>8} {:>24} {:>20} {:>10}",
+        "{:<12} {:>6} {:>18} {:>22} {:>8} {:>24} {:>16} {:>16} {:>10}",
         "tile",
         "cells",
         "slope EMD° SR/bic",
         "breaching ×real SR/un/bic",
         "real τ",
         "τ SR/un/bic",
-        "seam p99 SR/un/real",
+        "seam ×ctl SR/un",
+        "seam ×off SR/re",
         "curv p99 ×"
     );
     for t in &r.tiles {
         println!(
-            "{:<12} {:>6} {:>9.2} {:>8.2} {:>7.2} {:>7.2} {:>6.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>5.2} {:>6.2} {:>10.2}",
+            "{:<12} {:>6} {:>9.2} {:>8.2} {:>7.2} {:>7.2} {:>6.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>7.2} {:>8.2} {:>7.2} {:>10.2}",
             t.tile,
             t.cells,
             t.super_resolved.slope_emd_deg,
@@ -1196,8 +1197,9 @@ fn print_sr_report(r: &styledem::eval::SrReport) {
             t.super_resolved.drainage.area_exponent,
             t.undrained.drainage.area_exponent,
             t.bicubic.drainage.area_exponent,
+            t.seam_contrast_p99,
+            t.undrained_seam_contrast_p99,
             t.seam_gradient_p99_ratio,
-            t.undrained_seam_gradient_p99_ratio,
             t.real_seam_gradient_p99_ratio,
             t.super_resolved.curvature_p99_per_km / t.real_curvature_p99_per_km.max(1e-9)
         );
@@ -1227,8 +1229,24 @@ fn print_sr_report(r: &styledem::eval::SrReport) {
             r.real_edge_reaching_share_median,
         );
     }
-    println!(
-        "seam gradient p99 ratio ≤ {:.2} (goal ≤ 1; the real terrain on the same cells ≤ {:.2})",
-        r.seam_gradient_p99_ratio_max, r.real_seam_gradient_p99_ratio_max
-    );
+    if let Some(w) = r
+        .tiles
+        .iter()
+        .max_by(|a, b| a.seam_contrast_p99.total_cmp(&b.seam_contrast_p99))
+    {
+        println!(
+            "seam contrast (gradient p99 on seam cells ×the same cells stitched elsewhere) ≤ {:.2} \
+             on {} (95 % interval {:.2}–{:.2}; goal ≤ 1), median {:.2}; without the drainage \
+             stage ≤ {:.2}; seam cells ×the others ≤ {:.2} (the real terrain on the same cells \
+             ≤ {:.2})",
+            w.seam_contrast_p99,
+            w.tile,
+            w.seam_contrast_p99_interval[0],
+            w.seam_contrast_p99_interval[1],
+            r.seam_contrast_p99_median,
+            r.undrained_seam_contrast_p99_max,
+            r.seam_gradient_p99_ratio_max,
+            r.real_seam_gradient_p99_ratio_max
+        );
+    }
 }

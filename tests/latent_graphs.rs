@@ -353,6 +353,12 @@ fn eval_sr_compares_super_resolution_and_bicubic_with_the_real_terrain() {
         let bic = t["bicubic"]["lowpass_rmse_m"].as_f64().unwrap();
         assert!(sr.is_finite() && bic > 0.0 && sr < 3.0 * bic, "{t}");
         assert!(t["seam_gradient_p99_ratio"].as_f64().unwrap() > 0.0, "{t}");
+        // The seams against the same cells stitched elsewhere, with an
+        // interval.
+        let c = t["seam_contrast_p99"].as_f64().unwrap();
+        let lo = t["seam_contrast_p99_interval"][0].as_f64().unwrap();
+        let hi = t["seam_contrast_p99_interval"][1].as_f64().unwrap();
+        assert!(c > 0.0 && 0.0 < lo && lo <= hi, "{t}");
         assert!(
             t["bicubic"]["spectrum_slope"].as_f64().unwrap()
                 < t["real_spectrum_slope"].as_f64().unwrap()

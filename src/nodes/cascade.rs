@@ -27,8 +27,9 @@ use crate::graph::{Digest, Value};
 /// 4: the drainage stage; 5: its last, shorter step; 6: SuperResolve's
 /// version 7 (25 steps, the diffusivity in proportion to the cell size);
 /// 7: SuperResolve's version 8 (the coarse stage spares the channels);
-/// 8: its version 9 (the drainage stage routes on the basin graph).
-pub const VERSION: u32 = 8;
+/// 8: its version 9 (the drainage stage routes on the basin graph); 9: its
+/// version 10 (the stitch's wider low band).
+pub const VERSION: u32 = 9;
 
 #[allow(clippy::too_many_arguments)]
 pub fn run(

@@ -45,8 +45,9 @@ use crate::terrain::tiling::{Layout, Stitcher, cut_patch};
 /// 5: the drainage stage; 6: its last, shorter step; 7: 25 steps, the
 /// diffusivity in proportion to the cell size; 8: on coarse cells, the
 /// stage's back-projection spares the channels; 9: the stage routes flow on
-/// the basin graph.
-pub const VERSION: u32 = 9;
+/// the basin graph; 10: the patches' low bands blended over an eighth of
+/// the overlap.
+pub const VERSION: u32 = 10;
 
 /// Cells blended across each stitching cut.
 pub(crate) const BLEND: usize = 2;
@@ -324,8 +325,17 @@ fn back_project_weighted(
     Ok(out)
 }
 
+/// What `eval-sr` needs to see the seams: which cells lie on a seam, and the
+/// same patches stitched with straight cuts (whose seams lie elsewhere) with
+/// its own seam cells.
+pub(crate) struct SeamProbe {
+    pub seams: Vec<bool>,
+    pub control: Heightfield,
+    pub control_seams: Vec<bool>,
+}
+
 /// The pipeline up to back-projection: the stitched patches (and, with
-/// `seams`, which cells lie on a seam). Patches are made and stitched row by
+/// `seams`, the [`SeamProbe`]). Patches are made and stitched row by
 /// row, the patches of a row in parallel, so that only the input, the canvas
 /// and one row of patches are held: memory stays bounded for large worlds.
 #[allow(clippy::too_many_arguments)]
@@ -338,7 +348,7 @@ pub(crate) fn super_resolve_stitched(
     noise: Noise,
     stage: &[Digest],
     seams: bool,
-) -> Result<(Heightfield, Option<Vec<bool>>)> {
+) -> Result<(Heightfield, Option<SeamProbe>)> {
     if hf.void_count() > 0 {
         return Err(Error::parameter(
             "the input has voids; fill them first (FillVoids)",
@@ -360,13 +370,17 @@ pub(crate) fn super_resolve_stitched(
     let layout = Layout::of(enlarged.width(), enlarged.height(), m.card.resolution)?;
     let mut shared: Vec<Digest> = stage.to_vec();
     shared.extend(style.map(|s| Value::Latent(s.clone()).digest()));
-    let mut stitcher = Stitcher::new(
-        layout.clone(),
-        BLEND,
-        enlarged.cell_size(),
-        enlarged.georef().copied(),
-        seams,
-    );
+    let stitcher = |seams| {
+        Stitcher::new(
+            layout.clone(),
+            BLEND,
+            enlarged.cell_size(),
+            enlarged.georef().copied(),
+            seams,
+        )
+    };
+    let mut main = stitcher(seams);
+    let mut control = seams.then(|| stitcher(true).with_straight_cuts());
     for j in 0..layout.ny {
         let row = (0..layout.nx)
             .into_par_iter()
@@ -396,10 +410,25 @@ pub(crate) fn super_resolve_stitched(
             })
             .collect::<Result<Vec<_>>>()?;
         for p in &row {
-            stitcher.place(p)?;
+            main.place(p)?;
+            if let Some(c) = control.as_mut() {
+                c.place(p)?;
+            }
         }
     }
-    stitcher.finish()
+    let (out, seams) = main.finish()?;
+    let probe = match (seams, control) {
+        (Some(seams), Some(c)) => {
+            let (control, control_seams) = c.finish()?;
+            Some(SeamProbe {
+                seams,
+                control,
+                control_seams: control_seams.unwrap_or_default(),
+            })
+        }
+        _ => None,
+    };
+    Ok((out, probe))
 }
 
 /// Patch `(i, j)`'s noise: a window of one noise field over the whole

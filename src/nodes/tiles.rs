@@ -1,7 +1,9 @@
 //! `Tile(input, size)` and `Stitch(tiles, method, blend)`: the paper's
 //! half-overlapping patches ((2k−1)² of `size`², the input padded by
 //! reflection), and their reassembly with the minimum-error boundary cut
-//! (or a feathered blend), cropped back to the input's extent.
+//! (or a feathered blend), cropped back to the input's extent. Across each
+//! cut the detail is blended over `blend` cells and the two sides' low
+//! bands over an eighth of the overlap (at least `blend`).
 
 use serde::{Deserialize, Serialize};
 
@@ -9,7 +11,8 @@ use crate::error::{Error, Result};
 use crate::graph::Value;
 use crate::terrain::tiling::{stitch, stitch_feathered, tile};
 
-pub const VERSION: u32 = 1;
+/// 2: the low bands blended over an eighth of the overlap.
+pub const VERSION: u32 = 2;
 
 /// How Stitch joins overlapping patches.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]

@@ -214,6 +214,7 @@ pub struct Stitcher {
     canvas: Vec<f32>,
     placed: Vec<bool>,
     seams: Option<Vec<bool>>,
+    straight: bool,
     next: usize,
 }
 
@@ -237,8 +238,17 @@ impl Stitcher {
             canvas: vec![0.0; pw * ph],
             placed: vec![false; pw * ph],
             seams: seams.then(|| vec![false; pw * ph]),
+            straight: false,
             next: 0,
         }
+    }
+
+    /// The same stitch with every cut straight through its overlap's middle
+    /// (a control for measuring what the minimum-error cuts do to the
+    /// terrain they run through: its seams lie elsewhere).
+    pub fn with_straight_cuts(mut self) -> Stitcher {
+        self.straight = true;
+        self
     }
 
     /// Places the next patch (raster order, j major).
@@ -260,8 +270,13 @@ impl Stitcher {
         let (pw, _) = l.padded();
         let half = l.step();
         let blend = self.blend;
-        // Keep each cut far enough inside its overlap for the blend to fit.
-        let margin = (blend + 1).min(half.saturating_sub(1) / 2);
+        // Keep each cut far enough inside its overlap for the blends to fit
+        // unclipped (a box blur's window of 2r + 1 cells around each cell of
+        // the ramp, r on either side of the cut).
+        let wide = low_band_radius(half, blend);
+        let margin = wide
+            .map_or(blend + 1, |r| 2 * r + 1)
+            .min(half.saturating_sub(1) / 2);
         let edge = |t: usize| {
             if t < margin || t + margin >= half {
                 1e30
@@ -276,7 +291,11 @@ impl Stitcher {
         let mut mask = vec![1.0f32; s * s];
         // The cut through one overlap: across the left one (`top` false: a
         // column per row) or, transposed, the top one (a row per column).
+        let straight = self.straight;
         let cut = |top: bool, canvas: &[f32]| {
+            if straight {
+                return vec![half / 2; s];
+            }
             let cost: Vec<f64> = (0..s * half)
                 .map(|k| {
                     let (across, along) = (k % half, k / half);
@@ -303,11 +322,38 @@ impl Stitcher {
                 }
             }
         }
+        let wide = wide.filter(|_| i > 0 || j > 0);
+        let alpha_lo = wide.map(|r| box_blur(&mask, s, r));
         let alpha = if (i > 0 || j > 0) && blend > 0 {
             box_blur(&mask, s, blend)
         } else {
             mask
         };
+        // Both sides' low bands, over the cells already placed (the only
+        // ones where both sides exist), so that sides that agree have equal
+        // low bands.
+        let bands = wide.map(|wide| {
+            let mut old = vec![0.0f32; s * s];
+            let mut new = vec![0.0f32; s * s];
+            let mut w = vec![0.0f32; s * s];
+            for y in 0..s {
+                for x in 0..s {
+                    let (k, at) = (y * s + x, (y0 + y) * pw + x0 + x);
+                    if self.placed[at] {
+                        (old[k], new[k], w[k]) = (canvas[at], p[k], 1.0);
+                    }
+                }
+            }
+            let bw = box_blur(&w, s, wide);
+            let low = |v: &[f32]| -> Vec<f32> {
+                box_blur(v, s, wide)
+                    .iter()
+                    .zip(&bw)
+                    .map(|(a, b)| if *b > 0.0 { a / b } else { 0.0 })
+                    .collect()
+            };
+            (low(&new), low(&old))
+        });
         if let Some(seams) = self.seams.as_mut()
             && (i > 0 || j > 0)
         {
@@ -330,10 +376,25 @@ impl Stitcher {
                 let v = p[y * s + x];
                 // old + a·(new − old): exactly old or new where they agree;
                 // cells nothing has covered yet take the new patch.
-                canvas[at] = if self.placed[at] {
-                    canvas[at] + alpha[y * s + x] * (v - canvas[at])
-                } else {
+                let k = y * s + x;
+                let old = canvas[at];
+                canvas[at] = if !self.placed[at] {
                     v
+                } else if let (Some(al), Some((lo_new, lo_old))) = (&alpha_lo, &bands) {
+                    let (a, b) = (alpha[k], al[k]);
+                    if a >= 1.0 && b >= 1.0 {
+                        v
+                    } else if a <= 0.0 && b <= 0.0 {
+                        old
+                    } else {
+                        // The low bands across the wide blend (b), the rest
+                        // across the narrow one (a); exactly old where the
+                        // sides agree.
+                        let (ln, lo) = (lo_new[k], lo_old[k]);
+                        old + b * (ln - lo) + a * ((v - ln) - (old - lo))
+                    }
+                } else {
+                    old + alpha[k] * (v - old)
                 };
                 self.placed[at] = true;
             }
@@ -415,6 +476,18 @@ fn crop<T: Copy>(l: &Layout, padded: &[T]) -> Vec<T> {
     out
 }
 
+/// The radius over which a stitch blends the two sides' low bands (box
+/// blurs of this radius): an eighth of the overlap, where that is more than
+/// twice the narrow blend (otherwise one band, blended over `blend`).
+/// Patches made independently disagree mostly in their broad shape; blended
+/// over the narrow band only, that disagreement becomes a ramp steeper than
+/// the ground around it, while blending the detail as widely would average
+/// two unrelated textures into a smoother strip.
+fn low_band_radius(half: usize, blend: usize) -> Option<usize> {
+    let r = half / 8;
+    (r > 2 * blend).then_some(r)
+}
+
 /// Box blur of radius `r` (clamped at the borders), separable.
 fn box_blur(m: &[f32], s: usize, r: usize) -> Vec<f32> {
     let pass = |src: &[f32], horizontal: bool| -> Vec<f32> {
@@ -488,6 +561,37 @@ mod tests {
             cost[y * w + x] = 0.0;
         }
         assert_eq!(min_vertical_cut(&cost, w, h), path.to_vec());
+    }
+
+    #[test]
+    fn patches_that_disagree_in_level_meet_across_the_wide_low_band() {
+        // Flat ground; every patch raised or lowered by 5 (its neighbours
+        // the other way): a disagreement of 10 in the broad shape alone.
+        let hf = Heightfield::new(256, 256, vec![0.0; 256 * 256], 90.0).unwrap();
+        let mut t = tile(&hf, 128).unwrap();
+        let nx = t.layout.nx;
+        for (k, p) in t.patches.iter_mut().enumerate() {
+            let off = if (k % nx + k / nx).is_multiple_of(2) {
+                5.0
+            } else {
+                -5.0
+            };
+            p.data_mut().iter_mut().for_each(|v| *v += off);
+        }
+        let g = stitch(&t, 2).unwrap();
+        let worst = (0..g.height())
+            .flat_map(|y| (1..g.width()).map(move |x| (x, y)))
+            .flat_map(|(x, y)| {
+                [
+                    (g.get(x, y) - g.get(x - 1, y)).abs(),
+                    (g.get(y, x) - g.get(y, x - 1)).abs(),
+                ]
+            })
+            .fold(0.0f32, f32::max);
+        // Over the 5 cells of the narrow blend the step would be 2 a cell;
+        // over the low band's 17 (radius 128 / 2 / 8 = 8), about 0.6.
+        assert!(worst < 0.9, "steepest step {worst}");
+        assert!(worst > 0.0);
     }
 
     #[test]
