@@ -401,6 +401,47 @@ fn a_cache_that_cannot_be_written_warns_and_builds() {
 }
 
 #[test]
+fn temporaries_left_by_killed_builds_are_swept_and_live_ones_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    std::fs::write(
+        &g,
+        "Graph(format: 1, nodes: { \"s\": Sketch(width: 8, height: 8, cell_size: 90.0, base: 5.0), \"o\": Export(input: \"s\", path: \"o.tif\") })",
+    )
+    .unwrap();
+    let cache = dir.path().join("cache");
+    // Process ids above Linux's largest (2^22) belong to no process.
+    let dead = [
+        cache.join("cas/00/.styledem-tmp.4194305.0"),
+        cache.join("ac/.styledem-tmp.4194306.3"),
+        dir.path().join(".o.tif.styledem-tmp.4194307.0"),
+    ];
+    // This test's own process is alive; a file of another tool is not ours.
+    let kept = [
+        dir.path()
+            .join(format!(".o.tif.styledem-tmp.{}.0", std::process::id())),
+        dir.path().join(".notes.tmp.4194308.1"),
+    ];
+    for p in dead.iter().chain(&kept) {
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, vec![0u8; 4096]).unwrap();
+    }
+    let out = styledem(&[os("build"), g.as_os_str(), os("--cache"), cache.as_os_str()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for p in &dead {
+        assert!(!p.exists(), "{} was left", p.display());
+    }
+    for p in &kept {
+        assert!(p.exists(), "{} was removed", p.display());
+    }
+    assert!(dir.path().join("o.tif").exists());
+}
+
+#[test]
 fn completions_and_the_man_page_come_from_the_cli() {
     let out = styledem(&[os("completions"), os("bash")]);
     assert!(out.status.success());

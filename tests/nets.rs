@@ -401,6 +401,77 @@ fn broken_model_directories_name_the_file_and_tensor() {
     assert!(e.contains("generator.safetensors: file not found"), "{e}");
 }
 
+/// Weights that load but are not the model's: damaged bytes, another
+/// architecture's tensors, another run's weights. Each is refused on load,
+/// naming the file (the golden outputs catch what names, shapes and finite
+/// values cannot).
+#[test]
+fn damaged_or_foreign_weights_are_refused_on_load() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("m");
+    let gen_path = dir.join("generator.safetensors");
+    common::copy_model(&fixture(), &dir);
+    let original = std::fs::read(&gen_path).unwrap();
+    // 100 bytes flipped in the tensor data (after the JSON header).
+    let header = 8 + u64::from_le_bytes(original[..8].try_into().unwrap()) as usize;
+    let mut flipped = original.clone();
+    for k in 0..100 {
+        let at = header + (k * 7919) % (original.len() - header);
+        flipped[at] ^= 0x5a;
+    }
+    std::fs::write(&gen_path, &flipped).unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(
+        e.contains("generator.safetensors") || e.contains("golden.safetensors"),
+        "{e}"
+    );
+    // One weight nudged: names, shapes and values all plausible.
+    let mut tensors =
+        candle_core::safetensors::load(fixture().join("generator.safetensors"), &Device::Cpu)
+            .unwrap();
+    let w = &tensors["synthesis.b8.conv1.weight"];
+    let nudged = (w + 0.05).unwrap();
+    tensors.insert("synthesis.b8.conv1.weight".into(), nudged);
+    candle_core::safetensors::save(&tensors, &gen_path).unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(
+        e.contains("synthesis does not reproduce golden.safetensors"),
+        "{e}"
+    );
+    // Without a golden file there is nothing to check against: it loads.
+    std::fs::remove_file(dir.join("golden.safetensors")).unwrap();
+    assert!(Model::load(&dir).is_ok());
+    std::fs::copy(
+        fixture().join("golden.safetensors"),
+        dir.join("golden.safetensors"),
+    )
+    .unwrap();
+    // A tensor the architecture does not have.
+    let mut tensors =
+        candle_core::safetensors::load(fixture().join("generator.safetensors"), &Device::Cpu)
+            .unwrap();
+    tensors.insert(
+        "synthesis.b32.conv1.weight".into(),
+        Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap(),
+    );
+    candle_core::safetensors::save(&tensors, &gen_path).unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(
+        e.contains("generator.safetensors")
+            && e.contains(
+                "1 tensor the card's architecture does not have (synthesis.b32.conv1.weight)"
+            ),
+        "{e}"
+    );
+    // Another model's generator (conditioned on relief: one tensor more).
+    let cond = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny-cond");
+    std::fs::copy(cond.join("generator.safetensors"), &gen_path).unwrap();
+    let e = Model::load(&dir).err().unwrap().to_string();
+    assert!(e.contains("mapping.cond.weight"), "{e}");
+    std::fs::write(&gen_path, &original).unwrap();
+    assert!(Model::load(&dir).is_ok());
+}
+
 /// The encoder of W+ alone is there exactly when the card says so, and its
 /// bytes are part of the model's digest.
 #[test]

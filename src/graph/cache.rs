@@ -54,7 +54,8 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir)?;
     let tmp = dir.join(format!(
-        ".tmp.{}.{}",
+        ".{}{}.{}",
+        crate::io::TEMP_MARK,
         std::process::id(),
         TMP.fetch_add(1, Ordering::Relaxed)
     ));
@@ -71,6 +72,15 @@ impl Cache {
     /// A cache with a disk tier in `dir` (none when `None`) and a memory tier
     /// of at most `memory_bytes`.
     pub fn new(dir: Option<PathBuf>, memory_bytes: usize) -> Cache {
+        // Temporaries of writes that a kill (or a full disk) interrupted.
+        if let Some(d) = &dir {
+            crate::io::remove_stale_temps(&d.join("ac"));
+            if let Ok(entries) = std::fs::read_dir(d.join("cas")) {
+                for e in entries.flatten() {
+                    crate::io::remove_stale_temps(&e.path());
+                }
+            }
+        }
         Cache {
             dir,
             mem: Mutex::new(Mem::default()),

@@ -243,6 +243,61 @@ pub fn write(hf: &Heightfield, path: &Path, options: &WriteOptions) -> Result<()
     }
 }
 
+/// Removes from `dir` the temporary files of atomic writes (named with
+/// [`TEMP_MARK`], by this module and the cache) whose process is gone: a
+/// killed build leaves them, and they would hold space (after a full disk,
+/// the space later builds need). Temporaries of live processes (a build
+/// running beside this one) stay. Returns how many were removed; errors are
+/// ignored (a directory that cannot be listed has nothing to sweep).
+pub fn remove_stale_temps(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(name) = name.to_str() else { continue };
+        let Some(pid) = temp_owner(name) else {
+            continue;
+        };
+        if pid != std::process::id()
+            && !process_alive(pid, &e.path())
+            && e.file_type().is_ok_and(|t| t.is_file())
+            && std::fs::remove_file(e.path()).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+/// What names a temporary file of an atomic write: `.NAME` + this +
+/// `PID.N` (the cache's: `.` + this + `PID.N`).
+pub const TEMP_MARK: &str = "styledem-tmp.";
+
+/// The process id in a temporary file's name, if it is one.
+fn temp_owner(name: &str) -> Option<u32> {
+    let (_, tail) = name.strip_prefix('.')?.rsplit_once(TEMP_MARK)?;
+    let (pid, n) = tail.split_once('.')?;
+    n.parse::<u64>().ok()?;
+    pid.parse().ok()
+}
+
+/// Whether process `pid` may still own `path`: on Linux, whether it runs;
+/// elsewhere (no portable check without a dependency), whether the file
+/// changed within the last day.
+fn process_alive(pid: u32, path: &Path) -> bool {
+    if cfg!(target_os = "linux") {
+        Path::new("/proc").join(pid.to_string()).exists()
+    } else {
+        std::fs::metadata(path)
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .is_none_or(|age| age < std::time::Duration::from_secs(24 * 3600))
+    }
+}
+
 /// Writes a file atomically: `body` writes into a temporary file beside
 /// `path`, which is flushed and renamed over `path` only when `body` succeeds.
 pub fn write_atomic(
@@ -257,8 +312,16 @@ pub fn write_atomic(
     let name = path
         .file_name()
         .ok_or_else(|| Error::encode(path, "the output path has no file name"))?;
+    // The first write into a directory sweeps what killed writers left there.
+    static SWEPT: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+    if let Ok(mut swept) = SWEPT.lock()
+        && !swept.contains(&dir)
+    {
+        remove_stale_temps(&dir);
+        swept.push(dir.clone());
+    }
     let tmp = dir.join(format!(
-        ".{}.tmp.{}.{}",
+        ".{}.{TEMP_MARK}{}.{}",
         name.to_string_lossy(),
         std::process::id(),
         COUNTER.fetch_add(1, Ordering::Relaxed)

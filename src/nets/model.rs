@@ -1,8 +1,8 @@
 //! A model directory: `card.ron`, `generator.safetensors`, optionally
 //! `encoder.safetensors` and, where the card says so,
 //! `encoder-wplus.safetensors` (an encoder for W+ alone), and
-//! `golden.safetensors` (the trainer's outputs for fixed inputs, read only by
-//! the parity tests). Its digest covers every file the networks read, so
+//! `golden.safetensors` (the trainer's outputs for fixed inputs, which
+//! loading checks the networks against, as do the parity tests). Its digest covers every file the networks read, so
 //! latents and cache keys name the exact weights.
 
 use std::path::{Path, PathBuf};
@@ -28,6 +28,15 @@ pub const MODEL_FILES: &[&str] = &[
     "encoder.safetensors",
     WPLUS_ENCODER_FILE,
 ];
+
+/// The trainer's outputs for fixed inputs, which loading checks the
+/// networks against ([`Model::load`]).
+pub const GOLDEN_FILE: &str = "golden.safetensors";
+
+/// The largest difference from the golden outputs a model may show (on
+/// normalised heights and latents; the parity tests hold both backends to
+/// 1e-4).
+const GOLDEN_TOLERANCE: f32 = 1e-3;
 
 /// The encoder of W+ alone (the card's `wplus_encoder`). Hashed into the
 /// digest only when present, so that the digests of models without one are
@@ -86,8 +95,10 @@ impl Model {
                 Err(e) => return Err(Error::io(&p, e)),
             }
         }
-        let generator =
-            Generator::load(&card, &Weights::load(&dir.join("generator.safetensors"))?)?;
+        let gw = Weights::load(&dir.join("generator.safetensors"))?;
+        let generator = Generator::load(&card, &gw)?;
+        gw.check_all_used()?;
+        drop(gw);
         let enc_path = dir.join("encoder.safetensors");
         let encoder = if enc_path.exists() {
             if card.encoder_channels.is_empty() {
@@ -96,7 +107,10 @@ impl Model {
                     "the directory has encoder.safetensors but the card lists no encoder_channels",
                 ));
             }
-            Some(Encoder::load(&card, &Weights::load(&enc_path)?)?)
+            let ew = Weights::load(&enc_path)?;
+            let e = Encoder::load(&card, &ew)?;
+            ew.check_all_used()?;
+            Some(e)
         } else {
             None
         };
@@ -115,7 +129,10 @@ impl Model {
                     encoder_feature_residual: false,
                     ..card.clone()
                 };
-                Some(Encoder::load(&plain, &Weights::load(&wplus_path)?)?)
+                let ww = Weights::load(&wplus_path)?;
+                let e = Encoder::load(&plain, &ww)?;
+                ww.check_all_used()?;
+                Some(e)
             }
             (true, false) => {
                 return Err(Error::model(
@@ -131,14 +148,92 @@ impl Model {
             }
             (false, false) => None,
         };
-        Ok(Model {
+        let model = Model {
             dir: dir.to_path_buf(),
             card,
             digest: *hasher.finalize().as_bytes(),
             generator,
             encoder,
             wplus_encoder,
-        })
+        };
+        model.verify_golden()?;
+        Ok(model)
+    }
+
+    /// Checks the networks against `golden.safetensors`, where the model has
+    /// one: the trainer's outputs for fixed inputs (mapping, synthesis,
+    /// encoders). Weights that load, with the right names, shapes and finite
+    /// values, can still be wrong (a flipped byte, a file of another run);
+    /// they then compute something else, and are refused. Costs one forward
+    /// pass of a batch of 4 through each network.
+    fn verify_golden(&self) -> Result<()> {
+        let path = self.dir.join(GOLDEN_FILE);
+        if !path.exists() {
+            return Ok(());
+        }
+        let golden = Weights::load(&path)?;
+        let all = |name: &str| -> Result<Option<(Vec<f32>, Vec<usize>)>> {
+            match golden.shape_of(name) {
+                Some(shape) => {
+                    let t = golden.get(name, &shape)?;
+                    Ok(Some((golden.flat(&t)?, shape)))
+                }
+                None => Ok(None),
+            }
+        };
+        let differs = |what: &str, got: &[f32], want: &[f32]| -> Result<()> {
+            let d = if got.len() == want.len() {
+                got.iter()
+                    .zip(want)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max)
+            } else {
+                f32::INFINITY
+            };
+            if d.is_finite() && d <= GOLDEN_TOLERANCE {
+                Ok(())
+            } else {
+                Err(Error::model(
+                    &self.dir,
+                    format!(
+                        "the {what} does not reproduce {GOLDEN_FILE} (off by {d:.3e}, at most \
+                         {GOLDEN_TOLERANCE:e} allowed): its weights are damaged or are not the \
+                         ones this golden file was made with"
+                    ),
+                ))
+            }
+        };
+        let g = &self.generator;
+        if let (Some((z, zs)), Some((w, _))) = (all("z")?, all("w")?) {
+            let c = all("c")?.map(|c| c.0);
+            let run = || -> candle_core::Result<Vec<f32>> {
+                let z = Tensor::from_vec(z.clone(), zs.as_slice(), &Device::Cpu)?;
+                g.mapping(&z, c.as_deref(), 1.0)?
+                    .flatten_all()?
+                    .to_vec1::<f32>()
+            };
+            let got = run().map_err(|e| self.err("mapping", e))?;
+            differs("generator's mapping", &got, &w)?;
+        }
+        if let (Some((ws, shape)), Some((img, _))) = (all("ws_mixed")?, all("img_mixed")?) {
+            let got = self.synthesize(&ws, shape.first().copied().unwrap_or(0), Noise::Const)?;
+            differs("generator's synthesis", &got, &img)?;
+        }
+        if let Some((x, shape)) = all("encoder_in")? {
+            let n = shape.first().copied().unwrap_or(0);
+            if let (Some(_), Some((want, _))) = (&self.encoder, all("encoder_out")?) {
+                let (got, _) = self.encode_normalised_full(&x, n)?;
+                differs("encoder", &got, &want)?;
+            }
+            if let (Some(_), Some((want, _))) = (&self.wplus_encoder, all("wplus_encoder_out")?) {
+                differs(
+                    "encoder of W+ alone",
+                    &self.encode_normalised(&x, n)?,
+                    &want,
+                )?;
+            }
+        }
+        Ok(())
     }
 
     /// Runs the hot layers of both networks on `backend`.

@@ -1,7 +1,8 @@
 //! Named tensors of one safetensors file, checked by name and shape, with
 //! errors that name the file and the tensor.
 
-use std::collections::HashMap;
+use std::cell::RefCell;
+use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
@@ -11,6 +12,9 @@ use crate::error::{Error, Result};
 pub(crate) struct Weights {
     path: PathBuf,
     tensors: HashMap<String, Tensor>,
+    /// The names asked for, so that [`Weights::check_all_used`] can refuse
+    /// tensors the architecture does not have (another model's file).
+    used: RefCell<BTreeSet<String>>,
 }
 
 impl Weights {
@@ -23,7 +27,33 @@ impl Weights {
         Ok(Weights {
             path: path.to_path_buf(),
             tensors,
+            used: RefCell::new(BTreeSet::new()),
         })
+    }
+
+    /// Refuses a file with tensors that nothing asked for: the networks the
+    /// card describes read every tensor they have, so an extra one means
+    /// weights of another architecture (or a card that does not match).
+    pub(crate) fn check_all_used(&self) -> Result<()> {
+        let used = self.used.borrow();
+        let mut extra: Vec<&String> = self.tensors.keys().filter(|k| !used.contains(*k)).collect();
+        if extra.is_empty() {
+            return Ok(());
+        }
+        extra.sort();
+        let shown: Vec<&str> = extra.iter().take(3).map(|s| s.as_str()).collect();
+        Err(self.error(format!(
+            "{} tensor{} the card's architecture does not have ({}{}): weights of another model, \
+             or a card that does not match them",
+            extra.len(),
+            if extra.len() == 1 { "" } else { "s" },
+            shown.join(", "),
+            if extra.len() > shown.len() {
+                ", …"
+            } else {
+                ""
+            }
+        )))
     }
 
     pub(crate) fn error(&self, reason: impl Into<String>) -> Error {
@@ -32,6 +62,7 @@ impl Weights {
 
     /// The tensor `name`, which must have `shape`; converted to f32.
     pub(crate) fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
+        self.used.borrow_mut().insert(name.to_string());
         let t = self
             .tensors
             .get(name)
