@@ -301,3 +301,54 @@ fn engine_tiles_share_edges_and_one_range_and_rebuilds_rewrite_nothing() {
         "{e}"
     );
 }
+
+/// A smaller world removes the tiles the last export wrote and no longer
+/// does (by its `world.json`'s list), and nothing else: not a tile-named
+/// file the export never wrote, not a file a hand-edited list names.
+#[test]
+fn a_smaller_world_removes_only_the_tiles_its_last_export_wrote() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    io::write(
+        &terrain(300, 200, 0.3),
+        &root.join("in.tif"),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    let graph = |size: usize| {
+        format!(
+            r#"Graph(format: 1, nodes: {{
+                "dem": Load(path: "in.tif"),
+                "small": Resample(input: "dem", width: {size}, height: {size}),
+                "ue": Export(input: "small", path: "ue", tiles: (engine: Unreal, size: 127)),
+            }})"#
+        )
+    };
+    std::fs::write(root.join("g.ron"), graph(300)).unwrap();
+    build(root);
+    let tile = |x: usize, y: usize| root.join(format!("ue/heightmap_x{x}_y{y}.png"));
+    assert!(tile(2, 2).exists());
+    // Files of the same pattern the export did not write.
+    std::fs::write(tile(9, 9), b"mine").unwrap();
+    std::fs::write(root.join("ue/notes.txt"), b"mine").unwrap();
+    std::fs::write(root.join("g.ron"), graph(120)).unwrap();
+    let report = build(root);
+    assert!(tile(0, 0).exists() && !tile(1, 0).exists() && !tile(2, 2).exists());
+    assert!(tile(9, 9).exists() && root.join("ue/notes.txt").exists());
+    let removed = report["outputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|o| o["status"] == "removed")
+        .count();
+    assert_eq!(removed, 8, "{report}");
+    let world: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("ue/world.json")).unwrap()).unwrap();
+    assert_eq!(world["files"], serde_json::json!(["heightmap_x0_y0.png"]));
+    // A list edited to name other files (or paths) removes none of them.
+    let mut edited = world.clone();
+    edited["files"] = serde_json::json!(["heightmap_x0_y0.png", "../in.tif", "notes.txt"]);
+    std::fs::write(root.join("ue/world.json"), edited.to_string()).unwrap();
+    build(root);
+    assert!(root.join("in.tif").exists() && root.join("ue/notes.txt").exists());
+}

@@ -119,6 +119,9 @@ pub struct World {
     pub tiles_y: usize,
     /// File name pattern; X and Y count from the north-west corner.
     pub pattern: String,
+    /// The tile files written, by name: the next export into the same
+    /// directory removes those of them it no longer writes, and no others.
+    pub files: Vec<String>,
     pub cell_size_m: f64,
     /// Metres of code 0 and code 65535, in every tile.
     pub min_m: f64,
@@ -204,6 +207,7 @@ pub fn tiles(hf: &Heightfield, spec: &TileSpec) -> Result<(Vec<TileFile>, World)
         tiles_x: nx,
         tiles_y: ny,
         pattern: format!("heightmap_x{{X}}_y{{Y}}.{}", spec.engine.extension()),
+        files: files.iter().map(|f| f.name.clone()).collect(),
         cell_size_m: cell,
         min_m: lo,
         max_m: hi,

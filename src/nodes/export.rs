@@ -188,6 +188,23 @@ pub fn write_engine_tiles(
     let mut json = serde_json::to_vec_pretty(&world)
         .map_err(|e| Error::encode(&dir.join("world.json"), e.to_string()))?;
     json.push(b'\n');
+    // The tiles the last export here wrote (its world.json's list), read
+    // before this one replaces it: of those, the ones no longer written are
+    // removed, so that an earlier, larger world's tiles are not imported
+    // with the new ones. Files the list does not name are never touched.
+    let manifest = dir.join("world.json");
+    let previous: Vec<String> = std::fs::read(&manifest)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .filter(|v| v["format"] == world.format)
+        .and_then(|v| {
+            v["files"].as_array().map(|a| {
+                a.iter()
+                    .filter_map(|n| n.as_str().map(str::to_string))
+                    .collect()
+            })
+        })
+        .unwrap_or_default();
     let mut out = Vec::with_capacity(files.len() + 1);
     for (name, bytes) in files
         .iter()
@@ -198,30 +215,26 @@ pub fn write_engine_tiles(
         let (outcome, digest) = write_bytes_if_changed(bytes, &target, dry_run)?;
         out.push((target, outcome, digest));
     }
-    // Tiles of an earlier, larger world would be imported with the new ones:
-    // remove the files of this export's naming pattern that it no longer writes.
     let keep: std::collections::HashSet<&str> = files.iter().map(|f| f.name.as_str()).collect();
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        let mut stale: Vec<PathBuf> = entries
-            .filter_map(|e| e.ok())
-            .map(|e| e.path())
-            .filter(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| is_tile_name(n) && !keep.contains(n))
-            })
-            .collect();
-        stale.sort();
-        for p in stale {
-            let digest = *blake3::hash(&std::fs::read(&p).unwrap_or_default()).as_bytes();
-            let outcome = if dry_run {
-                Outcome::WouldChange
-            } else {
-                std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
-                Outcome::Removed
-            };
-            out.push((p, outcome, digest));
-        }
+    let mut stale: Vec<PathBuf> = previous
+        .iter()
+        // Only plain tile names: a list edited to name other files, or
+        // paths, removes nothing.
+        .filter(|n| is_tile_name(n) && !keep.contains(n.as_str()))
+        .map(|n| dir.join(n))
+        .filter(|p| p.symlink_metadata().is_ok_and(|m| m.is_file()))
+        .collect();
+    stale.sort();
+    stale.dedup();
+    for p in stale {
+        let digest = *blake3::hash(&std::fs::read(&p).unwrap_or_default()).as_bytes();
+        let outcome = if dry_run {
+            Outcome::WouldChange
+        } else {
+            std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
+            Outcome::Removed
+        };
+        out.push((p, outcome, digest));
     }
     Ok(out)
 }
