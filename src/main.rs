@@ -26,6 +26,35 @@ struct Cli {
     command: Command,
 }
 
+/// What a 16-bit PNG or RAW heightmap without a sidecar does not say.
+#[derive(clap::Args, Clone, Copy, Default)]
+struct StatedArgs {
+    /// A 16-bit PNG or RAW input's heights of code 0 and of the top code, in
+    /// metres (required without its sidecar; replaces the sidecar's).
+    #[arg(long, value_name = "LO,HI", value_parser = parse_range)]
+    range: Option<(f64, f64)>,
+    /// Its cell size in metres (likewise).
+    #[arg(long, value_name = "M")]
+    input_cell_size: Option<f64>,
+}
+
+impl StatedArgs {
+    fn stated(self) -> io::sidecar::Stated {
+        io::sidecar::Stated {
+            range: self.range,
+            cell_size: self.input_cell_size,
+        }
+    }
+}
+
+fn parse_range(s: &str) -> Result<(f64, f64), String> {
+    let (lo, hi) = s
+        .split_once(',')
+        .ok_or_else(|| format!("{s:?}: give two heights as LO,HI"))?;
+    let num = |v: &str| v.trim().parse::<f64>().map_err(|e| format!("{v:?}: {e}"));
+    Ok((num(lo)?, num(hi)?))
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Print a heightfield's size, cell size, CRS, elevation range and voids.
@@ -35,6 +64,8 @@ enum Command {
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        stated: StatedArgs,
     },
     /// Convert between formats, optionally to square cells and without voids.
     ///
@@ -65,6 +96,8 @@ enum Command {
         /// Also write a hillshade preview PNG.
         #[arg(long, value_name = "PNG")]
         preview: Option<PathBuf>,
+        #[command(flatten)]
+        stated: StatedArgs,
     },
     /// Render a hillshade preview PNG.
     ///
@@ -77,6 +110,8 @@ enum Command {
         /// Shrink so that neither side exceeds this many pixels.
         #[arg(long, value_name = "PIXELS")]
         max_size: Option<usize>,
+        #[command(flatten)]
+        stated: StatedArgs,
     },
     /// Realism metrics of a heightfield, as JSON.
     ///
@@ -88,6 +123,8 @@ enum Command {
         /// Fill voids first (otherwise voids are outlets).
         #[arg(long)]
         fill_voids: bool,
+        #[command(flatten)]
+        stated: StatedArgs,
     },
     /// How real a model's samples and encodings are, against real patches.
     ///
@@ -622,8 +659,12 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Build(a) => build_cmd(a),
-        Command::Metrics { file, fill_voids } => {
-            let mut hf = io::read(&file)?;
+        Command::Metrics {
+            file,
+            fill_voids,
+            stated,
+        } => {
+            let mut hf = io::read_with(&file, &stated.stated())?;
             if fill_voids {
                 terrain::fill_voids(&mut hf)?;
             }
@@ -904,7 +945,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             println!("{}: {node}.{field} = {value}", graph.display());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Info { file, json } => info(&file, json).map(|_| ExitCode::SUCCESS),
+        Command::Info { file, json, stated } => {
+            info(&file, json, &stated.stated()).map(|_| ExitCode::SUCCESS)
+        }
         Command::Convert {
             input,
             output,
@@ -914,10 +957,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             sample_type,
             compression,
             preview,
+            stated,
         } => {
             // Refuse an unknown output format before reading anything.
             Format::from_path(&output)?;
-            let mut hf = io::read(&input)?;
+            let mut hf = io::read_with(&input, &stated.stated())?;
             if fill_voids {
                 let n = terrain::fill_voids(&mut hf)?;
                 if n > 0 {
@@ -980,17 +1024,18 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             input,
             output,
             max_size,
+            stated,
         } => {
-            let hf = io::read(&input)?;
+            let hf = io::read_with(&input, &stated.stated())?;
             io::preview::write(&hf, &output, max_size)?;
             Ok(ExitCode::SUCCESS)
         }
     }
 }
 
-fn info(file: &std::path::Path, json: bool) -> anyhow::Result<()> {
+fn info(file: &std::path::Path, json: bool, stated: &io::sidecar::Stated) -> anyhow::Result<()> {
     let format = Format::from_path(file)?;
-    let hf = io::read(file)?;
+    let hf = io::read_with(file, stated)?;
     let s = hf.stats();
     let (dx, dy) = hf.ground_cell_size();
     let georef = hf.georef();

@@ -401,6 +401,90 @@ fn a_cache_that_cannot_be_written_warns_and_builds() {
 }
 
 #[test]
+fn a_heightmap_without_its_sidecar_loads_only_with_its_range_and_cells_stated() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // A 4×4 RAW of codes 0, 4369, …, 65535 and no sidecar.
+    let codes: Vec<u8> = (0..16u16).flat_map(|k| (k * 4369).to_le_bytes()).collect();
+    std::fs::write(d.join("h.r16"), &codes).unwrap();
+    let graph = |load: &str| {
+        format!(
+            "Graph(format: 1, nodes: {{\n  \"h\": {load},\n  \"o\": Export(input: \"h\", path: \"o.tif\"),\n}})"
+        )
+    };
+    let g = d.join("g.ron");
+    std::fs::write(&g, graph("Load(path: \"h.r16\")")).unwrap();
+    let out = styledem(&[os("build"), g.as_os_str()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("h.r16") && err.contains("no sidecar"),
+        "{err}"
+    );
+    assert!(!d.join("o.tif").exists());
+    // A range that is not one: a located error from check.
+    std::fs::write(
+        &g,
+        graph("Load(path: \"h.r16\", range: (5.0, 1.0), cell_size: 30.0)"),
+    )
+    .unwrap();
+    let out = styledem(&[os("check"), g.as_os_str()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("g.ron:2:") && err.contains("the first lower"),
+        "{err}"
+    );
+    std::fs::write(
+        &g,
+        graph("Load(path: \"h.r16\", range: (100.0, 250.0), cell_size: 30.0)"),
+    )
+    .unwrap();
+    let out = styledem(&[os("build"), g.as_os_str()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let hf = styledem::io::read(&d.join("o.tif")).unwrap();
+    assert_eq!(hf.cell_size(), 30.0);
+    assert_eq!((hf.get(0, 0), hf.get(3, 3)), (100.0, 250.0));
+    // The CLI states them with flags.
+    let out = styledem(&[
+        os("info"),
+        d.join("h.r16").as_os_str(),
+        os("--range"),
+        os("100,250"),
+        os("--input-cell-size"),
+        os("30"),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // A sidecar, once written, is part of the Load's key: the next build
+    // reads it (the stated values still replace its range and cells).
+    std::fs::write(&g, graph("Load(path: \"h.r16\")")).unwrap();
+    std::fs::write(
+        d.join("h.r16.json"),
+        r#"{"format":"styledem-heightmap","version":1,"width":4,"height":4,"min_m":0,"max_m":1500,"cell_size_m":90}"#,
+    )
+    .unwrap();
+    assert!(styledem(&[os("build"), g.as_os_str()]).status.success());
+    let hf = styledem::io::read(&d.join("o.tif")).unwrap();
+    assert_eq!((hf.get(3, 3), hf.cell_size()), (1500.0, 90.0));
+    std::fs::write(
+        d.join("h.r16.json"),
+        r#"{"format":"styledem-heightmap","version":1,"width":4,"height":4,"min_m":0,"max_m":3000,"cell_size_m":90}"#,
+    )
+    .unwrap();
+    assert!(styledem(&[os("build"), g.as_os_str()]).status.success());
+    assert_eq!(
+        styledem::io::read(&d.join("o.tif")).unwrap().get(3, 3),
+        3000.0
+    );
+}
+
+#[test]
 fn temporaries_left_by_killed_builds_are_swept_and_live_ones_kept() {
     let dir = tempfile::tempdir().unwrap();
     let g = dir.path().join("g.ron");

@@ -111,8 +111,8 @@ fn hgt_asc_png_and_raw_readers_survive_mutations() {
         no_panics(name, &bytes, 300, |b| {
             let _ = match name {
                 "a.asc" => io::asc::read_bytes(b, &p),
-                "a.png" => io::png16::read_bytes(b, &p, sc.clone()),
-                _ => io::raw16::read_bytes(b, &p, sc.clone()),
+                "a.png" => io::png16::read_bytes(b, &p, sc.clone(), &Default::default()),
+                _ => io::raw16::read_bytes(b, &p, sc.clone(), &Default::default()),
             };
         });
     }

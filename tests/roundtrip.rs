@@ -166,6 +166,62 @@ fn png16_and_raw_are_within_one_quantisation_step() {
     }
 }
 
+/// A 16-bit heightmap alone does not say what its codes are in metres or how
+/// large its cells are: without its sidecar it is refused, naming what is
+/// missing, unless the reader states both (then they hold; stated values also
+/// replace a sidecar's).
+#[test]
+fn heightmaps_without_a_sidecar_need_their_range_and_cell_size_stated() {
+    use io::sidecar::Stated;
+    let dir = tempfile::tempdir().unwrap();
+    let hf = terrain(64, 64, utm());
+    let s = hf.stats();
+    for name in ["h.png", "h.r16"] {
+        let path = dir.path().join(name);
+        io::write(&hf, &path, &WriteOptions::default()).unwrap();
+        std::fs::remove_file(io::sidecar::sidecar_path(&path)).unwrap();
+        let e = io::read(&path).unwrap_err().to_string();
+        assert!(
+            e.contains(name)
+                && e.contains("no sidecar")
+                && e.contains("lowest and highest codes and its cell size")
+                && e.contains("range"),
+            "{e}"
+        );
+        let only_range = Stated {
+            range: Some((s.min as f64, s.max as f64)),
+            cell_size: None,
+        };
+        let e = io::read_with(&path, &only_range).unwrap_err().to_string();
+        assert!(e.contains("says its cell size"), "{e}");
+        let stated = Stated {
+            cell_size: Some(30.0),
+            ..only_range
+        };
+        let back = io::read_with(&path, &stated).unwrap();
+        assert_eq!(back.cell_size(), 30.0);
+        let step = (s.max - s.min) as f64 / 65535.0;
+        let worst = hf
+            .data()
+            .iter()
+            .zip(back.data())
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .fold(0.0, f64::max);
+        assert!(worst <= step + 1e-3, "{name}: {worst}");
+        // A range that is not one is refused, not read.
+        let e = io::read_with(
+            &path,
+            &Stated {
+                range: Some((10.0, 10.0)),
+                cell_size: Some(30.0),
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("the first lower"), "{e}");
+    }
+}
+
 #[test]
 fn formats_that_cannot_hold_voids_refuse_them() {
     let dir = tempfile::tempdir().unwrap();

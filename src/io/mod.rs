@@ -106,6 +106,13 @@ pub struct WriteOptions {
 
 /// Reads a heightfield, choosing the format from the extension.
 pub fn read(path: &Path) -> Result<Heightfield> {
+    read_with(path, &sidecar::Stated::default())
+}
+
+/// [`read`], with what the user states about a 16-bit PNG or RAW heightmap
+/// (its range and cell size: required without a sidecar, replacing the
+/// sidecar's otherwise; other formats say it themselves and ignore it).
+pub fn read_with(path: &Path, stated: &sidecar::Stated) -> Result<Heightfield> {
     let format = Format::from_path(path)?;
     if format == Format::Glb {
         return Err(glb_unreadable(path));
@@ -115,8 +122,8 @@ pub fn read(path: &Path) -> Result<Heightfield> {
         Format::GeoTiff => geotiff::read_bytes(&bytes, path),
         Format::Hgt => hgt::read_bytes(&bytes, path),
         Format::Asc => asc::read_bytes(&bytes, path),
-        Format::Png16 => png16::read_bytes(&bytes, path, sidecar::read_optional(path)?),
-        Format::Raw16 => raw16::read_bytes(&bytes, path, sidecar::read_optional(path)?),
+        Format::Png16 => png16::read_bytes(&bytes, path, sidecar::read_optional(path)?, stated),
+        Format::Raw16 => raw16::read_bytes(&bytes, path, sidecar::read_optional(path)?, stated),
         Format::Glb => Err(glb_unreadable(path)),
     }?;
     check_finite(&hf, path, Error::decode)?;

@@ -1,6 +1,7 @@
 //! 16-bit grayscale PNG heightmaps with a JSON sidecar (see [`super::sidecar`]).
-//! 8-bit grayscale PNGs are read too (a painted sketch); without a sidecar a
-//! code is read as that many metres with 1 m cells.
+//! 8-bit grayscale PNGs are read too (a painted heightmap: code 255 is the
+//! range's top). Without a sidecar the reader must state the range and the
+//! cell size ([`sidecar::Stated`]).
 
 use std::io::Cursor;
 use std::path::Path;
@@ -70,21 +71,33 @@ pub fn decode_gray(bytes: &[u8], path: &Path) -> Result<(usize, usize, Vec<u16>,
     Ok((w, h, codes, depth))
 }
 
-/// Reads a PNG heightmap (bytes of `path`), using its sidecar when given.
-pub fn read_bytes(bytes: &[u8], path: &Path, sc: Option<Sidecar>) -> Result<Heightfield> {
-    let (w, h, codes, _) = decode_gray(bytes, path)?;
-    from_codes(w, h, &codes, sc, path)
+/// Reads a PNG heightmap (bytes of `path`), using its sidecar when given
+/// and what the reader stated.
+pub fn read_bytes(
+    bytes: &[u8],
+    path: &Path,
+    sc: Option<Sidecar>,
+    stated: &sidecar::Stated,
+) -> Result<Heightfield> {
+    let (w, h, mut codes, depth) = decode_gray(bytes, path)?;
+    if depth != png::BitDepth::Sixteen {
+        // 0..255 onto 0..65535 exactly.
+        codes.iter_mut().for_each(|c| *c *= 257);
+    }
+    from_codes(w, h, &codes, sc, stated, path)
 }
 
-/// Builds a heightfield from 16-bit codes and an optional sidecar.
+/// Builds a heightfield from 16-bit codes, its sidecar if any and what the
+/// reader stated.
 pub(crate) fn from_codes(
     w: usize,
     h: usize,
     codes: &[u16],
     sc: Option<Sidecar>,
+    stated: &sidecar::Stated,
     path: &Path,
 ) -> Result<Heightfield> {
-    let sc = sc.unwrap_or_else(|| sidecar::default_for(w, h));
+    let sc = sidecar::resolve(sc, stated, w, h, path)?;
     if (sc.width, sc.height) != (w, h) {
         return Err(Error::decode(
             &sidecar::sidecar_path(path),

@@ -1,7 +1,7 @@
 //! RAW 16-bit little-endian heightmaps (`.r16`, `.raw`), row-major, north row
 //! first, as Unity and Unreal import them, with the JSON sidecar of
-//! [`super::sidecar`]. Without a sidecar the grid must be square and codes are
-//! read as metres with 1 m cells.
+//! [`super::sidecar`]. Without a sidecar the grid must be square and the reader
+//! must state the range and the cell size ([`sidecar::Stated`]).
 
 use std::path::Path;
 
@@ -10,7 +10,12 @@ use crate::error::{Error, Result};
 use crate::heightfield::{Heightfield, check_size};
 
 /// Reads a RAW heightmap (bytes of `path`), using its sidecar when given.
-pub fn read_bytes(bytes: &[u8], path: &Path, sc: Option<Sidecar>) -> Result<Heightfield> {
+pub fn read_bytes(
+    bytes: &[u8],
+    path: &Path,
+    sc: Option<Sidecar>,
+    stated: &sidecar::Stated,
+) -> Result<Heightfield> {
     if !bytes.len().is_multiple_of(2) {
         return Err(Error::decode(
             path,
@@ -57,7 +62,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path, sc: Option<Sidecar>) -> Result<Heig
         .chunks_exact(2)
         .map(|c| u16::from_le_bytes([c[0], c[1]]))
         .collect();
-    super::png16::from_codes(w, h, &codes, sc, path)
+    super::png16::from_codes(w, h, &codes, sc, stated, path)
 }
 
 /// Writes a RAW heightmap and its sidecar.

@@ -39,11 +39,13 @@ pub fn sidecar_path(path: &Path) -> PathBuf {
 /// Reads the sidecar of `path` if there is one.
 pub fn read_optional(path: &Path) -> Result<Option<Sidecar>> {
     let sp = sidecar_path(path);
-    let text = match std::fs::read_to_string(&sp) {
-        Ok(t) => t,
+    let bytes = match super::read_file(&sp) {
+        Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(Error::io(&sp, e)),
     };
+    let text = String::from_utf8(bytes)
+        .map_err(|_| Error::decode(&sp, "invalid sidecar: not UTF-8 text"))?;
     let sc: Sidecar = serde_json::from_str(&text)
         .map_err(|e| Error::decode(&sp, format!("invalid sidecar: {e}")))?;
     if sc.format != SIDECAR_FORMAT || sc.version != 1 {
@@ -116,16 +118,88 @@ pub fn dequantise(codes: &[u16], sc: &Sidecar) -> Vec<f32> {
         .collect()
 }
 
-/// The sidecar used when a heightmap has none: codes are metres, 1 m cells.
-pub fn default_for(width: usize, height: usize) -> Sidecar {
-    Sidecar {
-        format: SIDECAR_FORMAT.to_string(),
-        version: 1,
-        width,
-        height,
-        min_m: 0.0,
-        max_m: 65535.0,
-        cell_size_m: 1.0,
-        georef: None,
+/// What the reader of a 16-bit heightmap is told about it where no sidecar
+/// says (or to override the sidecar): the metres of its lowest and highest
+/// codes, and its cell size.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Stated {
+    pub range: Option<(f64, f64)>,
+    pub cell_size: Option<f64>,
+}
+
+impl Stated {
+    /// Refuses a range that is not finite and increasing, or a cell size that
+    /// is not finite and positive.
+    pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
+        if let Some((lo, hi)) = self.range
+            && !(lo.is_finite() && hi.is_finite() && hi > lo)
+        {
+            return Err((
+                "range",
+                format!("range must be two finite heights, the first lower, not ({lo}, {hi})"),
+            ));
+        }
+        if let Some(c) = self.cell_size
+            && !(c.is_finite() && c > 0.0)
+        {
+            return Err((
+                "cell_size",
+                format!("cell_size must be a finite number of metres > 0, not {c}"),
+            ));
+        }
+        Ok(())
     }
+}
+
+/// The sidecar of a `width`×`height` heightmap of `path`: its own (`sc`),
+/// with what the user stated replacing its fields; without one, built from
+/// what the user stated, which must then give both the range and the cell
+/// size (a 16-bit file alone does not say what its codes mean: read as
+/// metres on 1 m cells, they would be silently wrong).
+pub fn resolve(
+    sc: Option<Sidecar>,
+    stated: &Stated,
+    width: usize,
+    height: usize,
+    path: &Path,
+) -> Result<Sidecar> {
+    stated
+        .check()
+        .map_err(|(_, why)| Error::parameter(format!("{}: {why}", path.display())))?;
+    let mut sc = match (sc, stated.range, stated.cell_size) {
+        (Some(sc), _, _) => sc,
+        (None, Some((min_m, max_m)), Some(cell_size_m)) => Sidecar {
+            format: SIDECAR_FORMAT.to_string(),
+            version: 1,
+            width,
+            height,
+            min_m,
+            max_m,
+            cell_size_m,
+            georef: None,
+        },
+        (None, range, cell) => {
+            let missing = match (range, cell) {
+                (None, None) => "the heights of its lowest and highest codes and its cell size",
+                (None, Some(_)) => "the heights of its lowest and highest codes",
+                _ => "its cell size",
+            };
+            return Err(Error::decode(
+                path,
+                format!(
+                    "no sidecar {} says {missing}: state them (Load's `range: (lo, hi)` and \
+                     `cell_size`, or the command's --range and --input-cell-size), or write the \
+                     sidecar",
+                    sidecar_path(path).display()
+                ),
+            ));
+        }
+    };
+    if let Some((lo, hi)) = stated.range {
+        (sc.min_m, sc.max_m) = (lo, hi);
+    }
+    if let Some(c) = stated.cell_size {
+        sc.cell_size_m = c;
+    }
+    Ok(sc)
 }

@@ -34,7 +34,17 @@ pub use export::{CompressionParam, SampleTypeParam};
 pub enum Node {
     /// Reads a heightfield file (any format styledem reads), relative to the
     /// graph file's directory.
-    Load { path: String },
+    Load {
+        path: String,
+        /// A 16-bit PNG or RAW heightmap's heights of code 0 and the top
+        /// code, in metres (required without its sidecar; replaces the
+        /// sidecar's).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        range: Option<(f64, f64)>,
+        /// Its cell size in metres (likewise).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        cell_size: Option<f64>,
+    },
     /// Resamples to square cells of `cell_size` metres, or to `width`×`height`
     /// cells over the same extent.
     Resample {
@@ -514,7 +524,20 @@ impl Node {
     /// Files the node reads, whose bytes are part of its cache key.
     pub fn files(&self, graph_dir: &Path) -> Vec<PathBuf> {
         match self {
-            Node::Load { path } => vec![graph_dir.join(path)],
+            Node::Load { path, .. } => {
+                let p = graph_dir.join(path);
+                // A 16-bit heightmap's sidecar decides its heights too.
+                let sc = crate::io::sidecar::sidecar_path(&p);
+                let heightmap = matches!(
+                    crate::io::Format::from_path(&p),
+                    Ok(crate::io::Format::Png16 | crate::io::Format::Raw16)
+                );
+                if heightmap && sc.is_file() {
+                    vec![p, sc]
+                } else {
+                    vec![p]
+                }
+            }
             Node::Sketch {
                 image: Some(img), ..
             }
@@ -540,6 +563,13 @@ impl Node {
     /// offending field and why.
     pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
         match self {
+            Node::Load {
+                range, cell_size, ..
+            } => crate::io::sidecar::Stated {
+                range: *range,
+                cell_size: *cell_size,
+            }
+            .check(),
             Node::Resample {
                 cell_size,
                 width,
@@ -630,7 +660,17 @@ impl Node {
     /// Computes the node's value from its inputs' values (in [`Self::inputs`] order).
     pub fn run(&self, ctx: &RunContext<'_>, inputs: &[&Value]) -> Result<Value> {
         match self {
-            Node::Load { path } => load::run(&ctx.graph_dir.join(path)),
+            Node::Load {
+                path,
+                range,
+                cell_size,
+            } => load::run(
+                &ctx.graph_dir.join(path),
+                &crate::io::sidecar::Stated {
+                    range: *range,
+                    cell_size: *cell_size,
+                },
+            ),
             Node::Resample {
                 cell_size,
                 width,
