@@ -222,6 +222,59 @@ fn heightmaps_without_a_sidecar_need_their_range_and_cell_size_stated() {
     }
 }
 
+/// A damaged deflate chunk is refused, never read as other heights: every
+/// one of 300 single-byte changes inside the compressed data gives an
+/// error or exactly the heights written (the zlib checksum is verified).
+#[test]
+fn damaged_deflate_data_is_refused_not_read_as_other_heights() {
+    let dir = tempfile::tempdir().unwrap();
+    let hf = terrain(120, 90, utm());
+    let path = dir.path().join("d.tif");
+    io::write(&hf, &path, &WriteOptions::default()).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let mut d = tiff::decoder::Decoder::new(std::io::Cursor::new(&bytes)).unwrap();
+    let offsets = d.get_tag_u64_vec(tiff::tags::Tag::StripOffsets).unwrap();
+    let counts = d.get_tag_u64_vec(tiff::tags::Tag::StripByteCounts).unwrap();
+    let ranges: Vec<(usize, usize)> = offsets
+        .iter()
+        .zip(&counts)
+        .map(|(&o, &c)| (o as usize, c as usize))
+        .collect();
+    let total: usize = ranges.iter().map(|r| r.1).sum();
+    let (mut refused, mut same) = (0, 0);
+    for k in 0..300usize {
+        // A position inside the chunks' bytes, spread over all of them.
+        let mut at = (k * 7919) % total;
+        let (start, _) = ranges
+            .iter()
+            .find(|&&(_, c)| {
+                if at < c {
+                    true
+                } else {
+                    at -= c;
+                    false
+                }
+            })
+            .unwrap();
+        let mut m = bytes.clone();
+        m[start + at] ^= 1 << (k % 8);
+        match io::geotiff::read_bytes(&m, &path) {
+            Err(e) => {
+                assert!(e.to_string().contains("d.tif"), "{e}");
+                refused += 1;
+            }
+            Ok(back) => {
+                assert!(
+                    back.data() == hf.data(),
+                    "mutation {k} read as other heights"
+                );
+                same += 1;
+            }
+        }
+    }
+    assert!(refused > 250, "{refused} refused, {same} unchanged");
+}
+
 #[test]
 fn formats_that_cannot_hold_voids_refuse_them() {
     let dir = tempfile::tempdir().unwrap();

@@ -246,7 +246,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
     let matrix = tag_f64s(&mut d, Tag::ModelTransformationTag);
 
     let (w, h) = (w as usize, h as usize);
-    let data = decode_parallel(&mut d, bytes, w, h, path)?;
+    let data = decode_parallel(&mut d, bytes, w, h, compression, path)?;
     let nodata32 = nodata.map(|n| n as f32);
     let is_void = |v: f32| v.is_nan() || nodata32.is_some_and(|n| v == n);
     let voids = if data.par_iter().any(|&v| is_void(v)) {
@@ -335,6 +335,7 @@ fn decode_parallel(
     bytes: &[u8],
     w: usize,
     h: usize,
+    compression: u16,
     path: &Path,
 ) -> Result<Vec<f32>> {
     let err = |e| map_tiff_err(path, e);
@@ -354,6 +355,24 @@ fn decode_parallel(
             format!("invalid TIFF: {count} chunks for a {w}×{h} grid of {cw}×{ch} chunks"),
         ));
     }
+    // Deflate chunks' byte ranges, for their checksums.
+    let deflated = if matches!(compression, 8 | 32946) {
+        let (offsets, counts) = match d.get_chunk_type() {
+            tiff::decoder::ChunkType::Strip => (Tag::StripOffsets, Tag::StripByteCounts),
+            tiff::decoder::ChunkType::Tile => (Tag::TileOffsets, Tag::TileByteCounts),
+        };
+        let offsets = d.get_tag_u64_vec(offsets).map_err(err)?;
+        let counts = d.get_tag_u64_vec(counts).map_err(err)?;
+        if offsets.len() != count || counts.len() != count {
+            return Err(Error::decode(
+                path,
+                "invalid TIFF: the chunks' offsets and byte counts do not match their number",
+            ));
+        }
+        Some((offsets, counts))
+    } else {
+        None
+    };
     let mut data = vec![0.0f32; w * h];
     data.par_chunks_mut(ch * w).enumerate().try_for_each_init(
         || {
@@ -378,6 +397,10 @@ fn decode_parallel(
                         "invalid TIFF: chunk sizes do not tile the image",
                     ));
                 }
+                if let Some((offsets, counts)) = &deflated {
+                    let k = idx as usize;
+                    verify_zlib(bytes, offsets[k], counts[k], k, path)?;
+                }
                 let res = dec.read_chunk(idx).map_err(err)?;
                 put_chunk(res, out, w, x0, dw, dh).map_err(|r| Error::decode(path, r))?;
             }
@@ -385,6 +408,36 @@ fn decode_parallel(
         },
     )?;
     Ok(data)
+}
+
+/// Checks one deflate chunk's zlib stream to its end, Adler-32 included: the
+/// TIFF decoder stops reading a chunk once it has its bytes, before the
+/// checksum, so a damaged chunk could decode to wrong heights without an
+/// error. Inflates into a small buffer that is thrown away.
+fn verify_zlib(bytes: &[u8], offset: u64, count: u64, chunk: usize, path: &Path) -> Result<()> {
+    let corrupt = |why: String| Error::decode(path, format!("deflate chunk {chunk}: {why}"));
+    let start = usize::try_from(offset).map_err(|_| corrupt("beyond the file".into()))?;
+    let end = usize::try_from(offset.saturating_add(count))
+        .ok()
+        .filter(|&e| e <= bytes.len())
+        .ok_or_else(|| corrupt("runs past the end of the file".into()))?;
+    let input = &bytes[start..end];
+    let mut z = flate2::Decompress::new(true);
+    let mut sink = vec![0u8; 1 << 16];
+    loop {
+        let before = (z.total_in(), z.total_out());
+        let at = z.total_in() as usize;
+        let status = z
+            .decompress(&input[at..], &mut sink, flate2::FlushDecompress::None)
+            .map_err(|e| corrupt(format!("corrupt ({e})")))?;
+        match status {
+            flate2::Status::StreamEnd => return Ok(()),
+            _ if (z.total_in(), z.total_out()) == before => {
+                return Err(corrupt("truncated (the stream does not end)".into()));
+            }
+            _ => {}
+        }
+    }
 }
 
 /// Converts one decoded chunk (`dw`×`dh` samples) into `out` at column `x0`.
