@@ -141,6 +141,15 @@ fn ascii_grid_is_exact() {
     assert_eq!(ga.transform, gb.transform);
 }
 
+/// The largest difference between two grids' heights.
+fn worst_difference(a: &Heightfield, b: &Heightfield) -> f64 {
+    a.data()
+        .iter()
+        .zip(b.data())
+        .map(|(x, y)| (*x as f64 - *y as f64).abs())
+        .fold(0.0, f64::max)
+}
+
 #[test]
 fn png16_and_raw_are_within_one_quantisation_step() {
     let dir = tempfile::tempdir().unwrap();
@@ -151,12 +160,7 @@ fn png16_and_raw_are_within_one_quantisation_step() {
         let path = dir.path().join(name);
         let back = roundtrip(&hf, &path, &WriteOptions::default());
         assert_eq!((back.width(), back.height()), (211, 97));
-        let worst = hf
-            .data()
-            .iter()
-            .zip(back.data())
-            .map(|(a, b)| (*a as f64 - *b as f64).abs())
-            .fold(0.0, f64::max);
+        let worst = worst_difference(&hf, &back);
         assert!(
             worst <= step * 0.5 + 1e-4,
             "{name}: worst {worst} step {step}"
@@ -201,12 +205,7 @@ fn heightmaps_without_a_sidecar_need_their_range_and_cell_size_stated() {
         let back = io::read_with(&path, &stated).unwrap();
         assert_eq!(back.cell_size(), 30.0);
         let step = (s.max - s.min) as f64 / 65535.0;
-        let worst = hf
-            .data()
-            .iter()
-            .zip(back.data())
-            .map(|(a, b)| (*a as f64 - *b as f64).abs())
-            .fold(0.0, f64::max);
+        let worst = worst_difference(&hf, &back);
         assert!(worst <= step + 1e-3, "{name}: {worst}");
         // A range that is not one is refused, not read.
         let e = io::read_with(
