@@ -8,6 +8,29 @@
 
 use std::path::{Path, PathBuf};
 
+/// The most characters of anything read (a path, a message) that an error
+/// quotes; longer text is cut to its start and end around a count of what
+/// was left out (a 50 MB path in a graph made a 275 MB message).
+pub const EXCERPT_CHARS: usize = 1000;
+
+/// `text` as an error quotes it: whole up to [`EXCERPT_CHARS`], otherwise its
+/// first and last parts around how many characters were left out.
+pub fn excerpt(text: &str) -> std::borrow::Cow<'_, str> {
+    let n = text.chars().count();
+    if n <= EXCERPT_CHARS {
+        return text.into();
+    }
+    let (head, tail) = (EXCERPT_CHARS * 2 / 3, EXCERPT_CHARS / 3);
+    let start: String = text.chars().take(head).collect();
+    let end: String = text.chars().skip(n - tail).collect();
+    format!("{start}… ({} characters left out) …{end}", n - head - tail).into()
+}
+
+/// A path as errors show it (see [`excerpt`]).
+pub fn shown(path: &Path) -> String {
+    excerpt(&path.display().to_string()).into_owned()
+}
+
 /// Result alias used throughout the library.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
@@ -15,11 +38,11 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// The file is truncated, corrupt or inconsistent.
-    #[error("{}: {reason}", path.display())]
+    #[error("{}: {}", shown(path), excerpt(reason))]
     Decode { path: PathBuf, reason: String },
 
     /// The file uses a feature this tool does not read or write.
-    #[error("{}: {what} is not supported{}", path.display(), hint.as_deref().map(|h| format!(" ({h})")).unwrap_or_default())]
+    #[error("{}: {what} is not supported{}", shown(path), hint.as_deref().map(|h| format!(" ({h})")).unwrap_or_default())]
     Unsupported {
         path: PathBuf,
         what: String,
@@ -27,24 +50,24 @@ pub enum Error {
     },
 
     /// The file claims a size beyond what this tool will allocate.
-    #[error("{}: {reason}", path.display())]
+    #[error("{}: {}", shown(path), excerpt(reason))]
     Limits { path: PathBuf, reason: String },
 
     /// The value cannot be written in the requested format.
-    #[error("{}: {reason}", path.display())]
+    #[error("{}: {}", shown(path), excerpt(reason))]
     Encode { path: PathBuf, reason: String },
 
     /// A model directory is missing a file or a tensor, or its files disagree
     /// with its card.
-    #[error("{}: {reason}", path.display())]
+    #[error("{}: {}", shown(path), excerpt(reason))]
     Model { path: PathBuf, reason: String },
 
     /// A parameter given by the caller is out of range or inconsistent.
-    #[error("{0}")]
+    #[error("{}", excerpt(.0))]
     Parameter(String),
 
     /// The operating system refused a read or a write.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {source}", shown(path))]
     Io {
         path: PathBuf,
         #[source]
@@ -110,5 +133,23 @@ impl Error {
 
     pub(crate) fn parameter(reason: impl Into<String>) -> Self {
         Error::Parameter(reason.into())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn excerpts_keep_short_text_and_cut_long_text_to_its_ends() {
+        assert_eq!(excerpt("short"), "short");
+        let long = format!("{}{}", "a".repeat(5000), "end");
+        let e = excerpt(&long);
+        assert!(e.len() < EXCERPT_CHARS + 100, "{}", e.len());
+        assert!(e.starts_with("aaa") && e.ends_with("end") && e.contains("characters left out"));
+        // Cut on characters, not bytes.
+        let wide = "é".repeat(3000);
+        let left = 3000 - EXCERPT_CHARS * 2 / 3 - EXCERPT_CHARS / 3;
+        assert!(excerpt(&wide).contains(&format!("({left} characters left out)")));
     }
 }

@@ -545,6 +545,18 @@ fn graph_report(e: &GraphError) -> miette::Report {
     if let Some(h) = &e.help {
         d = d.with_help(h.clone());
     }
+    // The snippet shows the span's line; a line too long to quote (see
+    // `excerpt`) leaves the headline's line and column alone.
+    let line_len = e.span.as_ref().map_or(0, |span| {
+        let text = &e.source_text;
+        let at = span.start.min(text.len());
+        let start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+        let end = text[at..].find('\n').map_or(text.len(), |i| at + i);
+        end - start
+    });
+    if line_len > styledem::error::EXCERPT_CHARS {
+        return miette::Report::new(d);
+    }
     miette::Report::new(d).with_source_code(miette::NamedSource::new(
         e.file.display().to_string(),
         e.source_text.to_string(),

@@ -484,6 +484,35 @@ fn a_heightmap_without_its_sidecar_loads_only_with_its_range_and_cells_stated() 
     );
 }
 
+/// Messages quote a bounded excerpt of what they name: a 5 MB path in a
+/// graph gives a short message (the line and column, the path's start and
+/// end), not megabytes.
+#[test]
+fn errors_quote_a_bounded_excerpt_of_a_huge_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    let long = "y".repeat(5_000_000);
+    std::fs::write(
+        &g,
+        format!("Graph(format: 1, nodes: {{ \"a\": Load(path: \"{long}.tif\"), \"o\": Export(input: \"a\", path: \"o.tif\") }})"),
+    )
+    .unwrap();
+    for cmd in ["build", "check"] {
+        let out = styledem(&[os(cmd), g.as_os_str()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.len() < 4000, "{cmd}: {} bytes", err.len());
+        if cmd == "build" {
+            assert!(!out.status.success());
+            assert!(
+                err.contains("g.ron:1:")
+                    && err.contains("characters left out")
+                    && err.contains(".tif"),
+                "{err}"
+            );
+        }
+    }
+}
+
 #[test]
 fn temporaries_left_by_killed_builds_are_swept_and_live_ones_kept() {
     let dir = tempfile::tempdir().unwrap();

@@ -65,9 +65,13 @@ impl GraphError {
 impl GraphError {
     /// `FILE:LINE:COL: message`, without the help.
     pub fn headline(&self) -> String {
+        let (file, message) = (
+            crate::error::shown(&self.file),
+            crate::error::excerpt(&self.message),
+        );
         match self.line_col() {
-            Some((l, c)) => format!("{}:{l}:{c}: {}", self.file.display(), self.message),
-            None => format!("{}: {}", self.file.display(), self.message),
+            Some((l, c)) => format!("{file}:{l}:{c}: {message}"),
+            None => format!("{file}: {message}"),
         }
     }
 }
