@@ -11,15 +11,44 @@ use crate::error::{Error, Result};
 /// Readers check a header against it before allocating anything.
 pub const MAX_CELLS: u64 = 1 << 30;
 
-/// Checks a claimed grid size against [`MAX_CELLS`]; returns the cell count.
+/// The default cell budget: 2^28 cells (1 GiB of `f32` a grid), so that a
+/// parameter that multiplies a grid (a Resample to a tiny cell size, a huge
+/// Sketch) is refused before it runs for minutes and gigabytes. The CLI's
+/// `--max-cells` raises it up to [`MAX_CELLS`].
+pub const DEFAULT_CELL_BUDGET: u64 = 1 << 28;
+
+static CELL_BUDGET: std::sync::atomic::AtomicU64 =
+    std::sync::atomic::AtomicU64::new(DEFAULT_CELL_BUDGET);
+
+/// Sets the largest grid any reader or node will allocate (clamped to 1 …
+/// [`MAX_CELLS`]); returns the budget in force.
+pub fn set_cell_budget(cells: u64) -> u64 {
+    let b = cells.clamp(1, MAX_CELLS);
+    CELL_BUDGET.store(b, std::sync::atomic::Ordering::Relaxed);
+    b
+}
+
+/// The cell budget in force (see [`set_cell_budget`]).
+pub fn cell_budget() -> u64 {
+    CELL_BUDGET.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Checks a claimed grid size against the cell budget before anything is
+/// allocated; returns the cell count.
 pub fn check_size(width: u64, height: u64) -> std::result::Result<usize, String> {
     if width == 0 || height == 0 {
         return Err(format!("grid size {width}×{height} is empty"));
     }
     let cells = width.saturating_mul(height);
-    if cells > MAX_CELLS {
+    let budget = cell_budget();
+    if cells > budget {
+        let hint = if budget < MAX_CELLS {
+            format!(" (--max-cells raises it, up to {MAX_CELLS})")
+        } else {
+            String::new()
+        };
         return Err(format!(
-            "grid size {width}×{height} ({cells} cells) exceeds the limit of {MAX_CELLS} cells"
+            "grid size {width}×{height} ({cells} cells) exceeds the limit of {budget} cells{hint}"
         ));
     }
     Ok(cells as usize)

@@ -24,6 +24,11 @@ Errors in input files print one line naming the file and exit with code 2."
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// The largest grid, in cells, that a file or node may make (default
+    /// 2^28: 1 GiB of heights; at most 2^30). Larger ones are refused before
+    /// anything is allocated.
+    #[arg(long, global = true, value_name = "CELLS")]
+    max_cells: Option<u64>,
 }
 
 /// What a 16-bit PNG or RAW heightmap without a sidecar does not say.
@@ -669,6 +674,9 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    if let Some(n) = cli.max_cells {
+        styledem::heightfield::set_cell_budget(n);
+    }
     match cli.command {
         Command::Build(a) => build_cmd(a),
         Command::Metrics {

@@ -484,6 +484,41 @@ fn a_heightmap_without_its_sidecar_loads_only_with_its_range_and_cells_stated() 
     );
 }
 
+/// A node whose output would exceed the cell budget is refused before it
+/// allocates (a Resample of a small tile to 0.5 m cells ran 22 s and took
+/// 2 GB before); `--max-cells` sets the budget.
+#[test]
+fn grids_beyond_the_cell_budget_are_refused_before_allocating() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    std::fs::write(
+        &g,
+        "Graph(format: 1, nodes: { \"s\": Sketch(width: 100, height: 100, cell_size: 90.0, base: 5.0), \"r\": Resample(input: \"s\", cell_size: 0.5), \"o\": Export(input: \"r\", path: \"o.tif\") })",
+    )
+    .unwrap();
+    let out = styledem(&[os("build"), g.as_os_str()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("\"r\"") && err.contains("18000×18000") && err.contains("--max-cells"),
+        "{err}"
+    );
+    assert!(!dir.path().join("o.tif").exists());
+    // A smaller budget refuses the sketch itself; the default builds it.
+    std::fs::write(
+        &g,
+        "Graph(format: 1, nodes: { \"s\": Sketch(width: 100, height: 100, cell_size: 90.0, base: 5.0), \"o\": Export(input: \"s\", path: \"o.tif\") })",
+    )
+    .unwrap();
+    let out = styledem(&[os("build"), g.as_os_str(), os("--max-cells"), os("5000")]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("limit of 5000 cells"),
+        "{err}"
+    );
+    assert!(styledem(&[os("build"), g.as_os_str()]).status.success());
+}
+
 /// Messages quote a bounded excerpt of what they name: a 5 MB path in a
 /// graph gives a short message (the line and column, the path's start and
 /// end), not megabytes.

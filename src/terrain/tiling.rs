@@ -104,12 +104,12 @@ impl Layout {
             .saturating_mul(step)
             .saturating_mul((2 * ky as u64).saturating_mul(step));
         let patch_cells = (patch as u64).saturating_mul(patch as u64);
-        if padded.max(patch_cells) > crate::heightfield::MAX_CELLS {
+        let budget = crate::heightfield::cell_budget();
+        if padded.max(patch_cells) > budget {
             return Err(Error::parameter(format!(
                 "patches of {patch}² over a {width}×{height} grid need {} cells, more than the \
-                 limit of {}",
+                 limit of {budget}",
                 padded.max(patch_cells),
-                crate::heightfield::MAX_CELLS
             )));
         }
         Ok(Layout {
