@@ -193,7 +193,7 @@ pub fn write_engine_tiles(
     // removed, so that an earlier, larger world's tiles are not imported
     // with the new ones. Files the list does not name are never touched.
     let manifest = dir.join("world.json");
-    let previous: Vec<String> = std::fs::read(&manifest)
+    let previous: Vec<String> = crate::io::read_file(&manifest)
         .ok()
         .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
         .filter(|v| v["format"] == world.format)
