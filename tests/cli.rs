@@ -623,3 +623,189 @@ fn completions_and_the_man_page_come_from_the_cli() {
         Some(2)
     );
 }
+
+/// Every output file under `dir` (hidden files, the transaction's, left
+/// out) with its digest.
+fn output_set(dir: &Path) -> std::collections::BTreeMap<String, blake3::Hash> {
+    let mut set = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if e.file_name().to_string_lossy().starts_with('.') {
+                continue;
+            }
+            if e.file_type().unwrap().is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                set.insert(rel, blake3::hash(&std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    set
+}
+
+/// Hidden files of the transaction (journals, staged temporaries) under `dir`.
+fn transaction_files(dir: &Path) -> Vec<String> {
+    let mut found = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if e.file_type().unwrap().is_dir() {
+                stack.push(e.path());
+            } else if name.contains(io::commit::JOURNAL_MARK)
+                || name.contains(io::commit::STAGED_MARK)
+            {
+                found.push(name);
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn builds_killed_at_random_moments_leave_the_old_outputs_or_the_new() {
+    // The example world of engine tiles (two Exports: eight tiles, two
+    // world.json, a preview), in two versions whose every output differs.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("data")).unwrap();
+    std::fs::copy(
+        root.join("graphs/data/N28E083-annapurna.tif"),
+        dir.path().join("data/N28E083-annapurna.tif"),
+    )
+    .unwrap();
+    let text = std::fs::read_to_string(root.join("graphs/world-tiles.ron")).unwrap();
+    assert!(text.contains("x: 100,"));
+    let versions = [text.clone(), text.replace("x: 100,", "x: 140,")];
+    let g = dir.path().join("world.ron");
+    let out = dir.path().join("out");
+    let build = |v: usize| {
+        std::fs::write(&g, &versions[v]).unwrap();
+        Command::new(env!("CARGO_BIN_EXE_styledem"))
+            .args([os("build"), g.as_os_str(), os("-j"), os("1")])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let mut sets = Vec::new();
+    let mut full = std::time::Duration::ZERO;
+    for v in [0, 1, 0] {
+        let t = std::time::Instant::now();
+        assert!(build(v).wait().unwrap().success());
+        full = full.max(t.elapsed());
+        sets.push(output_set(&out));
+    }
+    let (old, new) = (&sets[0], &sets[1]);
+    assert_eq!(&sets[2], old, "a build of the same graph is the same set");
+    assert_eq!(old.len(), 11, "{old:?}");
+    let differ = old.iter().filter(|(k, d)| new.get(*k) != Some(d)).count();
+    assert!(
+        differ >= 9,
+        "only {differ} files differ between the versions"
+    );
+
+    // Kill moments spread over a whole (cached) build and a little beyond,
+    // from a fixed sequence.
+    let mut state = 0x6b11u64;
+    let mut next = || {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        (z ^ (z >> 31)) as f64 / u64::MAX as f64
+    };
+    let mut now = 0;
+    let (mut kept, mut replaced, mut rolled) = (0, 0, 0);
+    for trial in 0..20 {
+        let target = 1 - now;
+        let mut child = build(target);
+        std::thread::sleep(full.mul_f64(1.2 * next()));
+        let _ = child.kill();
+        child.wait().unwrap();
+        // Whatever the moment, each file is whole: the old one or the new.
+        let seen = output_set(&out);
+        for (k, d) in &seen {
+            assert!(
+                old.get(k) == Some(d) || new.get(k) == Some(d),
+                "trial {trial}: {k} is neither version"
+            );
+        }
+        // Finishing what the killed build left gives one whole set.
+        // (The graph's directory is the output directory; its Exports
+        // write under out/.)
+        let pending = !transaction_files(dir.path()).is_empty();
+        io::commit::recover(dir.path());
+        assert!(
+            transaction_files(dir.path()).is_empty(),
+            "trial {trial}: {:?} left after recovery",
+            transaction_files(dir.path())
+        );
+        let after = output_set(&out);
+        let sets = [old, new];
+        let whole = if &after == sets[now] {
+            now
+        } else if &after == sets[target] {
+            target
+        } else {
+            let mixed: Vec<&String> = after
+                .iter()
+                .filter(|(k, d)| sets[now].get(*k) != Some(d))
+                .map(|(k, _)| k)
+                .collect();
+            panic!("trial {trial}: a mix of both versions (changed: {mixed:?})");
+        };
+        match (whole == target, pending && seen != after) {
+            (_, true) => rolled += 1,
+            (true, false) => replaced += 1,
+            (false, false) => kept += 1,
+        }
+        now = whole;
+    }
+    eprintln!(
+        "20 kills: {kept} left the old set, {replaced} the new, {rolled} were finished by recovery"
+    );
+    // The next build completes and leaves no temporary behind.
+    assert!(build(1 - now).wait().unwrap().success());
+    assert_eq!(&output_set(&out), [old, new][1 - now]);
+    assert!(transaction_files(dir.path()).is_empty());
+}
+
+#[test]
+fn check_refuses_windows_and_patches_no_grid_can_have() {
+    // `check` reads no input, so these are refused from the graph alone,
+    // at their field (before: `check` passed them and `build` refused).
+    let dir = tempfile::tempdir().unwrap();
+    for (node, field, expect) in [
+        (
+            "Crop(input: \"a\", x: 18446744073709551615, y: 0, width: 2, height: 2)",
+            "x: ",
+            "lies beyond any grid",
+        ),
+        (
+            "Crop(input: \"a\", x: 0, y: 0, width: 4294967296, height: 4294967296)",
+            "width: ",
+            "exceeds the limit",
+        ),
+        (
+            "Tile(input: \"a\", size: 1000000)",
+            "size: ",
+            "exceeds the limit",
+        ),
+    ] {
+        let text = format!(
+            "Graph(format: 1, nodes: {{\n  \"a\": Load(path: \"in.tif\"),\n  \"b\": {node},\n}})\n"
+        );
+        let g = dir.path().join("g.ron");
+        std::fs::write(&g, &text).unwrap();
+        let out = styledem(&[os("check"), g.as_os_str()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{node}: {err}");
+        let col = text.lines().nth(2).unwrap().find(field).unwrap() + field.len() + 1;
+        assert!(err.contains(&format!("g.ron:3:{col}:")), "{node}: {err}");
+        assert!(err.contains(expect), "{node}: {err}");
+    }
+}

@@ -186,6 +186,9 @@ pub fn build_cancellable(
     let order = validate(g)?;
     check_export_paths(g, opts.allow_outside_out)?;
     check_export_targets(g, &opts.out_dir, opts.allow_outside_out)?;
+    // A build replaces all its outputs or none, even when killed
+    // (`io::commit`); beginning finishes what a killed build left.
+    let mut txn = crate::io::commit::Transaction::begin(&opts.out_dir);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.jobs.unwrap_or(0))
         .build()
@@ -241,7 +244,7 @@ pub fn build_cancellable(
     if cancelled() {
         return Err(superseded());
     }
-    // Exports, in name order.
+    // Exports, in name order, staged in one transaction.
     let mut outputs = Vec::new();
     for (id, node) in &g.nodes {
         let Node::Export {
@@ -267,13 +270,14 @@ pub fn build_cancellable(
         };
         if let Some(spec) = tiles {
             let dir = opts.out_dir.join(path);
-            let written = write_engine_tiles(value, &dir, spec, opts.locked).map_err(|e| {
-                g.error(
-                    GraphErrorKind::Node,
-                    g.field_span(id, "tiles"),
-                    format!("node {id:?} (Export): {e}"),
-                )
-            })?;
+            let written =
+                write_engine_tiles(value, &dir, spec, &mut txn, opts.locked).map_err(|e| {
+                    g.error(
+                        GraphErrorKind::Node,
+                        g.field_span(id, "tiles"),
+                        format!("node {id:?} (Export): {e}"),
+                    )
+                })?;
             for (target, outcome, digest) in written {
                 outputs.push(OutputReport {
                     node: id.clone(),
@@ -290,14 +294,16 @@ pub fn build_cancellable(
             .chain(metrics.iter().map(|p| (p, Artifact::Metrics, "metrics")));
         for (p, artifact, field) in files {
             let target = opts.out_dir.join(p);
-            let (outcome, digest) = write_if_changed(value, &target, &wopts, artifact, opts.locked)
-                .map_err(|e| {
-                    g.error(
-                        GraphErrorKind::Node,
-                        g.field_span(id, field),
-                        format!("node {id:?} (Export): {e}"),
-                    )
-                })?;
+            let (outcome, digest) =
+                write_if_changed(value, &target, &wopts, artifact, &mut txn, opts.locked).map_err(
+                    |e| {
+                        g.error(
+                            GraphErrorKind::Node,
+                            g.field_span(id, field),
+                            format!("node {id:?} (Export): {e}"),
+                        )
+                    },
+                )?;
             outputs.push(OutputReport {
                 node: id.clone(),
                 path: target.display().to_string(),
@@ -306,6 +312,14 @@ pub fn build_cancellable(
             });
         }
     }
+
+    txn.commit().map_err(|e| {
+        g.error(
+            GraphErrorKind::Io,
+            None,
+            format!("cannot replace the outputs: {e}"),
+        )
+    })?;
 
     let records: BTreeMap<&str, &NodeRecord> =
         done.iter().map(|(k, d)| (k.as_str(), &d.record)).collect();

@@ -13,6 +13,7 @@
 //! renamed over the target, so a failed write never leaves a half-written file.
 
 pub mod asc;
+pub mod commit;
 pub mod engine_tiles;
 pub mod geotiff;
 pub mod gltf;
@@ -293,7 +294,7 @@ fn temp_owner(name: &str) -> Option<u32> {
 /// Whether process `pid` may still own `path`: on Linux, whether it runs;
 /// elsewhere (no portable check without a dependency), whether the file
 /// changed within the last day.
-fn process_alive(pid: u32, path: &Path) -> bool {
+pub(crate) fn process_alive(pid: u32, path: &Path) -> bool {
     if cfg!(target_os = "linux") {
         Path::new("/proc").join(pid.to_string()).exists()
     } else {

@@ -1,9 +1,10 @@
 //! `Export(input, path, preview, sample_type, compression, max_vertices)`: the
 //! engine writes the input's value to `path` under the output directory
 //! (in the format of its extension; `.glb` a glTF mesh, decimated to at most
-//! `max_vertices`), atomically and only when the bytes change, its hillshade
-//! preview when `preview` is given, and its realism metrics (JSON) when
-//! `metrics` is given.
+//! `max_vertices`) only when the bytes change, its hillshade preview when
+//! `preview` is given, and its realism metrics (JSON) when `metrics` is
+//! given. Every file of a build is staged in one [`Transaction`] and replaced
+//! together with the others when the build commits.
 
 use std::path::{Path, PathBuf};
 
@@ -11,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::graph::Value;
+use crate::io::commit::Transaction;
 use crate::io::{Compression, SampleType, WriteOptions};
 
 /// 2: glTF mesh output.
@@ -72,16 +74,17 @@ pub enum Outcome {
     Removed,
 }
 
-static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-
-/// Writes `value` to `target` (and its sidecar, for 16-bit heightmaps) only if
-/// the bytes differ from what is there. With `dry_run`, only says whether they
-/// would. Returns the outcome and the blake3 digest of the target's bytes.
+/// Stages `value` for `target` (and its sidecar, for 16-bit heightmaps) in
+/// `txn`: written to a temporary and, if the bytes differ from what is
+/// there, renamed over it when the transaction commits. With `dry_run`,
+/// only says whether they would change. Returns the outcome and the blake3
+/// digest of the new bytes.
 pub fn write_if_changed(
     value: &Value,
     target: &Path,
     options: &WriteOptions,
     artifact: Artifact,
+    txn: &mut Transaction,
     dry_run: bool,
 ) -> Result<(Outcome, [u8; 32])> {
     let hf = super::heightfield(value)?;
@@ -91,73 +94,52 @@ pub fn write_if_changed(
     if artifact == Artifact::Heightfield && int16 {
         crate::io::check_int16_range(hf, target)?;
     }
-    let dir = target.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let name = target
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_default();
-    // The temporary keeps the extension, so the format is the same.
-    let tmp = dir.join(format!(
-        ".styledem-{}-{}-{name}",
-        std::process::id(),
-        COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-    ));
-    let result = (|| {
-        match artifact {
-            Artifact::Preview => crate::io::preview::write(hf, &tmp, None)?,
-            Artifact::Heightfield => crate::io::write(hf, &tmp, options)?,
-            Artifact::Metrics => {
-                let m = crate::terrain::metrics::metrics(hf)?;
-                let mut text = serde_json::to_vec_pretty(&m)
-                    .map_err(|e| Error::encode(&tmp, e.to_string()))?;
-                text.push(b'\n');
-                std::fs::write(&tmp, text).map_err(|e| Error::io(&tmp, e))?;
-            }
+    let tmp = txn.temp(target)?;
+    match artifact {
+        Artifact::Preview => crate::io::preview::write(hf, &tmp, None)?,
+        Artifact::Heightfield => crate::io::write(hf, &tmp, options)?,
+        Artifact::Metrics => {
+            let m = crate::terrain::metrics::metrics(hf)?;
+            let mut text =
+                serde_json::to_vec_pretty(&m).map_err(|e| Error::encode(&tmp, e.to_string()))?;
+            text.push(b'\n');
+            std::fs::write(&tmp, text).map_err(|e| Error::io(&tmp, e))?;
         }
-        let pairs: Vec<(PathBuf, PathBuf)> = std::iter::once((tmp.clone(), target.to_path_buf()))
-            .chain(
-                [&tmp]
-                    .into_iter()
-                    .map(|t| crate::io::sidecar::sidecar_path(t))
-                    .filter(|s| s.exists())
-                    .map(|s| (s, crate::io::sidecar::sidecar_path(target))),
-            )
-            .collect();
-        let new = std::fs::read(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        let digest = *blake3::hash(&new).as_bytes();
-        let changed = pairs.iter().any(|(t, real)| {
-            let a = std::fs::read(t).ok();
-            let b = std::fs::read(real).ok();
-            a.is_none() || a != b
-        });
-        let outcome = match (changed, dry_run) {
-            (false, _) => Outcome::Unchanged,
-            (true, true) => Outcome::WouldChange,
-            (true, false) => {
-                for (t, real) in &pairs {
-                    std::fs::rename(t, real).map_err(|e| Error::io(real, e))?;
-                }
-                Outcome::Written
-            }
-        };
-        for (t, _) in &pairs {
-            let _ = std::fs::remove_file(t);
-        }
-        Ok((outcome, digest))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-        let _ = std::fs::remove_file(crate::io::sidecar::sidecar_path(&tmp));
     }
-    result
+    let sidecar = crate::io::sidecar::sidecar_path(&tmp);
+    let pairs: Vec<(PathBuf, PathBuf)> = std::iter::once((tmp.clone(), target.to_path_buf()))
+        .chain(
+            sidecar
+                .exists()
+                .then(|| (sidecar.clone(), crate::io::sidecar::sidecar_path(target))),
+        )
+        .collect();
+    let new = std::fs::read(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let digest = *blake3::hash(&new).as_bytes();
+    let changed = pairs.iter().any(|(t, real)| {
+        let a = std::fs::read(t).ok();
+        let b = std::fs::read(real).ok();
+        a.is_none() || a != b
+    });
+    let outcome = match (changed, dry_run) {
+        (false, _) => Outcome::Unchanged,
+        (true, true) => Outcome::WouldChange,
+        (true, false) => {
+            for (t, real) in pairs {
+                txn.rename(t, real);
+            }
+            Outcome::Written
+        }
+    };
+    Ok((outcome, digest))
 }
 
-/// Writes `bytes` to `target` only if they differ from what is there (via a
-/// temporary and a rename); with `dry_run`, only says whether they would.
+/// Stages `bytes` for `target` in `txn` if they differ from what is there;
+/// with `dry_run`, only says whether they would change.
 pub fn write_bytes_if_changed(
     bytes: &[u8],
     target: &Path,
+    txn: &mut Transaction,
     dry_run: bool,
 ) -> Result<(Outcome, [u8; 32])> {
     let digest = *blake3::hash(bytes).as_bytes();
@@ -167,11 +149,9 @@ pub fn write_bytes_if_changed(
     if dry_run {
         return Ok((Outcome::WouldChange, digest));
     }
-    let dir = target.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    crate::io::write_atomic(target, |w| {
-        std::io::Write::write_all(w, bytes).map_err(|e| Error::io(target, e))
-    })?;
+    let tmp = txn.temp(target)?;
+    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
+    txn.rename(tmp, target.to_path_buf());
     Ok((Outcome::Written, digest))
 }
 
@@ -181,6 +161,7 @@ pub fn write_engine_tiles(
     value: &Value,
     dir: &Path,
     spec: &crate::io::engine_tiles::TileSpec,
+    txn: &mut Transaction,
     dry_run: bool,
 ) -> Result<Vec<(PathBuf, Outcome, [u8; 32])>> {
     let hf = super::heightfield(value)?;
@@ -212,7 +193,7 @@ pub fn write_engine_tiles(
         .chain(std::iter::once(("world.json", json.as_slice())))
     {
         let target = dir.join(name);
-        let (outcome, digest) = write_bytes_if_changed(bytes, &target, dry_run)?;
+        let (outcome, digest) = write_bytes_if_changed(bytes, &target, txn, dry_run)?;
         out.push((target, outcome, digest));
     }
     let keep: std::collections::HashSet<&str> = files.iter().map(|f| f.name.as_str()).collect();
@@ -231,7 +212,7 @@ pub fn write_engine_tiles(
         let outcome = if dry_run {
             Outcome::WouldChange
         } else {
-            std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
+            txn.remove(p.clone());
             Outcome::Removed
         };
         out.push((p, outcome, digest));

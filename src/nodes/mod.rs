@@ -594,6 +594,25 @@ impl Node {
             Node::Tile { size, .. } if *size < 2 || !size.is_multiple_of(2) => {
                 Err(("size", format!("size {size} must be even and at least 2")))
             }
+            // Sizes no grid can have, refused before any input is read.
+            Node::Tile { size, .. } => crate::heightfield::check_size(*size as u64, *size as u64)
+                .map(|_| ())
+                .map_err(|e| ("size", format!("a {size}² patch: {e}"))),
+            Node::Crop {
+                x,
+                y,
+                width,
+                height,
+                ..
+            } if x.checked_add(*width).is_none() || y.checked_add(*height).is_none() => Err((
+                "x",
+                format!("the window {width}×{height} at ({x}, {y}) lies beyond any grid"),
+            )),
+            Node::Crop { width, height, .. } if *width > 0 && *height > 0 => {
+                crate::heightfield::check_size(*width as u64, *height as u64)
+                    .map(|_| ())
+                    .map_err(|e| ("width", format!("the window: {e}")))
+            }
             Node::Export {
                 tiles: Some(spec), ..
             } => spec.check(),
