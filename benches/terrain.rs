@@ -4,9 +4,12 @@
 //! 3601² grid against RichDEM; flow routing (the depression-resolved
 //! surface, D8 receivers and drainage areas: each step of SuperResolve's
 //! drainage stage) against RichDEM's `FillDepressions(epsilon=True)` +
-//! `FlowAccumulation(method="D8")`; Stitch of a 6×6 tiling of 128² patches.
-//! `cargo bench --bench terrain` (needs Python with numpy, scikit-image and
-//! richdem for the peers; prints "skipped" for a peer that is missing).
+//! `FlowAccumulation(method="D8")`; Stitch of a 6×6 tiling of 128² patches;
+//! Erode (100 steps of stream-power incision and diffusion) on 1024² and
+//! 4096² against fastscapelib's SPLEroder + DiffusionADIEroder loop.
+//! `cargo bench --bench terrain` (needs Python with numpy, scikit-image,
+//! richdem and fastscapelib for the peers; prints "skipped" for a peer that
+//! is missing). `cargo bench --bench terrain -- erode` runs only Erode.
 
 use std::path::Path;
 use std::process::Command;
@@ -91,13 +94,95 @@ fn main() {
     let dir = tempfile::tempdir().expect("temp dir");
     let mut real = styledem::io::read(&tile_path).expect("tile");
     styledem::terrain::fill_voids(&mut real).expect("fill");
+    let only_erode = std::env::args().any(|a| a == "erode");
+    if !only_erode {
+        peers(&real, dir.path());
+    }
+    erode(&real, dir.path());
+}
+
+/// Erode against fastscapelib, 100 steps on 1024² and 4096² of a real tile
+/// in square cells.
+fn erode(real: &Heightfield, dir: &Path) {
+    use styledem::terrain::erosion::{StreamPower, erode};
+    let sq = to_square_cells(real, None).expect("square");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/fastscape_erode.py");
+    let p = StreamPower {
+        k: 2e-5,
+        m: 0.45,
+        n: 1.0,
+        diffusion: 0.05,
+        uplift: 0.0,
+        dt: 1000.0,
+        steps: 100,
+    };
+    for n in [1024, 4096] {
+        let g = resample_to_size(&sq, n, n).expect("resample");
+        let t = Instant::now();
+        let ours = erode(&g, &p, None).expect("erode");
+        let ours_s = t.elapsed().as_secs_f64();
+        let (pin, pout) = (dir.join("e.f32"), dir.join("fs.f32"));
+        write_raw(&g, &pin);
+        let out = Command::new("python3")
+            .arg(&script)
+            .arg("--input")
+            .arg(&pin)
+            .arg("--output")
+            .arg(&pout)
+            .args(["--width", &n.to_string(), "--height", &n.to_string()])
+            .args(["--cell", &g.cell_size().to_string()])
+            .args([
+                "--k",
+                "2e-5",
+                "--m",
+                "0.45",
+                "--n",
+                "1",
+                "--diffusion",
+                "0.05",
+            ])
+            .args(["--dt", "1000", "--steps", "100"])
+            .output();
+        let theirs = out.ok().filter(|o| o.status.success()).and_then(|o| {
+            let text = String::from_utf8_lossy(&o.stdout).to_string();
+            serde_json::from_str::<serde_json::Value>(text.trim()).ok()?["seconds"].as_f64()
+        });
+        match theirs {
+            Some(t) => {
+                let fs: Vec<f32> = std::fs::read(&pout)
+                    .expect("fastscapelib output")
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect();
+                let worst = ours
+                    .height
+                    .data()
+                    .iter()
+                    .zip(&fs)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                println!(
+                    "Erode {n}², 100 steps: styledem {ours_s:.1} s, fastscapelib {t:.1} s: ratio {:.2} (largest height difference {worst:.3} m)",
+                    ours_s / t
+                );
+            }
+            None => println!(
+                "Erode {n}², 100 steps: styledem {ours_s:.1} s; fastscapelib skipped (pip install fastscapelib)"
+            ),
+        }
+    }
+}
+
+/// The other tools against their peers.
+fn peers(real: &Heightfield, dir: &Path) {
+    let real = real.clone();
 
     // Retarget 4096².
     let a = resample_to_size(&real, 4096, 4096).expect("resample");
     let b = resample_to_size(&real.crop(100, 200, 900, 900).expect("crop"), 4096, 4096)
         .expect("resample");
     let ours = time(3, || match_histogram(&a, &b).expect("retarget"));
-    let (pa, pb) = (dir.path().join("a.f32"), dir.path().join("b.f32"));
+    let (pa, pb) = (dir.join("a.f32"), dir.join("b.f32"));
     write_raw(&a, &pa);
     write_raw(&b, &pb);
     let sk = python(
@@ -122,7 +207,7 @@ fn main() {
     // Fill and breach 3601².
     let sq = to_square_cells(&real, None).expect("square");
     let g = resample_to_size(&sq, 3601, 3601).expect("resample");
-    let pg = dir.path().join("g.f32");
+    let pg = dir.join("g.f32");
     write_raw(&g, &pg);
     for (name, op) in [
         ("priority-flood fill", "fill"),

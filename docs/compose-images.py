@@ -27,7 +27,7 @@ IMAGES_DIR = os.path.join(ROOT, "docs", "images")
 GAP = 6
 CAPTION = 22
 
-# name -> (graph to build or None, how to draw it)
+# name -> (graph to build, a list of them, or None; how to draw it)
 # (SOURCE paths are from the repository root, PNG paths from graphs/out)
 #   ("preview", SOURCE, MAX_SIZE): `styledem preview SOURCE --max-size MAX_SIZE`
 #   ("copy", PNG): a preview as the graph wrote it
@@ -149,6 +149,19 @@ IMAGES = {
         "cascade-sketch",
         ("cascade", 744, "cascade/sketch-3240m.png", "cascade/world-90m.png"),
     ),
+    "graph-erode": (
+        ["erode-super-resolve-90m", "erode-cascade-sketch"],
+        (
+            "row",
+            240,
+            [
+                ("erode90/sr-90m.png", "SuperResolve: breaching 7,283 m³/km²"),
+                ("erode90/eroded-90m.png", "Erode, 50,000 years: 1,922"),
+                ("cascade-erode/world-90m.png", "Cascade of a sketch: 1,386"),
+                ("cascade-erode/aged-90m.png", "Erode, 60,000 years: 1"),
+            ],
+        ),
+    ),
 }
 
 
@@ -223,8 +236,8 @@ def styledem(*args):
 
 def make(name):
     graph, how = IMAGES[name]
-    if graph is not None:
-        styledem("build", f"graphs/{graph}.ron")
+    for g in [graph] if isinstance(graph, str) else graph or []:
+        styledem("build", f"graphs/{g}.ron")
     dest = os.path.join(IMAGES_DIR, f"{name}.png")
     kind = how[0]
     if kind == "preview":

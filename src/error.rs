@@ -66,6 +66,11 @@ pub enum Error {
     #[error("{}", excerpt(.0))]
     Parameter(String),
 
+    /// A value given to a node's input field is unusable there (the graph
+    /// engine locates the error at `field`).
+    #[error("{}", excerpt(reason))]
+    Input { field: &'static str, reason: String },
+
     /// The operating system refused a read or a write.
     #[error("{}: {source}", shown(path))]
     Io {
@@ -76,6 +81,13 @@ pub enum Error {
 }
 
 impl Error {
+    pub(crate) fn input(field: &'static str, reason: impl Into<String>) -> Self {
+        Error::Input {
+            field,
+            reason: reason.into(),
+        }
+    }
+
     pub(crate) fn decode(path: &Path, reason: impl Into<String>) -> Self {
         Error::Decode {
             path: path.to_path_buf(),

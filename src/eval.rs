@@ -380,6 +380,9 @@ pub struct SrOptions {
     /// (`TILE-real.png` and `.tif`, `-super-resolved`, `-undrained`,
     /// `-bicubic`), if anywhere.
     pub images: Option<PathBuf>,
+    /// Also score the pipeline's output and the real terrain after this
+    /// much erosion (the `Erode` node's model), if given.
+    pub erode: Option<crate::terrain::erosion::StreamPower>,
 }
 
 impl Default for SrOptions {
@@ -390,6 +393,7 @@ impl Default for SrOptions {
             noise_seed: None,
             drainage: crate::nodes::super_resolve::DRAINAGE,
             images: None,
+            erode: None,
         }
     }
 }
@@ -427,6 +431,12 @@ pub struct SrTile {
     /// The same patches without the drainage stage.
     pub undrained: SrScores,
     pub bicubic: SrScores,
+    /// The pipeline's output after `SrOptions::erode`, where asked.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eroded: Option<SrScores>,
+    /// The real terrain after the same erosion, where asked.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub real_eroded: Option<SrScores>,
     /// The 99th percentile of the gradient magnitude on the seam cells of the
     /// pipeline's output over that on the same cells of the same patches
     /// stitched with straight cuts (which lie elsewhere), through the same
@@ -480,6 +490,21 @@ pub struct SrSummary {
     pub edge_reaching_share_median: f64,
 }
 
+/// `eval-sr --erode-steps`: the erosion and what it does.
+#[derive(Debug, Clone, Serialize)]
+pub struct ErodeSummary {
+    pub steps: usize,
+    pub dt: f64,
+    pub k: f64,
+    pub m: f64,
+    pub n: f64,
+    pub diffusion: f64,
+    /// The pipeline's output, eroded.
+    pub super_resolved: SrSummary,
+    /// The real terrain, eroded.
+    pub real: SrSummary,
+}
+
 /// The evaluation's result: per tile, and over tiles for each method.
 #[derive(Debug, Clone, Serialize)]
 pub struct SrReport {
@@ -496,6 +521,10 @@ pub struct SrReport {
     pub super_resolved: SrSummary,
     pub undrained: SrSummary,
     pub bicubic: SrSummary,
+    /// The erosion scored (`SrOptions::erode`) and its figures: of the
+    /// pipeline's output, and of the real terrain (against itself uneroded).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub erode: Option<ErodeSummary>,
     /// Medians over tiles of the real terrain's figures.
     pub real_depressions_per_km2_median: f64,
     pub real_area_exponent_median: f64,
@@ -768,6 +797,13 @@ fn evaluate_pipeline(
         let low = resample_to_size(&real, n / f, n / f)?;
         let (sr, undrained, seams) = run(&low)?;
         let bicubic = resample_to_size(&low, n, n)?;
+        let eroded = match &opts.erode {
+            Some(p) => Some((
+                crate::terrain::erosion::erode(&sr, p, None)?.height,
+                crate::terrain::erosion::erode(&real, p, None)?.height,
+            )),
+            None => None,
+        };
         let real_dist = Distributions::of(std::slice::from_ref(&real));
         let real_drainage = drainage(&real);
         let score = |x: &Heightfield| -> Result<SrScores> {
@@ -789,12 +825,17 @@ fn evaluate_pipeline(
             let stem = path
                 .file_stem()
                 .map_or_else(|| "tile".into(), |s| s.to_string_lossy().into_owned());
-            for (name, x) in [
+            let mut images = vec![
                 ("real", &real),
                 ("super-resolved", &sr),
                 ("undrained", &undrained),
                 ("bicubic", &bicubic),
-            ] {
+            ];
+            if let Some((e, re)) = &eroded {
+                images.push(("eroded", e));
+                images.push(("real-eroded", re));
+            }
+            for (name, x) in images {
                 crate::io::preview::write(x, &dir.join(format!("{stem}-{name}.png")), None)?;
                 crate::io::write(
                     x,
@@ -854,6 +895,8 @@ fn evaluate_pipeline(
             super_resolved: score(&sr)?,
             undrained: score(&undrained)?,
             bicubic: score(&bicubic)?,
+            eroded: eroded.as_ref().map(|(e, _)| score(e)).transpose()?,
+            real_eroded: eroded.as_ref().map(|(_, re)| score(re)).transpose()?,
             seam_contrast_p99: drained_contrast.0,
             seam_contrast_p99_interval: drained_contrast.1,
             undrained_seam_contrast_p99: undrained_contrast.0,
@@ -911,6 +954,18 @@ fn evaluate_pipeline(
         super_resolved: summary(&|t| &t.super_resolved),
         undrained: summary(&|t| &t.undrained),
         bicubic: summary(&|t| &t.bicubic),
+        // Every tile has both scores when the erosion was asked for (the
+        // fallbacks are never taken).
+        erode: opts.erode.map(|p| ErodeSummary {
+            steps: p.steps,
+            dt: p.dt,
+            k: p.k,
+            m: p.m,
+            n: p.n,
+            diffusion: p.diffusion,
+            super_resolved: summary(&|t| t.eroded.as_ref().unwrap_or(&t.super_resolved)),
+            real: summary(&|t| t.real_eroded.as_ref().unwrap_or(&t.super_resolved)),
+        }),
         real_depressions_per_km2_median: real_med(&|d| d.depressions_per_km2),
         real_area_exponent_median: real_med(&|d| d.area_exponent),
         real_edge_reaching_share_median: real_med(&|d| d.edge_reaching_share),

@@ -1186,6 +1186,17 @@ struct PipelineEvalArgs {
     /// evaluation.json (the model card's measurements).
     #[arg(long)]
     record: bool,
+    /// Also score the output and the real terrain after STEPS steps of the
+    /// Erode node (its default parameters otherwise).
+    #[arg(long, value_name = "STEPS")]
+    erode_steps: Option<usize>,
+    /// With --erode-steps: the erodibility K (the node's `k`).
+    #[arg(long, value_name = "K", requires = "erode_steps")]
+    erode_k: Option<f64>,
+    /// With --erode-steps: the hillslope diffusivity, m²/yr (the node's
+    /// `diffusion`).
+    #[arg(long, value_name = "D", requires = "erode_steps")]
+    erode_diffusion: Option<f64>,
 }
 
 impl PipelineEvalArgs {
@@ -1201,6 +1212,12 @@ impl PipelineEvalArgs {
             noise_seed: self.noise_seed,
             drainage: self.drainage,
             images: self.images.clone(),
+            erode: self.erode_steps.map(|steps| {
+                let mut p = styledem::nodes::erode::default_stream_power(steps);
+                p.k = self.erode_k.unwrap_or(p.k);
+                p.diffusion = self.erode_diffusion.unwrap_or(p.diffusion);
+                p
+            }),
         })
     }
 
@@ -1270,11 +1287,23 @@ fn print_sr_report(r: &styledem::eval::SrReport) {
         );
     }
     let n = r.tiles.len();
-    for (name, s) in [
-        ("with the drainage stage", &r.super_resolved),
-        ("without it", &r.undrained),
-        ("bicubic", &r.bicubic),
-    ] {
+    let eroded = r.erode.as_ref().map(|e| {
+        (
+            format!("eroded ({} steps of {} years)", e.steps, e.dt),
+            "the real terrain eroded the same (breaching ×its own)".to_string(),
+            e,
+        )
+    });
+    let mut rows = vec![
+        ("with the drainage stage".to_string(), &r.super_resolved),
+        ("without it".to_string(), &r.undrained),
+        ("bicubic".to_string(), &r.bicubic),
+    ];
+    if let Some((a, b, e)) = &eroded {
+        rows.push((a.clone(), &e.super_resolved));
+        rows.push((b.clone(), &e.real));
+    }
+    for (name, s) in rows {
         println!(
             "{name}: breaching ×real median {:.2} (goal ≤ 1.5), max {:.2} (goal ≤ 3); slope EMD \
              ×bicubic {:.2} (goal ≤ 0.5); spectrum closer than bicubic on {}/{n} tiles; curvature \

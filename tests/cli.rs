@@ -809,3 +809,138 @@ fn check_refuses_windows_and_patches_no_grid_can_have() {
         assert!(err.contains(expect), "{node}: {err}");
     }
 }
+
+#[test]
+fn a_tiff_tag_claiming_more_values_than_the_file_holds_is_refused_before_allocating() {
+    // Found by fuzzing the build path: ModelPixelScale claiming 2^27
+    // doubles made the TIFF decoder allocate 4 GB for the tag. Any tag:
+    // here StripByteCounts.
+    let dir = tempfile::tempdir().unwrap();
+    let (path, mut bytes) = small_tiff(dir.path());
+    let ifd = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
+    let n = u16::from_le_bytes(bytes[ifd..ifd + 2].try_into().unwrap()) as usize;
+    let e = (0..n)
+        .map(|k| ifd + 2 + 12 * k)
+        .find(|&e| u16::from_le_bytes(bytes[e..e + 2].try_into().unwrap()) == 279)
+        .expect("the writer gives StripByteCounts");
+    bytes[e + 4..e + 8].copy_from_slice(&(1u32 << 27).to_le_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    assert_bad_input(
+        &[os("info"), path.as_os_str()],
+        &path,
+        "claims 134217728 values",
+    );
+}
+
+/// An Erode graph on a sketch, with `fields` added to the Erode node.
+fn erode_graph(fields: &str, extra: &str) -> String {
+    format!(
+        "Graph(format: 1, nodes: {{\n  \"s\": Sketch(width: 48, height: 40, cell_size: 90.0, base: 100.0, strokes: [Ridge(points: [(4.0, 30.0, 300.0), (40.0, 10.0, 900.0)], width: 3.0), Basin(x: 30.0, y: 28.0, elevation: 80.0, radius: 4.0)]),\n{extra}  \"e\": Erode(input: \"s\"{fields}),\n  \"o\": Export(input: \"e\", path: \"e.tif\"),\n}})\n"
+    )
+}
+
+#[test]
+fn erode_refuses_bad_parameters_at_their_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    let voids = dir.path().join("voids.tif");
+    let mut hf = Heightfield::filled(48, 40, 1.0, 90.0).unwrap();
+    hf.data_mut()[5 * 48 + 7] = f32::NAN;
+    io::write(&hf, &voids, &WriteOptions::default()).unwrap();
+    let rain = "  \"rain\": Load(path: \"voids.tif\"),\n";
+    for (fields, extra, field, expect, cmd) in [
+        (", k: -1e-5", "", "k: ", "k must be ≥ 0", "check"),
+        (", dt: 0.0", "", "dt: ", "dt must be > 0", "check"),
+        (", n: NaN", "", "n: ", "n must be a finite number", "check"),
+        (
+            ", n: 9.0",
+            "",
+            "n: ",
+            "n must be between 0.5 and 4",
+            "check",
+        ),
+        (", steps: 0", "", "steps: ", "steps must be 1 to", "check"),
+        (
+            ", diffusion: -1.0",
+            "",
+            "diffusion: ",
+            "diffusion must be ≥ 0",
+            "check",
+        ),
+        (
+            ", precipitation: \"rain\"",
+            rain,
+            "precipitation: ",
+            "cell (7, 5) is NaN (a void)",
+            "build",
+        ),
+    ] {
+        let text = erode_graph(fields, extra);
+        std::fs::write(&g, &text).unwrap();
+        let out = styledem(&[os(cmd), g.as_os_str()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{fields}: {err}");
+        let (line, l) = text
+            .lines()
+            .enumerate()
+            .find(|(_, l)| l.contains("Erode("))
+            .unwrap();
+        let col = l.find(field).unwrap() + field.len() + 1;
+        assert!(
+            err.contains(&format!("g.ron:{}:{col}:", line + 1))
+                && err.contains("node \"e\" (Erode)"),
+            "{fields}: {err}"
+        );
+        assert!(err.contains(expect), "{fields}: {err}");
+    }
+}
+
+#[test]
+fn erode_cuts_valleys_and_its_layers_account_for_the_change() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    let layers = "  \"area\": Erode(input: \"s\", output: DrainageArea),\n  \"cut\": Erode(input: \"s\", output: Erosion),\n  \"laid\": Erode(input: \"s\", output: Deposition),\n  \"oa\": Export(input: \"area\", path: \"area.tif\"),\n  \"oc\": Export(input: \"cut\", path: \"cut.tif\"),\n  \"ol\": Export(input: \"laid\", path: \"laid.tif\"),\n  \"os\": Export(input: \"s\", path: \"s.tif\"),\n";
+    std::fs::write(&g, erode_graph("", layers)).unwrap();
+    let out = styledem(&[os("build"), g.as_os_str()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let read = |n: &str| io::read(&dir.path().join(n)).unwrap();
+    let (s, e, area, cut, laid) = (
+        read("s.tif"),
+        read("e.tif"),
+        read("area.tif"),
+        read("cut.tif"),
+        read("laid.tif"),
+    );
+    // Height = input − erosion + deposition, cell for cell (no uplift).
+    for i in 0..s.data().len() {
+        let want = s.data()[i] - cut.data()[i] + laid.data()[i];
+        assert!((e.data()[i] - want).abs() < 1e-3, "cell {i}");
+        assert!(cut.data()[i] >= 0.0 && laid.data()[i] >= 0.0);
+    }
+    assert!(
+        cut.data().iter().cloned().fold(0.0, f32::max) > 1.0,
+        "nothing was cut"
+    );
+    // Every cell drains at least itself; the outlets drain everything.
+    let cell = 90.0f32 * 90.0;
+    assert!(area.data().iter().all(|&a| a >= cell * 0.999));
+    let edge_sum: f64 = (0..s.data().len())
+        .filter(|&i| styledem::terrain::hydrology::is_edge(48, 40, i))
+        .map(|i| area.data()[i] as f64)
+        .sum();
+    assert!(
+        (edge_sum / (48.0 * 40.0 * cell as f64) - 1.0).abs() < 1e-3,
+        "{edge_sum}"
+    );
+    // Erosion drains the sketch's closed basin.
+    let before = styledem::terrain::drainage::drainage(&s);
+    let after = styledem::terrain::drainage::drainage(&e);
+    assert!(
+        after.breaching_m3_per_km2 < 0.5 * before.breaching_m3_per_km2,
+        "{before:?} {after:?}"
+    );
+}

@@ -396,28 +396,9 @@ fn random_graphs_build_or_fail_with_a_located_error() {
         "200 random graphs: {built} built, {failed} refused with a located error; kinds in built graphs: {kinds_built:?}"
     );
     assert!(built >= 20, "only {built} random graphs built");
-    // Every kind builds in some graph: the generator reaches them all.
-    for k in [
-        "Load",
-        "Sketch",
-        "Sample",
-        "Resample",
-        "Crop",
-        "FillVoids",
-        "Breach",
-        "FillDepressions",
-        "Retarget",
-        "Lerp",
-        "Encode",
-        "Generate",
-        "StyleMix",
-        "SuperResolve",
-        "Cascade",
-        "MaskBlend",
-        "Tile",
-        "Stitch",
-        "Export",
-    ] {
+    // Every kind of the library builds in some graph: the generator
+    // reaches them all (a new kind fails here until it is added).
+    for k in styledem::nodes::KINDS {
         assert!(kinds_built.contains(k), "no graph with {k} built");
     }
 }
@@ -448,7 +429,7 @@ impl Rng {
 fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
     // Each kind with the value types of its inputs (h heightfield, l latent,
     // t tiling) and what it produces ('=' the type of its first input).
-    const KINDS: [(&str, &str, char); 19] = [
+    const KINDS: [(&str, &str, char); 20] = [
         ("Load", "", 'h'),
         ("Sketch", "", 'h'),
         ("Sample", "", 'l'),
@@ -467,6 +448,7 @@ fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
         ("MaskBlend", "hh", 'h'),
         ("Tile", "h", 't'),
         ("Stitch", "t", 'h'),
+        ("Erode", "h", 'h'),
         ("Export", "h", '='),
     ];
     let n = 2 + rng.below(6);
@@ -737,6 +719,20 @@ fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
                 ));
                 if hostile && rng.chance(0.1) {
                     f.push("mask: \"in.tif\"".into());
+                }
+            }
+            "Erode" => {
+                f.push(format!(
+                    "input: \"{}\", k: {}, n: {}, dt: {}, steps: {}, output: {}",
+                    input(0),
+                    v!(&["2e-5", "1e-4"], FLOAT),
+                    v!(&["1.0", "2.0"], FLOAT),
+                    v!(&["1000.0"], FLOAT),
+                    v!(&["1", "3"], &["0", "100001", "18446744073709551615"]),
+                    ["Height", "DrainageArea", "Erosion", "Deposition"][rng.below(4)]
+                ));
+                if rng.chance(0.2) {
+                    f.push(format!("precipitation: \"{}\"", input(0)));
                 }
             }
             "Tile" => f.push(format!(

@@ -1,7 +1,9 @@
-//! Complete breaching agrees with RichDEM's `BreachDepressions` (Lindsay 2016)
-//! on real DEMs: the volume removed within 1 %. Needs Python with `richdem`
-//! (PyPI `richdem2`) and numpy, which `.ci/test` installs; skips without them
-//! outside CI.
+//! Agreement with the peers geomorphologists use, on real DEMs: complete
+//! breaching with RichDEM's `BreachDepressions` (Lindsay 2016), the volume
+//! removed within 1 %; flow routing with RichDEM and pysheds; the `Erode`
+//! node with fastscapelib. Needs Python with `richdem` (PyPI `richdem2`),
+//! `pysheds`, `fastscapelib` and numpy, which `.ci/test` installs; each test
+//! skips without its package outside CI.
 
 mod common;
 
@@ -188,5 +190,143 @@ fn flow_routing_matches_richdem_and_pysheds() {
         assert!(level < 0.01, "{tile}: {level}");
         assert!(same > 0.999, "{tile}: {same}");
         assert!(big_share > 0.999, "{tile}: {big_share}");
+    }
+}
+
+/// Builds `graph` (whose `in` node is the input and `out` its Erode, both
+/// exported) with the CLI in `dir`; returns the input and the eroded heights.
+fn build_erode(
+    dir: &std::path::Path,
+    graph: &str,
+) -> (styledem::Heightfield, styledem::Heightfield) {
+    let g = dir.join("erode.ron");
+    std::fs::write(&g, graph).unwrap();
+    common::run_ok(
+        Command::new(env!("CARGO_BIN_EXE_styledem"))
+            .arg("build")
+            .arg(&g),
+    );
+    (
+        styledem::io::read(&dir.join("in.tif")).unwrap(),
+        styledem::io::read(&dir.join("out.tif")).unwrap(),
+    )
+}
+
+/// `Erode` and fastscapelib (`tests/tools/fastscape_erode.py`: its
+/// examples' loop of SingleFlowRouter + MSTSinkResolver, SPLEroder and
+/// DiffusionADIEroder on a grid with fixed-value edges) on the same grid,
+/// parameters and 100 steps, on a real crop (the example data) and on a
+/// sketch: heights within 0.1 % of the input's relief everywhere.
+#[test]
+fn erode_agrees_with_fastscapelib() {
+    if !have_python("fastscapelib, numpy", "fastscapelib numpy") {
+        return;
+    }
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let crop = root.join("graphs/data/N36W114-crop.tif");
+    let cases = [
+        (
+            "real crop, n = 1",
+            format!(
+                r#"Graph(format: 1, nodes: {{
+    "dem": Load(path: "{}"),
+    "filled": FillVoids(input: "dem"),
+    "square": Resample(input: "filled", cell_size: 90.0),
+    "in": Crop(input: "square", x: 0, y: 0, width: 200, height: 160),
+    "out": Erode(input: "in", k: 2e-5, m: 0.45, n: 1.0, diffusion: 0.05, dt: 1000.0, steps: 100),
+    "a": Export(input: "in", path: "in.tif"),
+    "b": Export(input: "out", path: "out.tif"),
+}})"#,
+                crop.display()
+            ),
+            [2e-5, 0.45, 1.0, 0.05, 0.0],
+        ),
+        (
+            "real crop, n = 2",
+            format!(
+                r#"Graph(format: 1, nodes: {{
+    "dem": Load(path: "{}"),
+    "filled": FillVoids(input: "dem"),
+    "square": Resample(input: "filled", cell_size: 90.0),
+    "in": Crop(input: "square", x: 0, y: 0, width: 200, height: 160),
+    "out": Erode(input: "in", k: 1e-3, m: 0.45, n: 2.0, diffusion: 0.05, dt: 1000.0, steps: 100),
+    "a": Export(input: "in", path: "in.tif"),
+    "b": Export(input: "out", path: "out.tif"),
+}})"#,
+                crop.display()
+            ),
+            [1e-3, 0.45, 2.0, 0.05, 0.0],
+        ),
+        (
+            "sketch with uplift",
+            r#"Graph(format: 1, nodes: {
+    "in": Sketch(width: 160, height: 128, cell_size: 90.0, base: 100.0, strokes: [
+        Ridge(points: [(10.0, 100.0, 600.0), (60.0, 40.0, 1500.0), (150.0, 30.0, 900.0)], width: 4.0),
+        Valley(points: [(5.0, 120.0, 120.0), (80.0, 90.0, 500.0)], width: 2.0),
+        Peak(x: 60.0, y: 40.0, elevation: 1800.0, radius: 12.0),
+        Basin(x: 120.0, y: 90.0, elevation: 150.0, radius: 8.0),
+    ]),
+    "out": Erode(input: "in", k: 4e-5, m: 0.5, n: 1.0, diffusion: 0.1, uplift: 0.001, dt: 1000.0, steps: 100),
+    "a": Export(input: "in", path: "in.tif"),
+    "b": Export(input: "out", path: "out.tif"),
+})"#
+            .to_string(),
+            [4e-5, 0.5, 1.0, 0.1, 0.001],
+        ),
+    ];
+    let script = root.join("tests/tools/fastscape_erode.py");
+    for (name, graph, [k, m, n, d, u]) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let (input, ours) = build_erode(dir.path(), &graph);
+        let (w, h) = (input.width(), input.height());
+        write_f32(&dir.path().join("in.f32"), input.data());
+        let theirs = dir.path().join("fs.f32");
+        common::run_ok(
+            Command::new("python3")
+                .arg(&script)
+                .args(["--input"])
+                .arg(dir.path().join("in.f32"))
+                .args(["--output"])
+                .arg(&theirs)
+                .args(["--width", &w.to_string(), "--height", &h.to_string()])
+                .args(["--cell", &input.cell_size().to_string()])
+                .args([
+                    "--k",
+                    &k.to_string(),
+                    "--m",
+                    &m.to_string(),
+                    "--n",
+                    &n.to_string(),
+                ])
+                .args(["--diffusion", &d.to_string(), "--uplift", &u.to_string()])
+                .args(["--dt", "1000", "--steps", "100"]),
+        );
+        let theirs = read_f32(&theirs);
+        let (lo, hi) = input
+            .data()
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        let relief = (hi - lo) as f64;
+        let worst = ours
+            .data()
+            .iter()
+            .zip(&theirs)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .fold(0.0, f64::max);
+        let moved = input
+            .data()
+            .iter()
+            .zip(&theirs)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .fold(0.0, f64::max);
+        eprintln!(
+            "{name}: largest difference {worst:.4} m ({:.4} % of {relief:.0} m relief); fastscapelib moved cells by up to {moved:.1} m",
+            100.0 * worst / relief
+        );
+        assert!(
+            moved > 0.01 * relief,
+            "{name}: the run changed too little to compare"
+        );
+        assert!(worst <= 1e-3 * relief, "{name}: {worst} m");
     }
 }

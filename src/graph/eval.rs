@@ -490,10 +490,13 @@ fn run_node(
                 graph_dir: &g.dir,
                 tiles: Some(&memo),
             };
-            let v = Arc::new(
-                node.run(&ctx, &refs)
-                    .map_err(|e| node_err("input", e.to_string()))?,
-            );
+            let v = Arc::new(node.run(&ctx, &refs).map_err(|e| {
+                let field = match &e {
+                    crate::error::Error::Input { field, .. } => field,
+                    _ => "input",
+                };
+                node_err(field, e.to_string())
+            })?);
             tile_counts = memo.counts();
             // A cache that cannot be written (read-only, full) costs the
             // next build this value, not this build.

@@ -124,12 +124,13 @@ fn tag_f64s<R: std::io::Read + Seek>(d: &mut Decoder<R>, tag: Tag) -> Option<Vec
 /// Inline SHORT/LONG/LONG8 values of `tags` in the first IFD, read straight
 /// from the bytes, so that size and compression are checked before the TIFF
 /// decoder (which validates and allocates) sees the file.
-fn peek_first_ifd(bytes: &[u8], tags: &[u16]) -> Vec<Option<u64>> {
+/// An entry whose count is more than the file could hold is an error.
+fn peek_first_ifd(bytes: &[u8], tags: &[u16]) -> std::result::Result<Vec<Option<u64>>, String> {
     let mut out = vec![None; tags.len()];
     let le = match bytes.get(..2) {
         Some(b"II") => true,
         Some(b"MM") => false,
-        _ => return out,
+        _ => return Ok(out),
     };
     let rd = |off: usize, n: usize| -> Option<u64> {
         let b = bytes.get(off..off.checked_add(n)?)?;
@@ -140,7 +141,9 @@ fn peek_first_ifd(bytes: &[u8], tags: &[u16]) -> Vec<Option<u64>> {
         }
         Some(v)
     };
-    let Some(magic) = rd(2, 2) else { return out };
+    let Some(magic) = rd(2, 2) else {
+        return Ok(out);
+    };
     let big = magic == 43;
     let (ifd, count_size, entry_size, value_off) = if big {
         (rd(8, 8), 8, 20, 12)
@@ -148,16 +151,28 @@ fn peek_first_ifd(bytes: &[u8], tags: &[u16]) -> Vec<Option<u64>> {
         (rd(4, 4), 2, 12, 8)
     };
     let Some(ifd) = ifd.and_then(|v| usize::try_from(v).ok()) else {
-        return out;
+        return Ok(out);
     };
     let Some(n) = rd(ifd, count_size) else {
-        return out;
+        return Ok(out);
     };
     for k in 0..n.min(4096) as usize {
         let e = ifd + count_size + k * entry_size;
         let (Some(tag), Some(ty)) = (rd(e, 2), rd(e + 2, 2)) else {
             break;
         };
+        // A tag cannot hold more values than the file has bytes: the TIFF
+        // decoder would allocate for the count before reading (a 4 GB
+        // allocation for a GeoTIFF tag claiming 2^27 doubles, found by
+        // fuzzing).
+        if let (Some(count), Some(size)) = (rd(e + 4, count_size.max(4)), type_size(ty))
+            && count.saturating_mul(size) > bytes.len() as u64
+        {
+            return Err(format!(
+                "tag {tag} claims {count} values but the file has only {} bytes",
+                bytes.len()
+            ));
+        }
         let width = match ty {
             3 => 2,
             4 => 4,
@@ -168,7 +183,18 @@ fn peek_first_ifd(bytes: &[u8], tags: &[u16]) -> Vec<Option<u64>> {
             out[i] = rd(e + value_off, width);
         }
     }
-    out
+    Ok(out)
+}
+
+/// Bytes per value of a TIFF field type.
+fn type_size(ty: u64) -> Option<u64> {
+    match ty {
+        1 | 2 | 6 | 7 => Some(1),
+        3 | 8 => Some(2),
+        4 | 9 | 11 | 13 => Some(4),
+        5 | 10 | 12 | 16 | 17 | 18 => Some(8),
+        _ => None,
+    }
 }
 
 /// Decoder limits: a whole image up to `MAX_CELLS` float64 samples.
@@ -183,8 +209,9 @@ fn decoder_limits() -> Limits {
 /// Reads the bytes of a GeoTIFF named `path`.
 pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
     let err = |e| map_tiff_err(path, e);
-    if let [Some(w), Some(h), bits, compression] = peek_first_ifd(bytes, &[256, 257, 258, 259])[..]
-    {
+    let peeked =
+        peek_first_ifd(bytes, &[256, 257, 258, 259]).map_err(|r| Error::decode(path, r))?;
+    if let [Some(w), Some(h), bits, compression] = peeked[..] {
         let cells = check_size(w, h).map_err(|r| Error::limits(path, r))?;
         check_compression(compression.unwrap_or(1) as u16, path)?;
         // No supported compression expands data more than about 1400:1 (LZW's

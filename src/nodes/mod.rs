@@ -6,6 +6,7 @@
 pub mod blend;
 pub mod cascade;
 pub mod crop;
+pub mod erode;
 pub mod export;
 pub mod fill_voids;
 pub mod hydrology;
@@ -193,6 +194,30 @@ pub enum Node {
     Breach { input: String },
     /// Priority-flood depression filling (Barnes et al. 2014).
     FillDepressions { input: String },
+    /// Landscape evolution (stream-power incision and hillslope diffusion)
+    /// over `steps` steps of `dt` years; see [`erode`].
+    Erode {
+        input: String,
+        /// Relative precipitation rates (a heightfield of the input's size).
+        #[serde(default)]
+        precipitation: Option<String>,
+        #[serde(default = "erode::default_k")]
+        k: f64,
+        #[serde(default = "erode::default_m")]
+        m: f64,
+        #[serde(default = "erode::default_n")]
+        n: f64,
+        #[serde(default = "erode::default_diffusion")]
+        diffusion: f64,
+        #[serde(default)]
+        uplift: f64,
+        #[serde(default = "erode::default_dt")]
+        dt: f64,
+        #[serde(default = "erode::default_steps")]
+        steps: usize,
+        #[serde(default)]
+        output: erode::Layer,
+    },
     /// Cuts `input` into (2k−1)² half-overlapping `size`×`size` patches.
     Tile { input: String, size: usize },
     /// Reassembles tiles into a heightfield of the tiled input's extent.
@@ -247,6 +272,7 @@ pub const KINDS: &[&str] = &[
     "MaskBlend",
     "Breach",
     "FillDepressions",
+    "Erode",
     "Tile",
     "Stitch",
     "Export",
@@ -319,6 +345,31 @@ fn show(p: &Option<PathBuf>) -> String {
 }
 
 impl Node {
+    /// An Erode node's parameters.
+    fn erode_params(&self) -> Option<erode::Params> {
+        match *self {
+            Node::Erode {
+                k,
+                m,
+                n,
+                diffusion,
+                uplift,
+                dt,
+                steps,
+                ..
+            } => Some(erode::Params {
+                k,
+                m,
+                n,
+                diffusion,
+                uplift,
+                dt,
+                steps,
+            }),
+            _ => None,
+        }
+    }
+
     pub fn kind(&self) -> &'static str {
         match self {
             Node::Load { .. } => "Load",
@@ -337,6 +388,7 @@ impl Node {
             Node::MaskBlend { .. } => "MaskBlend",
             Node::Breach { .. } => "Breach",
             Node::FillDepressions { .. } => "FillDepressions",
+            Node::Erode { .. } => "Erode",
             Node::Tile { .. } => "Tile",
             Node::Stitch { .. } => "Stitch",
             Node::Export { .. } => "Export",
@@ -362,6 +414,7 @@ impl Node {
             Node::Cascade { .. } => cascade::VERSION,
             Node::Tile { .. } | Node::Stitch { .. } => tiles::VERSION,
             Node::Breach { .. } | Node::FillDepressions { .. } => hydrology::VERSION,
+            Node::Erode { .. } => erode::VERSION,
             Node::Export { .. } => export::VERSION,
         }
     }
@@ -415,6 +468,17 @@ impl Node {
                 v
             }
             Node::MaskBlend { a, b, .. } => vec![input("a", a, HF), input("b", b, HF)],
+            Node::Erode {
+                input: i,
+                precipitation,
+                ..
+            } => {
+                let mut v = vec![input("input", i, HF)];
+                if let Some(p) = precipitation {
+                    v.push(input("precipitation", p, HF));
+                }
+                v
+            }
             Node::Lerp { a, b, .. } => vec![input("a", a, ANY), input("b", b, ANY)],
             Node::Generate { latent, .. } => vec![input("latent", latent, LATENT)],
             Node::StyleMix {
@@ -591,6 +655,7 @@ impl Node {
                 "drainage",
                 format!("drainage must be a number ≥ 0 (0: no drainage stage), not {d}"),
             )),
+            Node::Erode { .. } => self.erode_params().map_or(Ok(()), |p| p.check()),
             Node::Tile { size, .. } if *size < 2 || !size.is_multiple_of(2) => {
                 Err(("size", format!("size {size} must be even and at least 2")))
             }
@@ -730,6 +795,12 @@ impl Node {
             Node::Tile { size, .. } => tiles::run_tile(inputs[0], *size),
             Node::Breach { .. } => hydrology::breach(inputs[0]),
             Node::FillDepressions { .. } => hydrology::fill(inputs[0]),
+            Node::Erode { output, .. } => {
+                let p = self
+                    .erode_params()
+                    .ok_or_else(|| Error::parameter("not an Erode node"))?;
+                erode::run(inputs[0], inputs.get(1).copied(), &p, *output)
+            }
             Node::Stitch { method, blend, .. } => tiles::run_stitch(inputs[0], *method, *blend),
             Node::Lerp { alpha, .. } => blend::lerp(inputs[0], inputs[1], *alpha),
             Node::Sample {

@@ -11,6 +11,8 @@
 //!   linear time on the basin graph (Cordonnier et al. 2019), each closed
 //!   basin's pit draining back up through its lowest pass: the router of
 //!   the erosion steps, run dozens of times per SuperResolve.
+//! - [`route_basins_fastscape`]: the same flow graph with every choice
+//!   among equals made as fastscapelib makes it: the router of `Erode`.
 //! - [`drainage`]: what a drainage network looks like in figures, for
 //!   comparing generated terrain with real terrain of the same window and
 //!   resolution (`styledem eval-sr`, `eval-cascade`).
@@ -496,6 +498,267 @@ pub fn area_exponent(area: &[f64], lo: f64, hi: f64) -> f64 {
     -sxy / sxx
 }
 
+/// A height type the routers and the erosion solver work on: f32 in the
+/// drainage stage, f64 over an `Erode` run (as fastscapelib keeps them).
+pub trait Elevation: Copy + Send + Sync {
+    fn to_f64(self) -> f64;
+    fn from_f64(v: f64) -> Self;
+}
+
+impl Elevation for f32 {
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+}
+
+impl Elevation for f64 {
+    fn to_f64(self) -> f64 {
+        self
+    }
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+}
+
+/// Routes flow over the `w`×`h` heights `d` as fastscapelib's
+/// `FlowGraph(grid, [SingleFlowRouter(), MSTSinkResolver()])` does on a
+/// raster grid whose edge is a fixed base level, making every choice it
+/// makes among equals (the `Erode` node's router; [`route_basins`] is the
+/// same flow graph with other choices, and faster):
+/// - receivers: the steepest strictly lower of the 8 neighbours, the first
+///   in row-major order (NW, N, NE, W, E, SW, S, SE) on equal slopes;
+/// - basins numbered in the depth-first order of the flow graph (roots in
+///   cell order, donors in cell order, last pushed first visited);
+/// - between two basins, the pass (the higher of two adjacent cells, one
+///   in each) found first in that order among the lowest, each inner
+///   basin's cells looking at their neighbours in row-major order;
+/// - the minimum spanning tree by Kruskal over the passes sorted as
+///   libstdc++'s `std::sort` sorts them ([`super::introsort`]): among passes
+///   of equal height, the one it puts first;
+/// - each closed basin drains through its pass: the path from the pass down
+///   to its pit reversed ("carving").
+///
+/// Equal passes are common (a cell higher than neighbours in two basins is
+/// the pass to both), and which one drains a basin decides where its river
+/// runs; making fastscapelib's choices lets `Erode` be checked against it
+/// cell for cell.
+pub fn route_basins_fastscape<E: Elevation>(d: &[E], w: usize, h: usize) -> Routing {
+    use petgraph::unionfind::UnionFind;
+    const OFF: [(isize, isize); 8] = [
+        (-1, -1),
+        (-1, 0),
+        (-1, 1),
+        (0, -1),
+        (0, 1),
+        (1, -1),
+        (1, 0),
+        (1, 1),
+    ];
+    let n = w * h;
+    let at = |i: usize, k: usize| -> usize {
+        let (dy, dx) = OFF[k];
+        ((i / w) as isize + dy) as usize * w + ((i % w) as isize + dx) as usize
+    };
+    let dist = |k: usize| {
+        if OFF[k].0 != 0 && OFF[k].1 != 0 {
+            std::f64::consts::SQRT_2
+        } else {
+            1.0
+        }
+    };
+    let mut receiver: Vec<u32> = (0..n as u32).collect();
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
+            let i = y * w + x;
+            let mut best = f64::MIN_POSITIVE;
+            for k in 0..8 {
+                let m = at(i, k);
+                let s = (d[i].to_f64() - d[m].to_f64()) / dist(k);
+                if s > best {
+                    best = s;
+                    receiver[i] = m as u32;
+                }
+            }
+        }
+    }
+    // Donors in index order.
+    let donors_of = |receiver: &[u32]| {
+        let mut start = vec![0u32; n + 1];
+        for (c, &r) in receiver.iter().enumerate() {
+            if r as usize != c {
+                start[r as usize + 1] += 1;
+            }
+        }
+        for i in 0..n {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        let mut donors = vec![0u32; start[n] as usize];
+        for (c, &r) in receiver.iter().enumerate() {
+            if r as usize != c {
+                donors[fill[r as usize] as usize] = c as u32;
+                fill[r as usize] += 1;
+            }
+        }
+        (start, donors)
+    };
+    let (start, donors) = donors_of(&receiver);
+    let mut dfs = Vec::with_capacity(n);
+    let mut stack = Vec::new();
+    for (i, &r) in receiver.iter().enumerate() {
+        if r as usize == i {
+            stack.push(i);
+            dfs.push(i);
+        }
+        while let Some(s) = stack.pop() {
+            for &dn in &donors[start[s] as usize..start[s + 1] as usize] {
+                dfs.push(dn as usize);
+                stack.push(dn as usize);
+            }
+        }
+    }
+    let mut basin = vec![0u32; n];
+    let mut outlets: Vec<usize> = Vec::new();
+    for &i in &dfs {
+        if receiver[i] as usize == i {
+            outlets.push(i);
+        }
+        basin[i] = (outlets.len() - 1) as u32;
+    }
+    let nb = outlets.len();
+    let is_base = |i: usize| is_edge(w, h, i);
+    // Edges: link, pass, elevation.
+    struct Edge {
+        link: [u32; 2],
+        pass: [u32; 2],
+        elev: f64,
+    }
+    let mut edges: Vec<Edge> = Vec::new();
+    let mut root = u32::MAX;
+    let mut pos = vec![u32::MAX; nb];
+    let mut touched: Vec<u32> = Vec::new();
+    let mut current = u32::MAX;
+    let mut inner = false;
+    let mut ib = 0u32;
+    for &i in &dfs {
+        if receiver[i] as usize == i {
+            ib = basin[i];
+            inner = !is_base(i);
+            if !inner {
+                if root == u32::MAX {
+                    root = ib;
+                } else {
+                    edges.push(Edge {
+                        link: [root, ib],
+                        pass: [u32::MAX, u32::MAX],
+                        elev: f64::MIN,
+                    });
+                }
+            }
+        }
+        if inner {
+            for k in 0..8 {
+                let m = at(i, k);
+                let nbs = basin[m];
+                let skip = ib >= nbs;
+                let nb_inner = !is_base(outlets[nbs as usize]);
+                if skip && nb_inner {
+                    continue;
+                }
+                let pe = d[i].to_f64().max(d[m].to_f64());
+                if current != ib {
+                    for &t in &touched {
+                        pos[t as usize] = u32::MAX;
+                    }
+                    touched.clear();
+                    current = ib;
+                }
+                let e = pos[nbs as usize];
+                if e == u32::MAX {
+                    pos[nbs as usize] = edges.len() as u32;
+                    touched.push(nbs);
+                    edges.push(Edge {
+                        link: [ib, nbs],
+                        pass: [i as u32, m as u32],
+                        elev: pe,
+                    });
+                } else if pe < edges[e as usize].elev {
+                    edges[e as usize] = Edge {
+                        link: [ib, nbs],
+                        pass: [i as u32, m as u32],
+                        elev: pe,
+                    };
+                }
+            }
+        }
+    }
+    let mut idx: Vec<usize> = (0..edges.len()).collect();
+    super::introsort::sort(&mut idx, &|&a: &usize, &b: &usize| {
+        edges[a].elev < edges[b].elev
+    });
+    let mut uf = UnionFind::<u32>::new(nb);
+    let mut tree = Vec::new();
+    for e in idx {
+        if uf.union(edges[e].link[0], edges[e].link[1]) {
+            tree.push(e);
+        }
+    }
+    // Orient from the root.
+    let mut adj: Vec<Vec<usize>> = vec![Vec::new(); nb];
+    for &e in &tree {
+        adj[edges[e].link[0] as usize].push(e);
+        adj[edges[e].link[1] as usize].push(e);
+    }
+    let mut level = vec![f64::NEG_INFINITY; nb];
+    let mut st = vec![(root, root, f64::MIN)];
+    while let Some((node, parent, pel)) = st.pop() {
+        level[node as usize] = pel;
+        for &e in &adj[node as usize] {
+            let edg = &mut edges[e];
+            if edg.link[0] == parent && node != parent {
+                continue;
+            }
+            if node != edg.link[0] {
+                edg.link.swap(0, 1);
+                edg.pass.swap(0, 1);
+            }
+            st.push((edg.link[1], node, edg.elev.max(pel)));
+        }
+    }
+    for &e in &tree {
+        let edg = &edges[e];
+        if edg.pass[0] == u32::MAX {
+            continue;
+        }
+        let pit = outlets[edg.link[1] as usize];
+        let mut cur = edg.pass[1] as usize;
+        let mut next = receiver[cur] as usize;
+        receiver[cur] = edg.pass[0];
+        while cur != pit {
+            let rn = receiver[next] as usize;
+            receiver[next] = cur as u32;
+            cur = next;
+            next = rn;
+        }
+    }
+    let order = flow_order(&receiver);
+    let area = drainage_areas(&receiver, &order);
+    let filled = d
+        .iter()
+        .zip(&basin)
+        .map(|(&v, &b)| v.to_f64().max(level[b as usize]) as f32)
+        .collect();
+    Routing {
+        receiver,
+        order,
+        filled,
+        area,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -577,12 +840,20 @@ mod tests {
     /// path to the edge rises no higher than the cell's spill level (the
     /// filled surface, exactly the priority flood's), with areas that add
     /// up.
+    /// Both basin routers (fastscapelib's choices among equals too).
     #[test]
     fn basin_routing_drains_every_cell_over_its_lowest_pass() {
-        for hf in rough_grids() {
+        for (hf, fastscape) in rough_grids()
+            .into_iter()
+            .flat_map(|hf| [(hf.clone(), false), (hf, true)])
+        {
             let (w, h) = (hf.width(), hf.height());
             let d = hf.data();
-            let r = route_basins(d, w, h);
+            let r = if fastscape {
+                route_basins_fastscape(d, w, h)
+            } else {
+                route_basins(d, w, h)
+            };
             let (fill, _) = fill_depressions(&hf);
             assert_eq!(r.filled, fill.data(), "filled surface");
             assert!(r.filled.iter().zip(d).filter(|(f, v)| f > v).count() > 10);

@@ -5,25 +5,36 @@
 //! One step of `dt` years:
 //! 1. uplift: every interior cell rises by `uplift · dt` (the edge is a
 //!    fixed base level);
-//! 2. flow routing on the basin graph ([`route_basins`]: steepest descent,
-//!    each closed basin's pit drained through its lowest pass), as
-//!    fastscapelib routes;
+//! 2. flow routing on the basin graph (steepest descent, each closed basin's
+//!    pit drained through its lowest pass);
 //! 3. incision, ∂h/∂t = −K A^m S^n, implicit along the flow graph, each
 //!    receiver solved before its donors: exact for n = 1, Newton's method per
 //!    cell otherwise. A cell at or below its receiver's new height is not
 //!    incised: inside a closed basin cells wear down towards its pit, never
 //!    below it, and the path from the pit back up to the pass is not cut, so
 //!    a depression drains by its outlet cutting back into it;
-//! 4. diffusion, ∂h/∂t = D ∇²h, implicit (alternating-direction, two
-//!    tridiagonal half steps), the edge fixed.
+//! 4. diffusion, ∂h/∂t = D ∇²h, implicit by alternating directions, the edge
+//!    fixed.
+//!
+//! Two flavours share the solver. [`erode`] (the `Erode` node) is
+//! fastscapelib's model as its examples run it: heights kept in f64 over
+//! the run, its router with its choices among equal slopes and passes
+//! ([`route_basins_fastscape`]), no incision of a cell whose receiver stood
+//! higher (a lake cell beside the spill), Peaceman–Rachford diffusion; it
+//! agrees with fastscapelib to a fraction of a metre after 100 steps
+//! (`tests/erode.rs`). [`step`] is one step of the drainage stage of
+//! SuperResolve and Cascade, on f32 heights with the faster router
+//! ([`route_basins`]) and a first-order diffusion that cannot ring.
 //!
 //! Written here rather than taken from a crate: no Rust crate implements the
-//! implicit stream-power solver, and fastscapelib (C++, GPL-3) is only
-//! compared with, not ported.
+//! implicit stream-power solver, and fastscapelib (C++, GPL-3) is compared
+//! with, not linked.
 
 use rayon::prelude::*;
 
-use super::drainage::{Routing, receiver_distance, route_basins};
+use super::drainage::{
+    Elevation, Routing, receiver_distance, route_basins, route_basins_fastscape,
+};
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 
@@ -79,20 +90,14 @@ impl StreamPower {
     }
 }
 
-/// One step of `p` on the heights `d` of a `w`×`h` grid of `cell`-metre
-/// cells; returns the routing it incised along.
+/// One step of the drainage stage (see the module's documentation) on the
+/// heights `d` of a `w`×`h` grid of `cell`-metre cells; returns the routing
+/// it incised along.
 pub fn step(d: &mut [f32], w: usize, h: usize, cell: f64, p: &StreamPower) -> Routing {
-    if p.uplift != 0.0 {
-        let u = (p.uplift * p.dt) as f32;
-        for y in 1..h.saturating_sub(1) {
-            for v in &mut d[y * w + 1..(y + 1) * w - 1] {
-                *v += u;
-            }
-        }
-    }
+    uplift(d, w, h, p);
     let r = route_basins(d, w, h);
     if p.k > 0.0 {
-        incise(d, w, cell, &r, p);
+        incise(d, w, cell, &r, None, None, p);
     }
     if p.diffusion > 0.0 {
         diffuse(d, w, h, p.diffusion * p.dt / (cell * cell));
@@ -100,11 +105,84 @@ pub fn step(d: &mut [f32], w: usize, h: usize, cell: f64, p: &StreamPower) -> Ro
     r
 }
 
+/// One step of [`erode`]'s flavour on f64 heights, drainage areas weighted
+/// by `rain` when given; returns the drainage area of each cell in m².
+fn fastscape_step(
+    d: &mut [f64],
+    w: usize,
+    h: usize,
+    cell: f64,
+    p: &StreamPower,
+    rain: Option<&[f32]>,
+) -> Vec<f64> {
+    uplift(d, w, h, p);
+    let r = route_basins_fastscape(d, w, h);
+    let area = match rain {
+        Some(rain) => weighted_areas(&r, rain, cell * cell),
+        None => r.area.iter().map(|a| a * cell * cell).collect(),
+    };
+    if p.k > 0.0 {
+        let before = d.to_vec();
+        incise(
+            d,
+            w,
+            cell,
+            &r,
+            rain.map(|_| area.as_slice()),
+            Some(&before),
+            p,
+        );
+    }
+    if p.diffusion > 0.0 {
+        diffuse_adi(d, w, h, p.diffusion * p.dt / (cell * cell));
+    }
+    area
+}
+
+/// Raises every interior cell by `uplift · dt`.
+fn uplift<E: Elevation>(d: &mut [E], w: usize, h: usize, p: &StreamPower) {
+    if p.uplift == 0.0 {
+        return;
+    }
+    let u = p.uplift * p.dt;
+    for y in 1..h.saturating_sub(1) {
+        for v in &mut d[y * w + 1..(y + 1) * w - 1] {
+            *v = E::from_f64(v.to_f64() + u);
+        }
+    }
+}
+
+/// Drainage area of each cell in m², every upstream cell (itself included)
+/// counting its area times its precipitation; donors first along `r`'s
+/// order.
+fn weighted_areas(r: &Routing, rain: &[f32], cell_area: f64) -> Vec<f64> {
+    let mut area: Vec<f64> = rain.iter().map(|&p| p as f64 * cell_area).collect();
+    for &c in r.order.iter().rev() {
+        let c = c as usize;
+        let rc = r.receiver[c] as usize;
+        if rc != c {
+            area[rc] += area[c];
+        }
+    }
+    area
+}
+
 /// Drainage areas, in cells, below which [`incise`] looks (A·cell²)^m up.
 const POW_TABLE: usize = 4096;
 
-/// The implicit stream-power update along `r`, receivers first.
-fn incise(d: &mut [f32], w: usize, cell: f64, r: &Routing, p: &StreamPower) {
+/// The implicit stream-power update along `r`, receivers first; drainage
+/// areas are `r`'s (in cells) unless `weighted` gives them in m². With
+/// `before` (the heights before the step), a cell whose receiver stood
+/// higher than itself is left as it is, as fastscapelib leaves it.
+fn incise<E: Elevation>(
+    d: &mut [E],
+    w: usize,
+    cell: f64,
+    r: &Routing,
+    weighted: Option<&[f64]>,
+    before: Option<&[E]>,
+    p: &StreamPower,
+) {
     let cell_area = cell * cell;
     // (A·cell²)^m for the small areas of most cells, each computed as the
     // loop would (areas are whole numbers of cells): powf was a third of
@@ -112,9 +190,15 @@ fn incise(d: &mut [f32], w: usize, cell: f64, r: &Routing, p: &StreamPower) {
     let small: Vec<f64> = (0..POW_TABLE)
         .map(|a| (a as f64 * cell_area).powf(p.m))
         .collect();
-    let area_m = |a: f64| match small.get(a as usize) {
-        Some(v) if a == (a as usize) as f64 => *v,
-        _ => (a * cell_area).powf(p.m),
+    let area_m = |c: usize| match weighted {
+        Some(a) => a[c].powf(p.m),
+        None => {
+            let a = r.area[c];
+            match small.get(a as usize) {
+                Some(v) if a == (a as usize) as f64 => *v,
+                _ => (a * cell_area).powf(p.m),
+            }
+        }
     };
     for &c in &r.order {
         let c = c as usize;
@@ -122,7 +206,10 @@ fn incise(d: &mut [f32], w: usize, cell: f64, r: &Routing, p: &StreamPower) {
         if rc == c {
             continue;
         }
-        let (hc, hr) = (d[c] as f64, d[rc] as f64);
+        if before.is_some_and(|b| b[rc].to_f64() > b[c].to_f64()) {
+            continue;
+        }
+        let (hc, hr) = (d[c].to_f64(), d[rc].to_f64());
         let drop = hc - hr;
         if drop <= 0.0 {
             // In a lake: its outlet incises, not its floor.
@@ -131,26 +218,44 @@ fn incise(d: &mut [f32], w: usize, cell: f64, r: &Routing, p: &StreamPower) {
         let len = receiver_distance(w, c, rc) * cell;
         // pow(x, 1) is x exactly: skipped for the linear law.
         let len_n = if p.n == 1.0 { len } else { len.powf(p.n) };
-        let f = p.k * p.dt * area_m(r.area[c]) / len_n;
+        let f = p.k * p.dt * area_m(c) / len_n;
         let new_drop = if p.n == 1.0 {
             drop / (1.0 + f)
         } else {
-            // g(x) = x − drop + f·x^n = 0 for the new drop x, from x = drop.
-            let mut x = drop;
-            for _ in 0..20 {
-                let g = x - drop + f * x.powf(p.n);
-                let dg = 1.0 + p.n * f * x.powf(p.n - 1.0);
-                let next = (x - g / dg).max(0.0);
-                if (next - x).abs() <= 1e-9 * drop.max(1.0) {
-                    x = next;
-                    break;
-                }
-                x = next;
-            }
-            x
+            solve_drop(drop, f, p.n)
         };
-        d[c] = (hr + new_drop) as f32;
+        d[c] = E::from_f64(hr + new_drop);
     }
+}
+
+/// The new drop x in (0, drop] with x − drop + f·xⁿ = 0: Newton's method
+/// from x = drop, kept inside the bracket that shrinks around the root
+/// (g(0) < 0 < g(drop) and g rises), bisecting where a Newton step would
+/// leave it. For n > 1 Newton alone converges from the right; for n < 1
+/// (g concave, infinitely steep at 0) it can overshoot, which the bracket
+/// catches: so the solve converges for every f, however large dt is.
+fn solve_drop(drop: f64, f: f64, n: f64) -> f64 {
+    let (mut lo, mut hi) = (0.0f64, drop);
+    let mut x = drop;
+    for _ in 0..100 {
+        let xn = x.powf(n);
+        let g = x - drop + f * xn;
+        if g > 0.0 {
+            hi = x;
+        } else {
+            lo = x;
+        }
+        let dg = 1.0 + n * f * xn / x.max(f64::MIN_POSITIVE);
+        let mut next = x - g / dg;
+        if !(next > lo && next < hi) {
+            next = 0.5 * (lo + hi);
+        }
+        if (next - x).abs() <= 1e-12 * drop.max(1.0) || hi - lo <= 1e-14 * drop.max(1.0) {
+            return next;
+        }
+        x = next;
+    }
+    x
 }
 
 /// Implicit linear diffusion by alternating directions: half a step implicit
@@ -181,6 +286,46 @@ fn diffuse(d: &mut [f32], w: usize, h: usize, a: f64) {
     };
     solve_lines(d, false);
     solve_lines(d, true);
+}
+
+/// Peaceman–Rachford alternating-direction implicit diffusion, as
+/// fastscapelib's `DiffusionADIEroder` solves it: half a step implicit along
+/// rows and explicit along columns, then half a step the other way round.
+/// `a` is D·dt / cell²; the edge stays fixed.
+fn diffuse_adi(z: &mut [f64], w: usize, h: usize, a: f64) {
+    if w < 3 || h < 3 {
+        return;
+    }
+    let c = a / 2.0;
+    // One half step: implicit along lines of `len` cells, explicit across
+    // them; `at(line, k)` is the index of the k-th cell of a line.
+    let half =
+        |z: &mut [f64], len: usize, lines: usize, at: &(dyn Fn(usize, usize) -> usize + Sync)| {
+            let src = &*z;
+            let out: Vec<Vec<f64>> = (1..lines - 1)
+                .into_par_iter()
+                .map(|l| {
+                    let rhs: Vec<f64> = (0..len)
+                        .map(|k| {
+                            let v = src[at(l, k)];
+                            if k == 0 || k == len - 1 {
+                                v
+                            } else {
+                                (1.0 - 2.0 * c) * v + c * (src[at(l - 1, k)] + src[at(l + 1, k)])
+                            }
+                        })
+                        .collect();
+                    thomas(&rhs, c)
+                })
+                .collect();
+            for (l, line) in (1..lines - 1).zip(out) {
+                for (k, v) in line.into_iter().enumerate() {
+                    z[at(l, k)] = v;
+                }
+            }
+        };
+    half(z, w, h, &|y, x| y * w + x);
+    half(z, h, w, &|x, y| y * w + x);
 }
 
 /// Solves (1 + 2a)·x_k − a·(x_{k−1} + x_{k+1}) = b_k for the interior of one
@@ -222,14 +367,22 @@ fn thomas(b: &[f64], a: f64) -> Vec<f64> {
 #[derive(Debug, Clone)]
 pub struct Eroded {
     pub height: Heightfield,
-    /// Drainage area of each cell in m², from the last step's routing.
+    /// Drainage area of each cell in m² (weighted by precipitation when
+    /// given), from the last step's routing.
     pub area_m2: Vec<f32>,
-    /// Lowering of each cell over the run, in metres (negative: raised).
+    /// Lowering of each cell over the run, in metres, uplift included
+    /// (negative: raised: diffusion's deposits, or uplift outpacing erosion).
     pub erosion_m: Vec<f32>,
 }
 
-/// Runs `p.steps` steps of `p` on `hf` (square cells, no voids).
-pub fn erode(hf: &Heightfield, p: &StreamPower) -> Result<Eroded> {
+/// Runs `p.steps` steps of `p` on `hf` (square cells, no voids), drainage
+/// areas weighted by `precipitation` (a grid of `hf`'s size, relative
+/// rates ≥ 0) when given.
+pub fn erode(
+    hf: &Heightfield,
+    p: &StreamPower,
+    precipitation: Option<&Heightfield>,
+) -> Result<Eroded> {
     p.check()?;
     if hf.void_count() > 0 {
         return Err(Error::parameter(
@@ -237,12 +390,39 @@ pub fn erode(hf: &Heightfield, p: &StreamPower) -> Result<Eroded> {
         ));
     }
     let (w, h) = (hf.width(), hf.height());
-    let mut out = hf.clone();
+    let rain = match precipitation {
+        None => None,
+        Some(r) => {
+            if (r.width(), r.height()) != (w, h) {
+                return Err(Error::parameter(format!(
+                    "the precipitation is {}×{} cells, the input {w}×{h}",
+                    r.width(),
+                    r.height()
+                )));
+            }
+            if let Some(i) = r.data().iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
+                return Err(Error::parameter(format!(
+                    "the precipitation must be a rate ≥ 0 in every cell; cell ({}, {}) is {}",
+                    i % w,
+                    i / w,
+                    r.data()[i]
+                )));
+            }
+            Some(r.data())
+        }
+    };
     let cell = hf.cell_size();
+    let mut z: Vec<f64> = hf.data().iter().map(|&v| v as f64).collect();
     let mut area = vec![cell * cell; w * h];
     for _ in 0..p.steps {
-        let r = step(out.data_mut(), w, h, cell, p);
-        area = r.area.iter().map(|a| a * cell * cell).collect();
+        area = fastscape_step(&mut z, w, h, cell, p, rain);
+    }
+    let out = Heightfield::new(w, h, z.into_iter().map(|v| v as f32).collect(), cell)?
+        .with_georef(hf.georef().cloned());
+    if out.data().iter().any(|v| !v.is_finite()) {
+        return Err(Error::parameter(
+            "erosion made heights that are not finite numbers; lower dt or k",
+        ));
     }
     let erosion_m = hf
         .data()
@@ -279,7 +459,7 @@ mod tests {
             steps: 1,
             ..StreamPower::default()
         };
-        let e = erode(&hf, &p).unwrap();
+        let e = erode(&hf, &p, None).unwrap();
         let f = 1e-4 * 100.0 * (100.0f64 * 100.0).sqrt() / 100.0;
         let want = 10.0 / (1.0 + f);
         assert!((e.height.get(1, 1) as f64 - want).abs() < 1e-4);
@@ -302,14 +482,15 @@ mod tests {
             steps: 1,
             ..StreamPower::default()
         };
-        let e = erode(&hf, &p).unwrap();
+        let e = erode(&hf, &p, None).unwrap();
         let mut below = 0.0f64;
         for x in 1..w - 1 {
             let area = (w - 1 - x) as f64;
             let f = p.k * p.dt * (area * cell * cell).powf(m) / cell;
-            let want = (below + (x as f64 - below) / (1.0 + f)) as f32;
-            assert_eq!(e.height.get(x, 1), want, "x = {x}, area {area}");
-            below = want as f64;
+            // Erode keeps f64 heights over the run.
+            let want = below + (x as f64 - below) / (1.0 + f);
+            assert_eq!(e.height.get(x, 1), want as f32, "x = {x}, area {area}");
+            below = want;
         }
     }
 
@@ -324,7 +505,7 @@ mod tests {
             steps: 1,
             ..StreamPower::default()
         };
-        let e = erode(&hf, &p).unwrap();
+        let e = erode(&hf, &p, None).unwrap();
         let x = e.height.get(1, 1) as f64;
         // x = 10 − K dt A^m (x / L)^2
         let resid = x - 10.0 + 1e-3 * 100.0 * 100.0 * (x / 100.0).powi(2);
@@ -346,7 +527,7 @@ mod tests {
             steps: 20,
             ..StreamPower::default()
         };
-        let e = erode(&hf, &p).unwrap();
+        let e = erode(&hf, &p, None).unwrap();
         let after = super::super::drainage::drainage(&e.height);
         assert!(before.breaching_m3_per_km2 > 0.0);
         assert!(
@@ -382,10 +563,34 @@ mod tests {
             steps: 1,
             ..StreamPower::default()
         };
-        let e = erode(&hf, &p).unwrap();
+        let e = erode(&hf, &p, None).unwrap();
         let sum: f64 = e.height.data().iter().map(|v| *v as f64).sum();
         assert!((sum - 100.0).abs() < 0.5, "{sum}");
         assert!(e.height.get(15, 15) < 50.0 && e.height.get(16, 15) > 1.0);
+    }
+
+    #[test]
+    fn the_drop_is_solved_for_any_exponent_and_step() {
+        // x − drop + f·xⁿ = 0 has one root in (0, drop); Newton alone
+        // overshoots below 0 for n < 1 and large f.
+        for n in [0.5, 0.7, 1.5, 2.0, 4.0] {
+            for f in [1e-6, 1e-2, 1.0, 1e3, 1e9] {
+                let drop = 37.0;
+                let x = solve_drop(drop, f, n);
+                assert!(x > 0.0 && x <= drop, "n {n} f {f}: {x}");
+                // The root by plain bisection, to a nanometre.
+                let (mut lo, mut hi) = (0.0f64, drop);
+                for _ in 0..200 {
+                    let mid = 0.5 * (lo + hi);
+                    if mid - drop + f * mid.powf(n) > 0.0 {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                }
+                assert!((x - lo).abs() <= 1e-9, "n {n} f {f}: {x}, root {lo}");
+            }
+        }
     }
 
     #[test]
@@ -405,7 +610,7 @@ mod tests {
                 ..StreamPower::default()
             },
         ] {
-            assert!(erode(&hf, &p).is_err());
+            assert!(erode(&hf, &p, None).is_err());
         }
     }
 }

@@ -15,6 +15,7 @@ pub mod drainage;
 pub mod erosion;
 pub mod fill;
 pub mod hydrology;
+pub mod introsort;
 pub mod metrics;
 pub mod resample;
 pub mod retarget;

@@ -1,0 +1,272 @@
+//! `Erode(input, k, m, n, diffusion, uplift, dt, steps, precipitation,
+//! output)`: landscape evolution by the stream-power law with hillslope
+//! diffusion ([`crate::terrain::erosion`], the model fastscapelib solves, and
+//! with its schemes: implicit incision along the flow graph, depressions
+//! routed through their passes on the basin graph, Peaceman–Rachford
+//! diffusion), over `steps` steps of `dt` years, the grid's edge a fixed base
+//! level. Takes a heightfield with square cells and no voids (and, as
+//! `precipitation`, an optional heightfield of the same size holding
+//! relative rain rates ≥ 0); returns, by `output`, the eroded heights, the
+//! drainage area (m²), or the depth eroded or deposited over the run (m).
+//!
+//! A whole-field node: erosion is not local (a river's incision depends on
+//! all the area upstream), so it does not work patch by patch.
+
+use std::sync::{Arc, Mutex, OnceLock};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::graph::Value;
+use crate::heightfield::Heightfield;
+use crate::terrain::erosion::{self, StreamPower};
+
+pub const VERSION: u32 = 1;
+
+/// Erodibility K, m^(1−2m)/yr: with m = 0.45, rivers draining 100 km² cut
+/// about 1 mm/yr on a 1 % slope.
+pub fn default_k() -> f64 {
+    2e-5
+}
+pub fn default_m() -> f64 {
+    0.45
+}
+pub fn default_n() -> f64 {
+    1.0
+}
+/// Hillslope diffusivity, m²/yr: over the default 50,000 years at 90 m it
+/// keeps the curvature of eroded terrain at real terrain's (0.05 leaves
+/// one-cell notches: curvature p99 1.75 × real in `eval-sr --erode-steps
+/// 50`; 0.1 gives 1.19, 0.15 0.91, 0.25 0.61, 1.0 0.18).
+pub fn default_diffusion() -> f64 {
+    0.1
+}
+pub fn default_dt() -> f64 {
+    1000.0
+}
+pub fn default_steps() -> usize {
+    50
+}
+
+/// The stream-power model of an Erode node with its defaults and `steps`.
+pub fn default_stream_power(steps: usize) -> StreamPower {
+    Params {
+        k: default_k(),
+        m: default_m(),
+        n: default_n(),
+        diffusion: default_diffusion(),
+        uplift: 0.0,
+        dt: default_dt(),
+        steps,
+    }
+    .stream_power()
+}
+
+/// Which layer an Erode node returns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Layer {
+    /// The eroded heights, m.
+    #[default]
+    Height,
+    /// Drainage area of the last step's flow routing, m² (weighted by the
+    /// precipitation when given).
+    DrainageArea,
+    /// Depth removed over the run (incision and diffusion, uplift
+    /// discounted), m; 0 where the ground rose.
+    Erosion,
+    /// Depth added over the run (diffusion's deposits), m; 0 elsewhere.
+    Deposition,
+}
+
+/// The node's parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Params {
+    pub k: f64,
+    pub m: f64,
+    pub n: f64,
+    pub diffusion: f64,
+    pub uplift: f64,
+    pub dt: f64,
+    pub steps: usize,
+}
+
+impl Params {
+    fn stream_power(&self) -> StreamPower {
+        StreamPower {
+            k: self.k,
+            m: self.m,
+            n: self.n,
+            diffusion: self.diffusion,
+            uplift: self.uplift,
+            dt: self.dt,
+            steps: self.steps,
+        }
+    }
+
+    /// Refuses what the solver cannot use; returns the field at fault.
+    pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
+        let fields = [
+            ("k", self.k),
+            ("m", self.m),
+            ("n", self.n),
+            ("diffusion", self.diffusion),
+            ("uplift", self.uplift),
+            ("dt", self.dt),
+        ];
+        if let Some((f, v)) = fields.iter().find(|(_, v)| !v.is_finite()) {
+            return Err((f, format!("{f} must be a finite number, not {v}")));
+        }
+        if self.k < 0.0 {
+            return Err(("k", format!("k must be ≥ 0 (m^(1−2m)/yr), not {}", self.k)));
+        }
+        if self.diffusion < 0.0 {
+            return Err((
+                "diffusion",
+                format!("diffusion must be ≥ 0 (m²/yr), not {}", self.diffusion),
+            ));
+        }
+        if self.dt <= 0.0 {
+            return Err(("dt", format!("dt must be > 0 years, not {}", self.dt)));
+        }
+        if !(0.0..=2.0).contains(&self.m) {
+            return Err(("m", format!("m must be between 0 and 2, not {}", self.m)));
+        }
+        if !(0.5..=4.0).contains(&self.n) {
+            return Err(("n", format!("n must be between 0.5 and 4, not {}", self.n)));
+        }
+        if self.steps == 0 || self.steps > MAX_STEPS {
+            return Err((
+                "steps",
+                format!("steps must be 1 to {MAX_STEPS}, not {}", self.steps),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// More steps than this is a typo, not a terrain (a million steps of a
+/// 1024² grid would run for days).
+pub const MAX_STEPS: usize = 100_000;
+
+pub fn run(
+    input: &Value,
+    precipitation: Option<&Value>,
+    params: &Params,
+    output: Layer,
+) -> Result<Value> {
+    let hf = super::heightfield(input)?;
+    let rain = precipitation.map(super::heightfield).transpose()?;
+    if let Some(r) = rain {
+        if (r.width(), r.height()) != (hf.width(), hf.height()) {
+            return Err(Error::input(
+                "precipitation",
+                format!(
+                    "the precipitation is {}×{} cells, the input {}×{}",
+                    r.width(),
+                    r.height(),
+                    hf.width(),
+                    hf.height()
+                ),
+            ));
+        }
+        if let Some(i) = r.data().iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(Error::input(
+                "precipitation",
+                format!(
+                    "the precipitation must be a rate ≥ 0 in every cell; cell ({}, {}) is {}{}",
+                    i % r.width(),
+                    i / r.width(),
+                    r.data()[i],
+                    if r.data()[i].is_nan() {
+                        " (a void)"
+                    } else {
+                        ""
+                    }
+                ),
+            ));
+        }
+    }
+    let e = shared_run(hf, rain, params)?;
+    let layer = |values: Vec<f32>| -> Result<Value> {
+        let out = Heightfield::new(hf.width(), hf.height(), values, hf.cell_size())?
+            .with_georef(hf.georef().cloned());
+        Ok(Value::Heightfield(out))
+    };
+    // The uplift the interior received, to tell erosion from the net change.
+    let (w, h) = (hf.width(), hf.height());
+    let uplifted = |i: usize| {
+        if crate::terrain::hydrology::is_edge(w, h, i) {
+            0.0
+        } else {
+            (params.uplift * params.dt * params.steps as f64) as f32
+        }
+    };
+    match output {
+        Layer::Height => Ok(Value::Heightfield(e.height.clone())),
+        Layer::DrainageArea => layer(e.area_m2.clone()),
+        Layer::Erosion => layer(
+            e.erosion_m
+                .iter()
+                .enumerate()
+                .map(|(i, v)| (v + uplifted(i)).max(0.0))
+                .collect(),
+        ),
+        Layer::Deposition => layer(
+            e.erosion_m
+                .iter()
+                .enumerate()
+                .map(|(i, v)| (-(v + uplifted(i))).max(0.0))
+                .collect(),
+        ),
+    }
+}
+
+/// One erosion run per input, precipitation and parameters in a process:
+/// a graph that exports several layers of a run (`Height`, `DrainageArea`,
+/// …, each an Erode node of its own, run side by side) computes it once;
+/// the others wait for it. The last [`RUNS_KEPT`] runs are kept.
+fn shared_run(
+    hf: &Heightfield,
+    rain: Option<&Heightfield>,
+    params: &Params,
+) -> Result<Arc<erosion::Eroded>> {
+    type Slot = Arc<OnceLock<std::result::Result<Arc<erosion::Eroded>, String>>>;
+    static RUNS: Mutex<Vec<(blake3::Hash, Slot)>> = Mutex::new(Vec::new());
+    let mut h = blake3::Hasher::new();
+    h.update(b"styledem-erode-run");
+    for grid in std::iter::once(hf).chain(rain) {
+        h.update(&(grid.width() as u64).to_le_bytes());
+        h.update(&(grid.height() as u64).to_le_bytes());
+        h.update(&grid.cell_size().to_le_bytes());
+        h.update(bytemuck::cast_slice(grid.data()));
+    }
+    let p = params;
+    for v in [p.k, p.m, p.n, p.diffusion, p.uplift, p.dt, p.steps as f64] {
+        h.update(&v.to_le_bytes());
+    }
+    let key = h.finalize();
+    let slot: Slot = {
+        let mut runs = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+        match runs.iter().find(|(k, _)| *k == key) {
+            Some((_, s)) => s.clone(),
+            None => {
+                let s: Slot = Arc::default();
+                runs.push((key, s.clone()));
+                if runs.len() > RUNS_KEPT {
+                    runs.remove(0);
+                }
+                s
+            }
+        }
+    };
+    slot.get_or_init(|| {
+        erosion::erode(hf, &params.stream_power(), rain)
+            .map(Arc::new)
+            .map_err(|e| e.to_string())
+    })
+    .clone()
+    .map_err(Error::Parameter)
+}
+
+/// Erosion runs kept for the other layers of the same run.
+const RUNS_KEPT: usize = 2;
