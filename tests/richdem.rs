@@ -224,39 +224,23 @@ fn erode_agrees_with_fastscapelib() {
     }
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let crop = root.join("graphs/data/N36W114-crop.tif");
+    let real = |k: f64, n: f64| {
+        format!(
+            r#"Graph(format: 1, nodes: {{
+    "dem": Load(path: "{}"),
+    "filled": FillVoids(input: "dem"),
+    "square": Resample(input: "filled", cell_size: 90.0),
+    "in": Crop(input: "square", x: 0, y: 0, width: 200, height: 160),
+    "out": Erode(input: "in", k: {k:e}, m: 0.45, n: {n:.1}, diffusion: 0.05, dt: 1000.0, steps: 100),
+    "a": Export(input: "in", path: "in.tif"),
+    "b": Export(input: "out", path: "out.tif"),
+}})"#,
+            crop.display()
+        )
+    };
     let cases = [
-        (
-            "real crop, n = 1",
-            format!(
-                r#"Graph(format: 1, nodes: {{
-    "dem": Load(path: "{}"),
-    "filled": FillVoids(input: "dem"),
-    "square": Resample(input: "filled", cell_size: 90.0),
-    "in": Crop(input: "square", x: 0, y: 0, width: 200, height: 160),
-    "out": Erode(input: "in", k: 2e-5, m: 0.45, n: 1.0, diffusion: 0.05, dt: 1000.0, steps: 100),
-    "a": Export(input: "in", path: "in.tif"),
-    "b": Export(input: "out", path: "out.tif"),
-}})"#,
-                crop.display()
-            ),
-            [2e-5, 0.45, 1.0, 0.05, 0.0],
-        ),
-        (
-            "real crop, n = 2",
-            format!(
-                r#"Graph(format: 1, nodes: {{
-    "dem": Load(path: "{}"),
-    "filled": FillVoids(input: "dem"),
-    "square": Resample(input: "filled", cell_size: 90.0),
-    "in": Crop(input: "square", x: 0, y: 0, width: 200, height: 160),
-    "out": Erode(input: "in", k: 1e-3, m: 0.45, n: 2.0, diffusion: 0.05, dt: 1000.0, steps: 100),
-    "a": Export(input: "in", path: "in.tif"),
-    "b": Export(input: "out", path: "out.tif"),
-}})"#,
-                crop.display()
-            ),
-            [1e-3, 0.45, 2.0, 0.05, 0.0],
-        ),
+        ("real crop, n = 1", real(2e-5, 1.0), [2e-5, 0.45, 1.0, 0.05, 0.0]),
+        ("real crop, n = 2", real(1e-3, 2.0), [1e-3, 0.45, 2.0, 0.05, 0.0]),
         (
             "sketch with uplift",
             r#"Graph(format: 1, nodes: {

@@ -50,7 +50,7 @@ pub fn default_steps() -> usize {
 
 /// The stream-power model of an Erode node with its defaults and `steps`.
 pub fn default_stream_power(steps: usize) -> StreamPower {
-    Params {
+    StreamPower {
         k: default_k(),
         m: default_m(),
         n: default_n(),
@@ -59,7 +59,6 @@ pub fn default_stream_power(steps: usize) -> StreamPower {
         dt: default_dt(),
         steps,
     }
-    .stream_power()
 }
 
 /// Which layer an Erode node returns.
@@ -78,72 +77,45 @@ pub enum Layer {
     Deposition,
 }
 
-/// The node's parameters.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Params {
-    pub k: f64,
-    pub m: f64,
-    pub n: f64,
-    pub diffusion: f64,
-    pub uplift: f64,
-    pub dt: f64,
-    pub steps: usize,
-}
-
-impl Params {
-    fn stream_power(&self) -> StreamPower {
-        StreamPower {
-            k: self.k,
-            m: self.m,
-            n: self.n,
-            diffusion: self.diffusion,
-            uplift: self.uplift,
-            dt: self.dt,
-            steps: self.steps,
-        }
+/// Refuses what the solver cannot use; returns the field at fault.
+pub fn check(p: &StreamPower) -> std::result::Result<(), (&'static str, String)> {
+    let fields = [
+        ("k", p.k),
+        ("m", p.m),
+        ("n", p.n),
+        ("diffusion", p.diffusion),
+        ("uplift", p.uplift),
+        ("dt", p.dt),
+    ];
+    if let Some((f, v)) = fields.iter().find(|(_, v)| !v.is_finite()) {
+        return Err((f, format!("{f} must be a finite number, not {v}")));
     }
-
-    /// Refuses what the solver cannot use; returns the field at fault.
-    pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
-        let fields = [
-            ("k", self.k),
-            ("m", self.m),
-            ("n", self.n),
-            ("diffusion", self.diffusion),
-            ("uplift", self.uplift),
-            ("dt", self.dt),
-        ];
-        if let Some((f, v)) = fields.iter().find(|(_, v)| !v.is_finite()) {
-            return Err((f, format!("{f} must be a finite number, not {v}")));
-        }
-        if self.k < 0.0 {
-            return Err(("k", format!("k must be ≥ 0 (m^(1−2m)/yr), not {}", self.k)));
-        }
-        if self.diffusion < 0.0 {
-            return Err((
-                "diffusion",
-                format!("diffusion must be ≥ 0 (m²/yr), not {}", self.diffusion),
-            ));
-        }
-        if self.dt <= 0.0 {
-            return Err(("dt", format!("dt must be > 0 years, not {}", self.dt)));
-        }
-        if !(0.0..=2.0).contains(&self.m) {
-            return Err(("m", format!("m must be between 0 and 2, not {}", self.m)));
-        }
-        if !(0.5..=4.0).contains(&self.n) {
-            return Err(("n", format!("n must be between 0.5 and 4, not {}", self.n)));
-        }
-        if self.steps == 0 || self.steps > MAX_STEPS {
-            return Err((
-                "steps",
-                format!("steps must be 1 to {MAX_STEPS}, not {}", self.steps),
-            ));
-        }
-        Ok(())
+    if p.k < 0.0 {
+        return Err(("k", format!("k must be ≥ 0 (m^(1−2m)/yr), not {}", p.k)));
     }
+    if p.diffusion < 0.0 {
+        return Err((
+            "diffusion",
+            format!("diffusion must be ≥ 0 (m²/yr), not {}", p.diffusion),
+        ));
+    }
+    if p.dt <= 0.0 {
+        return Err(("dt", format!("dt must be > 0 years, not {}", p.dt)));
+    }
+    if !(0.0..=2.0).contains(&p.m) {
+        return Err(("m", format!("m must be between 0 and 2, not {}", p.m)));
+    }
+    if !(0.5..=4.0).contains(&p.n) {
+        return Err(("n", format!("n must be between 0.5 and 4, not {}", p.n)));
+    }
+    if p.steps == 0 || p.steps > MAX_STEPS {
+        return Err((
+            "steps",
+            format!("steps must be 1 to {MAX_STEPS}, not {}", p.steps),
+        ));
+    }
+    Ok(())
 }
-
 /// More steps than this is a typo, not a terrain (a million steps of a
 /// 1024² grid would run for days).
 pub const MAX_STEPS: usize = 100_000;
@@ -151,7 +123,7 @@ pub const MAX_STEPS: usize = 100_000;
 pub fn run(
     input: &Value,
     precipitation: Option<&Value>,
-    params: &Params,
+    params: &StreamPower,
     output: Layer,
 ) -> Result<Value> {
     let hf = super::heightfield(input)?;
@@ -228,7 +200,7 @@ pub fn run(
 fn shared_run(
     hf: &Heightfield,
     rain: Option<&Heightfield>,
-    params: &Params,
+    params: &StreamPower,
 ) -> Result<Arc<erosion::Eroded>> {
     type Slot = Arc<OnceLock<std::result::Result<Arc<erosion::Eroded>, String>>>;
     static RUNS: Mutex<Vec<(blake3::Hash, Slot)>> = Mutex::new(Vec::new());
@@ -260,7 +232,7 @@ fn shared_run(
         }
     };
     slot.get_or_init(|| {
-        erosion::erode(hf, &params.stream_power(), rain)
+        erosion::erode(hf, params, rain)
             .map(Arc::new)
             .map_err(|e| e.to_string())
     })

@@ -346,7 +346,7 @@ fn show(p: &Option<PathBuf>) -> String {
 
 impl Node {
     /// An Erode node's parameters.
-    fn erode_params(&self) -> Option<erode::Params> {
+    fn erode_params(&self) -> Option<crate::terrain::erosion::StreamPower> {
         match *self {
             Node::Erode {
                 k,
@@ -357,7 +357,7 @@ impl Node {
                 dt,
                 steps,
                 ..
-            } => Some(erode::Params {
+            } => Some(crate::terrain::erosion::StreamPower {
                 k,
                 m,
                 n,
@@ -655,7 +655,7 @@ impl Node {
                 "drainage",
                 format!("drainage must be a number ≥ 0 (0: no drainage stage), not {d}"),
             )),
-            Node::Erode { .. } => self.erode_params().map_or(Ok(()), |p| p.check()),
+            Node::Erode { .. } => self.erode_params().map_or(Ok(()), |p| erode::check(&p)),
             Node::Tile { size, .. } if *size < 2 || !size.is_multiple_of(2) => {
                 Err(("size", format!("size {size} must be even and at least 2")))
             }
