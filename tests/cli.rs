@@ -893,6 +893,24 @@ fn erode_refuses_bad_parameters_at_their_field() {
         );
         assert!(err.contains(expect), "{fields}: {err}");
     }
+    // A geographic grid straight from its file has cells of other sizes
+    // east–west and north–south.
+    let crop = Path::new(env!("CARGO_MANIFEST_DIR")).join("graphs/data/N36W114-crop.tif");
+    std::fs::write(
+        &g,
+        format!(
+            "Graph(format: 1, nodes: {{\n  \"d\": Load(path: {:?}),\n  \"f\": FillVoids(input: \"d\"),\n  \"e\": Erode(input: \"f\"),\n  \"o\": Export(input: \"e\", path: \"e.tif\"),\n}})\n",
+            crop.display().to_string()
+        ),
+    )
+    .unwrap();
+    let out = styledem(&[os("build"), g.as_os_str()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("g.ron:4:21:") && err.contains("erosion needs square cells"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -116,6 +116,7 @@ pub fn check(p: &StreamPower) -> std::result::Result<(), (&'static str, String)>
     }
     Ok(())
 }
+
 /// More steps than this is a typo, not a terrain (a million steps of a
 /// 1024² grid would run for days).
 pub const MAX_STEPS: usize = 100_000;
@@ -127,6 +128,17 @@ pub fn run(
     output: Layer,
 ) -> Result<Value> {
     let hf = super::heightfield(input)?;
+    let (ew, ns) = hf.ground_cell_size();
+    // Within 1 %: a grid resampled to square cells keeps its geographic
+    // georeferencing, square at its centre latitude to a column.
+    if (ew - ns).abs() > 1e-2 * ns {
+        return Err(Error::input(
+            "input",
+            format!(
+                "erosion needs square cells; the input's are {ew:.1} × {ns:.1} m (Resample it with cell_size first)"
+            ),
+        ));
+    }
     let rain = precipitation.map(super::heightfield).transpose()?;
     if let Some(r) = rain {
         if (r.width(), r.height()) != (hf.width(), hf.height()) {
