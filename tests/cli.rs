@@ -868,6 +868,13 @@ fn erode_refuses_bad_parameters_at_their_field() {
             "check",
         ),
         (
+            ", n: 2.0, deposition: 1.0",
+            "",
+            "deposition: ",
+            "deposition is solved for n = 1 only",
+            "check",
+        ),
+        (
             ", precipitation: \"rain\"",
             rain,
             "precipitation: ",

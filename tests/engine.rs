@@ -354,7 +354,13 @@ fn random_graphs_build_or_fail_with_a_located_error() {
     let mut rng = Rng(0x006e_0de5);
     let (mut built, mut failed) = (0, 0);
     let mut kinds_built = std::collections::BTreeSet::new();
-    for case in 0..200 {
+    // At least 200 graphs, and on until every kind has been in a graph that
+    // built (the sequence is fixed, so the count is too).
+    let mut case = 0;
+    while case < 200
+        || (case < 600 && !styledem::nodes::KINDS.iter().all(|k| kinds_built.contains(k)))
+    {
+        case += 1;
         let (text, kinds) = random_graph(&mut rng);
         let g = dir.path().join("g.ron");
         std::fs::write(&g, &text).unwrap();
@@ -393,7 +399,7 @@ fn random_graphs_build_or_fail_with_a_located_error() {
         }
     }
     eprintln!(
-        "200 random graphs: {built} built, {failed} refused with a located error; kinds in built graphs: {kinds_built:?}"
+        "{case} random graphs: {built} built, {failed} refused with a located error; kinds in built graphs: {kinds_built:?}"
     );
     assert!(built >= 20, "only {built} random graphs built");
     // Every kind of the library builds in some graph: the generator
@@ -723,10 +729,11 @@ fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
             }
             "Erode" => {
                 f.push(format!(
-                    "input: \"{}\", k: {}, n: {}, dt: {}, steps: {}, output: {}",
+                    "input: \"{}\", k: {}, n: {}, deposition: {}, dt: {}, steps: {}, output: {}",
                     input(0),
                     v!(&["2e-5", "1e-4"], FLOAT),
-                    v!(&["1.0", "2.0"], FLOAT),
+                    v!(&["1.0", "1.0", "2.0"], FLOAT),
+                    v!(&["0.0", "0.0", "0.5"], FLOAT),
                     v!(&["1000.0"], FLOAT),
                     v!(&["1", "3"], &["0", "100001", "18446744073709551615"]),
                     ["Height", "DrainageArea", "Erosion", "Deposition"][rng.below(4)]

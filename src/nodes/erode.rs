@@ -58,6 +58,7 @@ pub fn default_stream_power(steps: usize) -> StreamPower {
         uplift: 0.0,
         dt: default_dt(),
         steps,
+        deposition: 0.0,
     }
 }
 
@@ -73,7 +74,8 @@ pub enum Layer {
     /// Depth removed over the run (incision and diffusion, uplift
     /// discounted), m; 0 where the ground rose.
     Erosion,
-    /// Depth added over the run (diffusion's deposits), m; 0 elsewhere.
+    /// Depth added over the run (diffusion's and, with `deposition`, the
+    /// rivers' deposits), m; 0 elsewhere.
     Deposition,
 }
 
@@ -86,6 +88,7 @@ pub fn check(p: &StreamPower) -> std::result::Result<(), (&'static str, String)>
         ("diffusion", p.diffusion),
         ("uplift", p.uplift),
         ("dt", p.dt),
+        ("deposition", p.deposition),
     ];
     if let Some((f, v)) = fields.iter().find(|(_, v)| !v.is_finite()) {
         return Err((f, format!("{f} must be a finite number, not {v}")));
@@ -97,6 +100,21 @@ pub fn check(p: &StreamPower) -> std::result::Result<(), (&'static str, String)>
         return Err((
             "diffusion",
             format!("diffusion must be ≥ 0 (m²/yr), not {}", p.diffusion),
+        ));
+    }
+    if p.deposition < 0.0 {
+        return Err((
+            "deposition",
+            format!("deposition must be ≥ 0, not {}", p.deposition),
+        ));
+    }
+    if p.deposition > 0.0 && p.n != 1.0 {
+        return Err((
+            "deposition",
+            format!(
+                "deposition is solved for n = 1 only (Yuan et al. 2019's scheme), not n = {}",
+                p.n
+            ),
         ));
     }
     if p.dt <= 0.0 {
@@ -225,7 +243,16 @@ fn shared_run(
         h.update(bytemuck::cast_slice(grid.data()));
     }
     let p = params;
-    for v in [p.k, p.m, p.n, p.diffusion, p.uplift, p.dt, p.steps as f64] {
+    for v in [
+        p.k,
+        p.m,
+        p.n,
+        p.diffusion,
+        p.uplift,
+        p.dt,
+        p.steps as f64,
+        p.deposition,
+    ] {
         h.update(&v.to_le_bytes());
     }
     let key = h.finalize();

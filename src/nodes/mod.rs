@@ -215,6 +215,9 @@ pub enum Node {
         dt: f64,
         #[serde(default = "erode::default_steps")]
         steps: usize,
+        /// Sediment deposition G (Yuan et al. 2019; 0: none).
+        #[serde(default)]
+        deposition: f64,
         #[serde(default)]
         output: erode::Layer,
     },
@@ -356,6 +359,7 @@ impl Node {
                 uplift,
                 dt,
                 steps,
+                deposition,
                 ..
             } => Some(crate::terrain::erosion::StreamPower {
                 k,
@@ -365,6 +369,7 @@ impl Node {
                 uplift,
                 dt,
                 steps,
+                deposition,
             }),
             _ => None,
         }

@@ -143,6 +143,7 @@ pub fn drainage_step(strength: f64, cell: f64) -> StreamPower {
         uplift: 0.0,
         dt: 1000.0,
         steps: 1,
+        deposition: 0.0,
     }
 }
 

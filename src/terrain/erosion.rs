@@ -55,6 +55,10 @@ pub struct StreamPower {
     pub dt: f64,
     /// Number of steps.
     pub steps: usize,
+    /// Sediment deposition G (dimensionless, ≥ 0; 0: none): the
+    /// efficient-deposition term of Yuan et al. (2019), (G / A) times the
+    /// sediment flux from upstream, for n = 1 ([`erode`] only).
+    pub deposition: f64,
 }
 
 impl Default for StreamPower {
@@ -67,6 +71,7 @@ impl Default for StreamPower {
             uplift: 0.0,
             dt: 1000.0,
             steps: 10,
+            deposition: 0.0,
         }
     }
 }
@@ -121,7 +126,9 @@ fn fastscape_step(
         Some(rain) => weighted_areas(&r, rain, cell * cell),
         None => r.area.iter().map(|a| a * cell * cell).collect(),
     };
-    if p.k > 0.0 {
+    if p.deposition > 0.0 {
+        incise_and_deposit(d, w, h, cell, &r, &area, p);
+    } else if p.k > 0.0 {
         let before = d.to_vec();
         incise(
             d,
@@ -225,6 +232,105 @@ fn incise<E: Elevation>(
             solve_drop(drop, f, p.n)
         };
         d[c] = E::from_f64(hr + new_drop);
+    }
+}
+
+/// Incision with sediment deposition (n = 1): the stream-power law plus
+/// Yuan et al. (2019)'s term (G / A) · Qs, Qs the volume eroded upstream
+/// per year, solved as fastscapelib-fortran's
+/// `StreamPowerLawSingleFlowDirection` solves it: Gauss–Seidel sweeps along
+/// the flow graph, each taking the sediment flux from the last, until the
+/// heights move less than 10⁻⁴ of the highest plus 10⁻⁴ m (at most 100
+/// sweeps). A cell at or below the water level of its receiver lies in a
+/// lake and is not incised; the sediment reaching a lake's sill fills it, in
+/// proportion to each cell's depth, up to the lake's volume, and the rest
+/// goes on downstream. `area` is each cell's drainage area in m².
+fn incise_and_deposit(
+    d: &mut [f64],
+    w: usize,
+    h: usize,
+    cell: f64,
+    r: &Routing,
+    area: &[f64],
+    p: &StreamPower,
+) {
+    let n = d.len();
+    let cell_area = cell * cell;
+    let ht = d.to_vec();
+    let mut hp = ht.clone();
+    // The volume eroded upstream of each cell (itself excluded), in metres
+    // of one cell.
+    let mut upstream = vec![0.0f64; n];
+    let mut water = vec![0.0f64; n];
+    let mut sill: Vec<u32> = (0..n as u32).collect();
+    let mut volume = vec![0.0f64; n];
+    let mut sediment = vec![0.0f64; n];
+    let top = ht.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let tol = 1e-4 * top + 1e-4;
+    for _ in 0..100 {
+        for &c in &r.order {
+            let c = c as usize;
+            let rc = r.receiver[c] as usize;
+            if rc == c {
+                water[c] = ht[c];
+                sill[c] = c as u32;
+                volume[c] = 0.0;
+                continue;
+            }
+            let elev = if super::hydrology::is_edge(w, h, c) {
+                ht[c]
+            } else {
+                ht[c] + upstream[c] * p.deposition * cell_area / area[c]
+            };
+            let wr = water[rc];
+            if elev > wr {
+                let len = receiver_distance(w, c, rc) * cell;
+                let f = p.k * p.dt * area[c].powf(p.m) / len;
+                d[c] = ((elev + f * d[rc]) / (1.0 + f)).max(wr);
+                sill[c] = c as u32;
+                volume[c] = 0.0;
+            } else {
+                d[c] = elev;
+                sill[c] = sill[rc];
+                volume[sill[c] as usize] += wr - d[c];
+            }
+            water[c] = wr.max(d[c]);
+        }
+        let err = (d.iter().zip(&hp).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / n as f64).sqrt();
+        hp.copy_from_slice(d);
+        // The eroded volume, accumulated donors first; a lake's sill keeps
+        // what fills the lake.
+        let mut acc: Vec<f64> = ht.iter().zip(&hp).map(|(a, b)| a - b).collect();
+        for &c in r.order.iter().rev() {
+            let c = c as usize;
+            let rc = r.receiver[c] as usize;
+            if rc == c {
+                sediment[c] = acc[c];
+                continue;
+            }
+            let own = ht[c] - hp[c];
+            let mut from_above = acc[c] - own;
+            upstream[c] = from_above;
+            if sill[c] as usize == c {
+                if from_above <= 0.0 {
+                    sediment[c] = 0.0;
+                } else {
+                    sediment[c] = from_above.min(volume[c]);
+                    from_above = (from_above - volume[c]).max(0.0);
+                }
+            }
+            acc[c] = from_above + own;
+            acc[rc] += acc[c];
+        }
+        if err <= tol {
+            break;
+        }
+    }
+    for c in 0..n {
+        let s = sill[c] as usize;
+        if volume[s] > 0.0 {
+            d[c] += sediment[s].clamp(0.0, volume[s]) / volume[s] * (water[c] - d[c]);
+        }
     }
 }
 
@@ -567,6 +673,81 @@ mod tests {
         let sum: f64 = e.height.data().iter().map(|v| *v as f64).sum();
         assert!((sum - 100.0).abs() < 0.5, "{sum}");
         assert!(e.height.get(15, 15) < 50.0 && e.height.get(16, 15) > 1.0);
+    }
+
+    #[test]
+    fn deposition_fills_a_closed_basin_with_what_the_slopes_above_lose() {
+        // A slope draining west into a closed basin, whose rim holds it.
+        let (w, h) = (60, 40);
+        let hf = plane(w, h, 90.0, |x, y| {
+            let r = ((x as f32 - 20.0).powi(2) + (y as f32 - 20.0).powi(2)).sqrt();
+            let basin = if r < 8.0 {
+                -60.0 * (1.0 - r / 8.0)
+            } else {
+                0.0
+            };
+            let rim = if (8.0..11.0).contains(&r) { 200.0 } else { 0.0 };
+            3.0 * x as f32 + basin + rim + ((x * 7 + y * 13) % 5) as f32 * 0.1
+        });
+        let p = StreamPower {
+            k: 5e-5,
+            diffusion: 0.1,
+            dt: 1000.0,
+            steps: 30,
+            ..StreamPower::default()
+        };
+        let without = erode(&hf, &p, None).unwrap();
+        let with = erode(
+            &hf,
+            &StreamPower {
+                deposition: 1.0,
+                ..p
+            },
+            None,
+        )
+        .unwrap();
+        assert!(with.height.data().iter().all(|v| v.is_finite()));
+        let raised: f64 = with
+            .erosion_m
+            .iter()
+            .filter(|&&e| e < 0.0)
+            .map(|&e| -e as f64)
+            .sum();
+        let lowered: f64 = with
+            .erosion_m
+            .iter()
+            .filter(|&&e| e > 0.0)
+            .map(|&e| e as f64)
+            .sum();
+        let raised_without: f64 = without
+            .erosion_m
+            .iter()
+            .filter(|&&e| e < 0.0)
+            .map(|&e| -e as f64)
+            .sum();
+        assert!(
+            raised > 10.0 * raised_without.max(1.0),
+            "{raised} {raised_without}"
+        );
+        assert!(
+            raised < lowered,
+            "deposits {raised} beyond erosion {lowered}"
+        );
+        // The basin's floor rose towards the rim's spill level (60 m below
+        // the floor's surroundings); without deposition only diffusion
+        // raises it.
+        let floor = 20 * w + 20;
+        assert!(with.erosion_m[floor] < -30.0, "{}", with.erosion_m[floor]);
+        assert!(
+            without.erosion_m[floor] > -10.0,
+            "{}",
+            without.erosion_m[floor]
+        );
+        let (a, b) = (
+            super::super::drainage::drainage(&without.height).breaching_m3_per_km2,
+            super::super::drainage::drainage(&with.height).breaching_m3_per_km2,
+        );
+        assert!(b <= a, "{b} {a}");
     }
 
     #[test]
