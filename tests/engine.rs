@@ -358,7 +358,10 @@ fn random_graphs_build_or_fail_with_a_located_error() {
     // built (the sequence is fixed, so the count is too).
     let mut case = 0;
     while case < 200
-        || (case < 600 && !styledem::nodes::KINDS.iter().all(|k| kinds_built.contains(k)))
+        || (case < 600
+            && !styledem::nodes::KINDS
+                .iter()
+                .all(|k| kinds_built.contains(k)))
     {
         case += 1;
         let (text, kinds) = random_graph(&mut rng);
