@@ -72,13 +72,24 @@ impl Cache {
     /// A cache with a disk tier in `dir` (none when `None`) and a memory tier
     /// of at most `memory_bytes`.
     pub fn new(dir: Option<PathBuf>, memory_bytes: usize) -> Cache {
-        // Temporaries of writes that a kill (or a full disk) interrupted.
+        // Temporaries of writes that a kill interrupted, swept at most once
+        // an hour (the sweep lists every entry; a failed write removes its
+        // own temporary at once).
         if let Some(d) = &dir {
-            crate::io::remove_stale_temps(&d.join("ac"));
-            if let Ok(entries) = std::fs::read_dir(d.join("cas")) {
-                for e in entries.flatten() {
-                    crate::io::remove_stale_temps(&e.path());
+            let marker = d.join(".swept");
+            let due = std::fs::metadata(&marker)
+                .and_then(|m| m.modified())
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .is_none_or(|age| age >= std::time::Duration::from_secs(3600));
+            if due {
+                crate::io::remove_stale_temps(&d.join("ac"));
+                if let Ok(entries) = std::fs::read_dir(d.join("cas")) {
+                    for e in entries.flatten() {
+                        crate::io::remove_stale_temps(&e.path());
+                    }
                 }
+                let _ = std::fs::write(&marker, b"");
             }
         }
         Cache {

@@ -403,11 +403,14 @@ fn decode_parallel(
     let mut data = vec![0.0f32; w * h];
     data.par_chunks_mut(ch * w).enumerate().try_for_each_init(
         || {
-            Decoder::new(Cursor::new(bytes))
-                .map(|d| d.with_limits(decoder_limits()))
-                .ok()
+            (
+                Decoder::new(Cursor::new(bytes))
+                    .map(|d| d.with_limits(decoder_limits()))
+                    .ok(),
+                Inflater::new(),
+            )
         },
-        |dec, (band, out)| -> Result<()> {
+        |(dec, inflater), (band, out)| -> Result<()> {
             // The same bytes decoded once already, so this cannot fail.
             let dec = dec
                 .as_mut()
@@ -426,7 +429,7 @@ fn decode_parallel(
                 }
                 if let Some((offsets, counts)) = &deflated {
                     let k = idx as usize;
-                    verify_zlib(bytes, offsets[k], counts[k], k, path)?;
+                    inflater.verify(bytes, offsets[k], counts[k], k, path)?;
                 }
                 let res = dec.read_chunk(idx).map_err(err)?;
                 put_chunk(res, out, w, x0, dw, dh).map_err(|r| Error::decode(path, r))?;
@@ -437,32 +440,56 @@ fn decode_parallel(
     Ok(data)
 }
 
-/// Checks one deflate chunk's zlib stream to its end, Adler-32 included: the
-/// TIFF decoder stops reading a chunk once it has its bytes, before the
-/// checksum, so a damaged chunk could decode to wrong heights without an
-/// error. Inflates into a small buffer that is thrown away.
-fn verify_zlib(bytes: &[u8], offset: u64, count: u64, chunk: usize, path: &Path) -> Result<()> {
-    let corrupt = |why: String| Error::decode(path, format!("deflate chunk {chunk}: {why}"));
-    let start = usize::try_from(offset).map_err(|_| corrupt("beyond the file".into()))?;
-    let end = usize::try_from(offset.saturating_add(count))
-        .ok()
-        .filter(|&e| e <= bytes.len())
-        .ok_or_else(|| corrupt("runs past the end of the file".into()))?;
-    let input = &bytes[start..end];
-    let mut z = flate2::Decompress::new(true);
-    let mut sink = vec![0u8; 1 << 16];
-    loop {
-        let before = (z.total_in(), z.total_out());
-        let at = z.total_in() as usize;
-        let status = z
-            .decompress(&input[at..], &mut sink, flate2::FlushDecompress::None)
-            .map_err(|e| corrupt(format!("corrupt ({e})")))?;
-        match status {
-            flate2::Status::StreamEnd => return Ok(()),
-            _ if (z.total_in(), z.total_out()) == before => {
-                return Err(corrupt("truncated (the stream does not end)".into()));
+/// What checks deflate chunks' zlib streams, one per worker (a fresh
+/// inflater and buffer per chunk cost a file of many small strips dearly).
+struct Inflater {
+    z: flate2::Decompress,
+    sink: Vec<u8>,
+}
+
+impl Inflater {
+    fn new() -> Self {
+        Inflater {
+            z: flate2::Decompress::new(true),
+            sink: vec![0u8; 1 << 16],
+        }
+    }
+
+    /// Checks one deflate chunk's zlib stream to its end, Adler-32
+    /// included: the TIFF decoder stops reading a chunk once it has its
+    /// bytes, before the checksum, so a damaged chunk could decode to wrong
+    /// heights without an error. Inflates into a small buffer that is
+    /// thrown away.
+    fn verify(
+        &mut self,
+        bytes: &[u8],
+        offset: u64,
+        count: u64,
+        chunk: usize,
+        path: &Path,
+    ) -> Result<()> {
+        let corrupt = |why: String| Error::decode(path, format!("deflate chunk {chunk}: {why}"));
+        let start = usize::try_from(offset).map_err(|_| corrupt("beyond the file".into()))?;
+        let end = usize::try_from(offset.saturating_add(count))
+            .ok()
+            .filter(|&e| e <= bytes.len())
+            .ok_or_else(|| corrupt("runs past the end of the file".into()))?;
+        let input = &bytes[start..end];
+        let z = &mut self.z;
+        z.reset(true);
+        loop {
+            let before = (z.total_in(), z.total_out());
+            let at = z.total_in() as usize;
+            let status = z
+                .decompress(&input[at..], &mut self.sink, flate2::FlushDecompress::None)
+                .map_err(|e| corrupt(format!("corrupt ({e})")))?;
+            match status {
+                flate2::Status::StreamEnd => return Ok(()),
+                _ if (z.total_in(), z.total_out()) == before => {
+                    return Err(corrupt("truncated (the stream does not end)".into()));
+                }
+                _ => {}
             }
-            _ => {}
         }
     }
 }
