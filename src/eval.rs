@@ -214,7 +214,7 @@ fn stats(set: &[Heightfield], real: Option<&Distributions>) -> Result<(SetStats,
 }
 
 /// The file of a model directory that records its evaluation figures (the
-/// model card's measurements). It is not one of [`crate::nets::MODEL_FILES`]:
+/// model card's measurements). It is not one of [`crate::nets::model::MODEL_FILES`]:
 /// figures about a model do not change what it computes, so recording them
 /// leaves the model's digest, and every cached result, as they were.
 pub const EVALUATION_FILE: &str = "evaluation.json";

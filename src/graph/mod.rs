@@ -1,4 +1,4 @@
-//! The graph engine: graph files ([`format`]), validation ([`validate`]),
+//! The graph engine: graph files ([`mod@format`]), validation ([`validate`]),
 //! the evaluator ([`eval`]) and its two-tier content-addressed cache
 //! ([`cache`]), and watch mode ([`watch`]). Vocabulary: a **graph** is a file; a **node** an entry in it;
 //! an **input** names another node; a **value** is what a node produces; a

@@ -96,7 +96,7 @@ pub enum Compression {
     Lzw,
 }
 
-/// Options for [`write`].
+/// Options for [`fn@write`].
 #[derive(Debug, Clone, Copy, Default)]
 pub struct WriteOptions {
     pub sample_type: SampleType,

@@ -22,7 +22,7 @@
 //! smoother alone.
 //!
 //! The stitched, back-projected terrain then goes through the drainage stage
-//! ([`drain`]): generated detail laid on the input's large-scale shape dams
+//! (`drain`): generated detail laid on the input's large-scale shape dams
 //! every valley that runs against it, and the stage cuts that detail into
 //! valley networks that drain, keeping the scales the input resolves.
 
