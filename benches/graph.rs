@@ -45,6 +45,7 @@ fn main() {
             crs: Some(Crs::from_epsg(32633)),
             transform: [500000.0, 10.0, 0.0, 6000000.0, 0.0, -10.0],
             pixel_is_point: false,
+            geokeys: None,
         }));
     io::write(&hf, &d.join("in.tif"), &WriteOptions::default()).expect("write");
     let g = d.join("g.ron");

@@ -286,7 +286,7 @@ fn cascade_pipeline() {
 /// the PyTorch side computes); then Encode's full objective (with the slope,
 /// curvature and depression terms) on ours.
 fn refine_steps(torch_runs: &[(&str, Option<serde_json::Value>)]) {
-    use styledem::nets::invert::{Refine, refine_on};
+    use styledem::nets::refine::{Refine, refine_on};
     println!();
     println!(
         "{:<8} {:>16} {:>19} {:>9} {:>11} {:>17}",

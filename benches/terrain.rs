@@ -116,6 +116,7 @@ fn erode(real: &Heightfield, dir: &Path) {
         dt: 1000.0,
         steps: 100,
         deposition: 0.0,
+        threshold_slope: 0.0,
     };
     for n in [1024, 4096] {
         let g = resample_to_size(&sq, n, n).expect("resample");

@@ -45,6 +45,8 @@ pub struct DatasetOptions {
     pub min_relief_m: f32,
     /// Tile names (file stems, case-insensitive) to leave out entirely.
     pub exclude: Vec<String>,
+    /// Where to report progress (stage `tiles`: tiles cut).
+    pub progress: crate::progress::Progress,
 }
 
 /// One normalised patch.
@@ -113,6 +115,9 @@ pub fn build(inputs: &[PathBuf], options: &DatasetOptions) -> Result<Dataset> {
         }
     }
     let tiles: Vec<String> = paths.iter().map(|p| stem(p)).collect();
+    let cut_so_far = std::sync::atomic::AtomicU64::new(0);
+    let total = paths.len() as u64;
+    options.progress.report("tiles", 0, total);
     let per_tile: Vec<(Vec<Patch>, Counts)> = (0..paths.len())
         .into_par_iter()
         .map(|i| {
@@ -123,7 +128,10 @@ pub fn build(inputs: &[PathBuf], options: &DatasetOptions) -> Result<Dataset> {
                     bounds: None,
                 },
             };
-            cut(region, i as u32, options)
+            let out = cut(region, i as u32, options);
+            let done = cut_so_far.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            options.progress.report("tiles", done, total);
+            out
         })
         .collect::<Result<_>>()?;
     let mut counts = Counts::default();
@@ -227,6 +235,7 @@ fn srtm_region(
             -step,
         ],
         pixel_is_point: false,
+        geokeys: None,
     };
     let mosaic = Heightfield::new(w, h, data, per_lat * step)?
         .with_georef(Some(georef))
@@ -465,6 +474,7 @@ mod tests {
             max_sea_fraction: 0.5,
             min_relief_m: 10.0,
             exclude: vec![],
+            progress: Default::default(),
         };
         let (patches, counts) = cut(Region { grid, bounds: None }, 0, &o).unwrap();
         assert_eq!((counts.kept, counts.sea), (1, 1));

@@ -81,6 +81,12 @@ pub enum Error {
 }
 
 impl Error {
+    /// Whether the cause is the file system (a file that cannot be read or
+    /// written) rather than what a file or a parameter holds.
+    pub fn is_io(&self) -> bool {
+        matches!(self, Error::Io { .. })
+    }
+
     pub(crate) fn input(field: &'static str, reason: impl Into<String>) -> Self {
         Error::Input {
             field,

@@ -77,7 +77,7 @@ impl Crs {
 /// Georeferencing: CRS and the affine geotransform in GDAL's convention
 /// (`x = t[0] + col·t[1] + row·t[2]`, `y = t[3] + col·t[4] + row·t[5]`, for the
 /// top-left *corner* of cell (col, row)).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GeoRef {
     pub crs: Option<Crs>,
     pub transform: [f64; 6],
@@ -85,6 +85,23 @@ pub struct GeoRef {
     /// The transform above is always corner-based.
     #[serde(default)]
     pub pixel_is_point: bool,
+    /// A user-defined CRS (one without an EPSG code) as the GeoTIFF it came
+    /// from defined it, written back unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geokeys: Option<GeoKeyDirectory>,
+}
+
+/// A GeoTIFF's GeoKey directory with the parameters it points to.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GeoKeyDirectory {
+    /// GeoKeyDirectoryTag (34735): the header and the keys, 4 shorts each.
+    pub directory: Vec<u16>,
+    /// GeoDoubleParamsTag (34736).
+    #[serde(default)]
+    pub doubles: Vec<f64>,
+    /// GeoAsciiParamsTag (34737).
+    #[serde(default)]
+    pub ascii: String,
 }
 
 impl GeoRef {
@@ -111,7 +128,7 @@ impl GeoRef {
         let t = self.transform;
         GeoRef {
             transform: [t[0], t[1] * sx, t[2] * sy, t[3], t[4] * sx, t[5] * sy],
-            ..*self
+            ..self.clone()
         }
     }
 
@@ -123,6 +140,7 @@ impl GeoRef {
             crs: None,
             transform: [0.0, cell, 0.0, height as f64 * cell, 0.0, -cell],
             pixel_is_point: false,
+            geokeys: None,
         }
     }
 
@@ -138,7 +156,7 @@ impl GeoRef {
                 t[4],
                 t[5],
             ],
-            ..*self
+            ..self.clone()
         }
     }
 }
@@ -370,7 +388,7 @@ impl Heightfield {
             out
         });
         let mut out = Heightfield::new(w, h, data, self.cell_size)?
-            .with_georef(self.georef.map(|g| g.offset(x0 as f64, y0 as f64)));
+            .with_georef(self.georef.as_ref().map(|g| g.offset(x0 as f64, y0 as f64)));
         if let Some(v) = voids {
             out = out.with_voids(v)?;
         }
@@ -415,6 +433,7 @@ mod tests {
             crs: Some(Crs::from_epsg(4326)),
             transform: [-112.0, 1.0 / 1200.0, 0.0, 45.5, 0.0, -1.0 / 1200.0],
             pixel_is_point: false,
+            geokeys: None,
         };
         let hf = Heightfield::filled(1200, 1200, 0.0, 92.6)
             .unwrap()

@@ -7,18 +7,21 @@
 //! - [`dataset`]: training patches cut from real DEM tiles.
 //! - [`nets`]: the StyleDEM generator and encoder, and W+ latents.
 //! - [`graph`]: the graph engine; [`nodes`]: the node kinds.
+//! - [`realism`]: the realism evaluations (`eval`, `eval-sr`, `eval-cascade`);
+//!   [`progress`]: their progress reports.
 //!
 //! The library never prints; errors are [`Error`], grouped by cause.
 
 pub mod dataset;
 pub mod digest;
 pub mod error;
-pub mod eval;
 pub mod graph;
 pub mod heightfield;
 pub mod io;
 pub mod nets;
 pub mod nodes;
+pub mod progress;
+pub mod realism;
 pub mod safetensors_file;
 pub mod serve;
 pub mod terrain;

@@ -1,5 +1,5 @@
 //! The `styledem` command line. A thin layer over the library: parse the
-//! arguments, call the library, print, and map errors to exit code 2.
+//! arguments, call the library, print, and map errors to exit codes.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -19,7 +19,14 @@ use styledem::terrain;
     about = "Author terrains as reproducible dataflow graphs",
     long_about = "styledem reads and writes real elevation data (GeoTIFF, SRTM .hgt, ESRI\n\
 ASCII, 16-bit PNG, RAW), renders hillshade previews, and builds terrain graphs.\n\n\
-Errors in input files print one line naming the file and exit with code 2."
+Errors in input files print one line naming the file (and, in a graph, the
+node, line and column).
+
+Exit codes (as sysexits.h): 0 success; 1 `build --locked` found outputs out
+of date; 64 a command line that does not parse; 65 bad input (a file that
+cannot be decoded, a graph that does not validate, a parameter a node
+refuses); 74 a file that cannot be read or written (missing, no permission,
+disk full)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -29,6 +36,75 @@ struct Cli {
     /// anything is allocated.
     #[arg(long, global = true, value_name = "CELLS")]
     max_cells: Option<u64>,
+    /// Print errors only: no per-node lines, outputs, summaries or
+    /// progress bars.
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    quiet: bool,
+    /// Print more: cached nodes and unchanged outputs too (`build`).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    /// Colour in diagnostics: `auto` (a terminal, unless NO_COLOR is set),
+    /// `always` or `never`.
+    #[arg(long, global = true, value_enum, default_value_t = ColorArg::Auto)]
+    color: ColorArg,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ColorArg {
+    Auto,
+    Always,
+    Never,
+}
+
+/// How much the CLI prints, set once from the global flags.
+#[derive(Clone, Copy)]
+struct Verbosity {
+    quiet: bool,
+    verbose: u8,
+}
+
+static VERBOSITY: std::sync::OnceLock<Verbosity> = std::sync::OnceLock::new();
+
+fn verbosity() -> Verbosity {
+    VERBOSITY.get().copied().unwrap_or(Verbosity {
+        quiet: false,
+        verbose: 0,
+    })
+}
+
+/// `eprintln!` unless `-q`.
+macro_rules! info {
+    ($($t:tt)*) => {
+        if !verbosity().quiet {
+            eprintln!($($t)*);
+        }
+    };
+}
+
+/// A progress bar on a terminal (none under `-q` or when stderr is not a
+/// terminal: CI logs get the final lines only), and the library's
+/// [`styledem::progress::Progress`] that moves it: each stage's name, done
+/// and total.
+fn progress_bar(what: &str) -> (styledem::progress::Progress, Option<indicatif::ProgressBar>) {
+    use std::io::IsTerminal;
+    if verbosity().quiet || !std::io::stderr().is_terminal() {
+        return (Default::default(), None);
+    }
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} {msg:>10} {bar:30} {pos}/{len} {elapsed}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(what.to_string());
+    let b = bar.clone();
+    let progress = styledem::progress::Progress::new(move |stage, done, total| {
+        b.set_message(stage.to_string());
+        b.set_length(total);
+        b.set_position(done);
+    });
+    (progress, Some(bar))
 }
 
 /// What a 16-bit PNG or RAW heightmap without a sidecar does not say.
@@ -98,6 +174,10 @@ enum Command {
         /// GeoTIFF compression.
         #[arg(long, value_enum, default_value_t = CompressionArg::Deflate)]
         compression: CompressionArg,
+        /// Write a Cloud-Optimized GeoTIFF (512² tiles, averaged overviews,
+        /// IFDs first, as GDAL's COG driver).
+        #[arg(long)]
+        cog: bool,
         /// Also write a hillshade preview PNG.
         #[arg(long, value_name = "PNG")]
         preview: Option<PathBuf>,
@@ -520,10 +600,88 @@ enum CompressionArg {
     None,
 }
 
+/// The exit codes, as sysexits.h names them (and `--locked`'s 1).
+mod exit {
+    pub const USAGE: u8 = 64;
+    pub const DATA: u8 = 65;
+    pub const IO: u8 = 74;
+}
+
+/// A command line that names a wrong combination of arguments.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Usage(String);
+
+/// The exit code for an error: I/O when the file system failed, else bad
+/// input (a usage error for [`Usage`]).
+fn exit_code(e: &anyhow::Error) -> u8 {
+    if let Some(g) = e.downcast_ref::<GraphError>() {
+        return match g.kind {
+            styledem::graph::GraphErrorKind::Io => exit::IO,
+            _ => exit::DATA,
+        };
+    }
+    if let Some(e) = e.downcast_ref::<styledem::Error>() {
+        return if e.is_io() { exit::IO } else { exit::DATA };
+    }
+    if e.downcast_ref::<std::io::Error>().is_some() {
+        return exit::IO;
+    }
+    if e.downcast_ref::<Usage>().is_some() {
+        return exit::USAGE;
+    }
+    exit::DATA
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let _ = miette::set_hook(Box::new(|_| {
-        Box::new(miette::MietteHandlerOpts::new().wrap_lines(false).build())
+    // `--color` also colours clap's own messages, so it is read before
+    // parsing.
+    let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    let color = args.windows(2).find_map(|w| {
+        let (a, b) = (w[0].to_string_lossy(), w[1].to_string_lossy());
+        match (a.as_ref(), b.as_ref()) {
+            ("--color", v) => Some(v.to_string()),
+            (v, _) if v.starts_with("--color=") => Some(v["--color=".len()..].to_string()),
+            _ => None,
+        }
+    });
+    let choice = match color.as_deref() {
+        Some("always") => clap::ColorChoice::Always,
+        Some("never") => clap::ColorChoice::Never,
+        _ => clap::ColorChoice::Auto,
+    };
+    use clap::{CommandFactory, FromArgMatches};
+    let parsed = Cli::command()
+        .color(choice)
+        .try_get_matches_from(&args)
+        .and_then(|m| Cli::from_arg_matches(&m));
+    let cli = match parsed {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            return match e.kind() {
+                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion => {
+                    ExitCode::SUCCESS
+                }
+                _ => ExitCode::from(exit::USAGE),
+            };
+        }
+    };
+    let _ = VERBOSITY.set(Verbosity {
+        quiet: cli.quiet,
+        verbose: cli.verbose,
+    });
+    let color = cli.color;
+    let _ = miette::set_hook(Box::new(move |_| {
+        let opts = miette::MietteHandlerOpts::new().wrap_lines(false);
+        Box::new(
+            match color {
+                ColorArg::Auto => opts,
+                ColorArg::Always => opts.color(true),
+                ColorArg::Never => opts.color(false),
+            }
+            .build(),
+        )
     }));
     match run(cli) {
         Ok(code) => code,
@@ -532,7 +690,7 @@ fn main() -> ExitCode {
                 Some(g) => eprintln!("{:?}", graph_report(g)),
                 None => eprintln!("error: {e}"),
             }
-            ExitCode::from(2)
+            ExitCode::from(exit_code(&e))
         }
     }
 }
@@ -583,7 +741,8 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
     let opts = a.run.options(a.explain, a.locked);
     // A progress bar on a terminal; plain lines otherwise (CI logs).
     use std::io::IsTerminal;
-    let bar = std::io::stderr().is_terminal().then(|| {
+    let v = verbosity();
+    let bar = (std::io::stderr().is_terminal() && !v.quiet).then(|| {
         let b = indicatif::ProgressBar::new(g.nodes.len() as u64);
         b.set_style(
             indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} nodes {msg}")
@@ -595,7 +754,15 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
         if json {
             messages::node(n);
         }
-        let line = (n.status == Status::Computed).then(|| {
+        if v.verbose > 0 && n.status != Status::Computed {
+            let status = format!("{:?}", n.status).to_lowercase();
+            let line = format!("{status} {} ({})", n.id, n.kind);
+            match &bar {
+                Some(b) => b.println(line),
+                None => eprintln!("{line}"),
+            }
+        }
+        let line = (n.status == Status::Computed && !v.quiet).then(|| {
             // Nodes that work patch by patch say how many they recomputed.
             let parts = n.tiles.as_ref().map_or(String::new(), |t| {
                 format!(
@@ -646,9 +813,11 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
             OutputStatus::WouldChange => "would change",
             OutputStatus::Removed => "removed",
         };
-        eprintln!("{what} {}", o.path);
+        if o.status != OutputStatus::Unchanged || v.verbose > 0 {
+            info!("{what} {}", o.path);
+        }
     }
-    eprintln!(
+    info!(
         "built {}: {} nodes computed, {} cached, in {:.0} ms",
         graph.display(),
         r.computed,
@@ -699,12 +868,19 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             eval,
         } => {
             let m = styledem::nets::Model::load(&model)?;
-            let r = styledem::eval::evaluate_super_resolution(
+            let (progress, bar) = progress_bar("eval-sr");
+            let r = styledem::realism::evaluate_super_resolution(
                 &m,
                 &eval.reference,
-                &eval.options(factor, window)?,
-            )?;
-            eval.report(&r, &model, "super_resolution")
+                &styledem::realism::SrOptions {
+                    progress,
+                    ..eval.options(factor, window)?
+                },
+            );
+            if let Some(b) = bar {
+                b.finish_and_clear();
+            }
+            eval.report(&r?, &model, "super_resolution")
         }
         Command::EvalCascade {
             coarse,
@@ -715,13 +891,20 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         } => {
             let c = styledem::nets::Model::load(&coarse)?;
             let f = styledem::nets::Model::load(&fine)?;
-            let r = styledem::eval::evaluate_cascade(
+            let (progress, bar) = progress_bar("eval-cascade");
+            let r = styledem::realism::evaluate_cascade(
                 &c,
                 &f,
                 &eval.reference,
-                &eval.options(factor, window)?,
-            )?;
-            eval.report(&r, &fine, "cascade")
+                &styledem::realism::SrOptions {
+                    progress,
+                    ..eval.options(factor, window)?
+                },
+            );
+            if let Some(b) = bar {
+                b.finish_and_clear();
+            }
+            eval.report(&r?, &fine, "cascade")
         }
         Command::Eval {
             model,
@@ -737,7 +920,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             record,
         } => {
             let m = styledem::nets::Model::load(&model)?;
-            let opts = styledem::eval::EvalOptions {
+            let (progress, bar) = progress_bar("eval");
+            let opts = styledem::realism::EvalOptions {
                 samples,
                 seed,
                 truncation,
@@ -745,8 +929,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 refine,
                 refine_mse_only,
                 refine_feature_lr,
+                progress,
             };
-            let r = styledem::eval::evaluate(&m, &reference, &opts)?;
+            let r = styledem::realism::evaluate(&m, &reference, &opts);
+            if let Some(b) = bar {
+                b.finish_and_clear();
+            }
+            let r = r?;
             println!(
                 "{} ({}², {} m cells) against {} real patches from {} tiles",
                 r.model,
@@ -768,7 +957,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 "curv EMD",
                 "curv p99"
             );
-            let row = |name: &str, s: &styledem::eval::SetStats, ratio: Option<f64>| {
+            let row = |name: &str, s: &styledem::realism::SetStats, ratio: Option<f64>| {
                 println!(
                     "{:<10} {:>8} {:>16.0} {:>8} {:>14.0} {:>12.2} {:>10.2} {:>9.2} {:>10.2} {:>10.2}",
                     name,
@@ -813,7 +1002,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 if refine > 0 && refine_feature_lr != styledem::nets::Refine::DEFAULT_FEATURE_LR {
                     section.push_str(&format!("_feature{refine_feature_lr}"));
                 }
-                let at = styledem::eval::record(&model, &section, &r)?;
+                let at = styledem::realism::record(&model, &section, &r)?;
                 println!("recorded in {}", at.display());
             }
             Ok(ExitCode::SUCCESS)
@@ -869,7 +1058,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                             .iter()
                             .filter(|o| o.status == OutputStatus::Written)
                             .count();
-                        eprintln!(
+                        info!(
                             "built: {} computed, {} cached, {} outputs written, {:.0} ms",
                             r.computed,
                             r.cached,
@@ -881,7 +1070,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                         eprintln!("{:?}", graph_report(e));
                         eprintln!("watching: the last good outputs are kept");
                     }
-                    WatchEvent::Superseded => eprintln!("rebuild superseded by a newer change"),
+                    WatchEvent::Superseded => info!("rebuild superseded by a newer change"),
                 }
                 let _ = std::io::stderr().flush();
             })?;
@@ -954,7 +1143,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             value,
         } => {
             let Some((node, field)) = target.split_once('.') else {
-                anyhow::bail!("{target:?}: name the field as NODE.FIELD, such as style.seed");
+                return Err(Usage(format!(
+                    "{target:?}: name the field as NODE.FIELD, such as style.seed"
+                ))
+                .into());
             };
             let edit = styledem::graph::edit::Edit::Set {
                 node: node.to_string(),
@@ -976,16 +1168,24 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             fill_voids,
             sample_type,
             compression,
+            cog,
             preview,
             stated,
         } => {
             // Refuse an unknown output format before reading anything.
-            Format::from_path(&output)?;
+            let format = Format::from_path(&output)?;
+            if cog && format != Format::GeoTiff {
+                return Err(Usage(format!(
+                    "{}: --cog writes a GeoTIFF: give a .tif output",
+                    output.display()
+                ))
+                .into());
+            }
             let mut hf = io::read_with(&input, &stated.stated())?;
             if fill_voids {
                 let n = terrain::fill_voids(&mut hf)?;
                 if n > 0 {
-                    eprintln!("filled {n} void cells");
+                    info!("filled {n} void cells");
                 }
             }
             if let Some(c) = cell_size {
@@ -1003,6 +1203,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     CompressionArg::Lzw => Compression::Lzw,
                     CompressionArg::None => Compression::None,
                 },
+                cog,
                 ..Default::default()
             };
             io::write(&hf, &output, &options)?;
@@ -1020,9 +1221,19 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 max_sea_fraction: a.max_sea,
                 min_relief_m: a.min_relief,
                 exclude: a.exclude,
+                progress: Default::default(),
+            };
+            let (progress, bar) = progress_bar("dataset");
+            let options = styledem::dataset::DatasetOptions {
+                progress,
+                ..options
             };
             let t = std::time::Instant::now();
-            let ds = styledem::dataset::build(&a.inputs, &options)?;
+            let ds = styledem::dataset::build(&a.inputs, &options);
+            if let Some(b) = bar {
+                b.finish_and_clear();
+            }
+            let ds = ds?;
             styledem::dataset::write(&ds, &a.out, a.f32)?;
             let c = &ds.counts;
             eprintln!(
@@ -1201,12 +1412,16 @@ struct PipelineEvalArgs {
 
 impl PipelineEvalArgs {
     /// The evaluation's options (creating the images' directory).
-    fn options(&self, factor: usize, window: usize) -> anyhow::Result<styledem::eval::SrOptions> {
+    fn options(
+        &self,
+        factor: usize,
+        window: usize,
+    ) -> anyhow::Result<styledem::realism::SrOptions> {
         if let Some(dir) = &self.images {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("cannot create {}", dir.display()))?;
         }
-        Ok(styledem::eval::SrOptions {
+        Ok(styledem::realism::SrOptions {
             factor,
             window,
             noise_seed: self.noise_seed,
@@ -1218,6 +1433,7 @@ impl PipelineEvalArgs {
                 p.diffusion = self.erode_diffusion.unwrap_or(p.diffusion);
                 p
             }),
+            progress: Default::default(),
         })
     }
 
@@ -1225,7 +1441,7 @@ impl PipelineEvalArgs {
     /// `section` of `model`'s evaluation.json where asked.
     fn report(
         &self,
-        r: &styledem::eval::SrReport,
+        r: &styledem::realism::SrReport,
         model: &std::path::Path,
         section: &str,
     ) -> anyhow::Result<ExitCode> {
@@ -1234,7 +1450,7 @@ impl PipelineEvalArgs {
             write_json(path, r)?;
         }
         if self.record {
-            let at = styledem::eval::record(model, section, r)?;
+            let at = styledem::realism::record(model, section, r)?;
             println!("recorded in {}", at.display());
         }
         Ok(ExitCode::SUCCESS)
@@ -1242,7 +1458,7 @@ impl PipelineEvalArgs {
 }
 
 /// The table of `eval-sr` and `eval-cascade`.
-fn print_sr_report(r: &styledem::eval::SrReport) {
+fn print_sr_report(r: &styledem::realism::SrReport) {
     println!(
         "{} ({}): {}× reduction to {} m, rebuilt at {} m with drainage {}, against bicubic \
          and without the drainage stage",

@@ -1,5 +1,5 @@
 //! The command line end to end: info, convert and preview on real data, and
-//! bad input giving one clear line and exit code 2, never a panic.
+//! bad input giving one clear line and its exit code (65 bad data, 74 I/O), never a panic.
 
 mod common;
 
@@ -20,12 +20,18 @@ fn os(s: &str) -> &std::ffi::OsStr {
     std::ffi::OsStr::new(s)
 }
 
-/// Runs a command that must fail on bad input: exit 2, one line naming the
-/// file and containing `expect`.
+/// Runs a command that must fail on bad input: exit 65 (EX_DATAERR), one
+/// line naming the file and containing `expect`.
 fn assert_bad_input(args: &[&std::ffi::OsStr], file: &Path, expect: &str) {
+    assert_fails(args, file, expect, 65)
+}
+
+/// Runs a command that must fail with exit `code`, printing one line naming
+/// the file and containing `expect`.
+fn assert_fails(args: &[&std::ffi::OsStr], file: &Path, expect: &str, code: i32) {
     let out = styledem(args);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+    assert_eq!(out.status.code(), Some(code), "{args:?}: {err}");
     assert!(!err.contains("panicked"), "{err}");
     assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
     let name = file.file_name().unwrap().to_string_lossy();
@@ -144,12 +150,19 @@ fn info_convert_and_preview_on_a_real_tile() {
 }
 
 #[test]
-fn bad_files_give_one_line_and_exit_code_2() {
+fn bad_files_give_one_line_and_their_exit_code() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let info = |p: &Path, expect: &str| assert_bad_input(&[os("info"), p.as_os_str()], p, expect);
 
-    info(&d.join("missing.tif"), "No such file");
+    // A file that cannot be read is an I/O error (EX_IOERR).
+    let missing = d.join("missing.tif");
+    assert_fails(
+        &[os("info"), missing.as_os_str()],
+        &missing,
+        "No such file",
+        74,
+    );
     let garbage = d.join("garbage.tif");
     std::fs::write(&garbage, b"this is not a tiff at all").unwrap();
     info(&garbage, "invalid TIFF");
@@ -174,7 +187,7 @@ fn bad_files_give_one_line_and_exit_code_2() {
     let truncated = d.join("truncated.tif");
     std::fs::write(&truncated, &bytes[..bytes.len() / 3]).unwrap();
     let out = styledem(&[os("info"), truncated.as_os_str()]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(65));
     assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1);
 
     let asc = d.join("huge.asc");
@@ -286,7 +299,7 @@ fn build_messages_are_json_lines() {
     )
     .unwrap();
     let (code, lines) = run(&bad);
-    assert_eq!(code, Some(2));
+    assert_eq!(code, Some(65));
     let last = lines.last().unwrap();
     assert_eq!(last["success"], false, "{last}");
     assert_eq!(last["line"], 3, "{last}");
@@ -318,7 +331,7 @@ fn set_edits_one_field_and_refuses_what_would_not_build() {
         ("m.a", "\"gone\""),
     ] {
         let out = styledem(&[os("set"), g.as_os_str(), os(target), os(value)]);
-        assert_eq!(out.status.code(), Some(2), "{target} {value}");
+        assert_eq!(out.status.code(), Some(65), "{target} {value}");
         assert!(String::from_utf8_lossy(&out.stderr).contains("g.ron"));
         assert_eq!(std::fs::read_to_string(&g).unwrap(), after);
     }
@@ -338,7 +351,12 @@ fn a_fifo_is_refused_not_waited_on() {
         return;
     }
     // Reading it would block forever; the readers look before they open.
-    assert_bad_input(&[os("info"), fifo.as_os_str()], &fifo, "not a regular file");
+    assert_fails(
+        &[os("info"), fifo.as_os_str()],
+        &fifo,
+        "not a regular file",
+        74,
+    );
     let g = dir.path().join("g.ron");
     std::fs::write(
         &g,
@@ -346,7 +364,7 @@ fn a_fifo_is_refused_not_waited_on() {
     )
     .unwrap();
     let out = styledem(&[os("build"), g.as_os_str()]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(74));
     assert!(String::from_utf8_lossy(&out.stderr).contains("not a regular file"));
 }
 
@@ -363,7 +381,7 @@ fn int16_exports_and_sketches_refuse_what_they_cannot_hold() {
     std::fs::write(&g, graph("100000.0")).unwrap();
     let out = styledem(&[os("build"), g.as_os_str()]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(out.status.code(), Some(65), "{err}");
     assert!(
         err.contains("do not fit 16-bit integer samples") && err.contains("o.tif"),
         "{err}"
@@ -372,7 +390,7 @@ fn int16_exports_and_sketches_refuse_what_they_cannot_hold() {
     // A NaN elevation made void cells before; now `check` refuses it.
     std::fs::write(&g, graph("NaN")).unwrap();
     let out = styledem(&[os("check"), g.as_os_str()]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(65));
     assert!(String::from_utf8_lossy(&out.stderr).contains("not a finite number"));
     std::fs::write(&g, graph("3000.0")).unwrap();
     assert!(styledem(&[os("build"), g.as_os_str()]).status.success());
@@ -620,7 +638,8 @@ fn completions_and_the_man_page_come_from_the_cli() {
         styledem(&[os("completions"), os("nosuchshell")])
             .status
             .code(),
-        Some(2)
+        Some(64),
+        "a command line that does not parse is EX_USAGE"
     );
 }
 
@@ -803,7 +822,7 @@ fn check_refuses_windows_and_patches_no_grid_can_have() {
         std::fs::write(&g, &text).unwrap();
         let out = styledem(&[os("check"), g.as_os_str()]);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{node}: {err}");
+        assert_eq!(out.status.code(), Some(65), "{node}: {err}");
         let col = text.lines().nth(2).unwrap().find(field).unwrap() + field.len() + 1;
         assert!(err.contains(&format!("g.ron:3:{col}:")), "{node}: {err}");
         assert!(err.contains(expect), "{node}: {err}");
@@ -875,6 +894,13 @@ fn erode_refuses_bad_parameters_at_their_field() {
             "check",
         ),
         (
+            ", threshold_slope: -0.5",
+            "",
+            "threshold_slope: ",
+            "threshold_slope must be ≥ 0",
+            "check",
+        ),
+        (
             ", precipitation: \"rain\"",
             rain,
             "precipitation: ",
@@ -886,7 +912,7 @@ fn erode_refuses_bad_parameters_at_their_field() {
         std::fs::write(&g, &text).unwrap();
         let out = styledem(&[os(cmd), g.as_os_str()]);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{fields}: {err}");
+        assert_eq!(out.status.code(), Some(65), "{fields}: {err}");
         let (line, l) = text
             .lines()
             .enumerate()
@@ -913,7 +939,7 @@ fn erode_refuses_bad_parameters_at_their_field() {
     .unwrap();
     let out = styledem(&[os("build"), g.as_os_str()]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(out.status.code(), Some(65), "{err}");
     assert!(
         err.contains("g.ron:4:21:") && err.contains("erosion needs square cells"),
         "{err}"
@@ -968,4 +994,181 @@ fn erode_cuts_valleys_and_its_layers_account_for_the_change() {
         after.breaching_m3_per_km2 < 0.5 * before.breaching_m3_per_km2,
         "{before:?} {after:?}"
     );
+}
+
+/// An Export whose path is an existing directory fails at that node, before
+/// the build commits anything: the other export is not written either, and
+/// the directory is left as it was.
+#[test]
+fn an_export_onto_a_directory_is_a_located_error_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _) = small_tiff(dir.path());
+    std::fs::create_dir(dir.path().join("o.png")).unwrap();
+    std::fs::write(dir.path().join("o.png/mine.txt"), b"mine").unwrap();
+    let g = dir.path().join("g.ron");
+    std::fs::write(
+        &g,
+        r#"Graph(format: 1, nodes: {
+    "in": Load(path: "small.tif"),
+    "a": Export(input: "in", path: "a.tif"),
+    "e": Export(input: "in", path: "o.png"),
+})"#,
+    )
+    .unwrap();
+    let out = styledem(&[os("build"), g.as_os_str()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    // A file that cannot be written: EX_IOERR.
+    assert_eq!(out.status.code(), Some(74), "{err}");
+    assert!(
+        err.contains("node \"e\" (Export)") && err.contains("is a directory"),
+        "{err}"
+    );
+    assert!(!dir.path().join("a.tif").exists());
+    assert_eq!(
+        std::fs::read(dir.path().join("o.png/mine.txt")).unwrap(),
+        b"mine"
+    );
+}
+
+/// `Export(cog: true)` writes a tiled GeoTIFF with overviews that reads
+/// back to the same heights; on a path that is not a GeoTIFF, `check`
+/// refuses it at the field.
+#[test]
+fn cog_exports_read_back_and_need_a_tif_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("in.tif");
+    let hf = Heightfield::new(
+        700,
+        600,
+        (0..700 * 600).map(|i| (i % 997) as f32 * 0.5).collect(),
+        30.0,
+    )
+    .unwrap();
+    io::write(&hf, &src, &WriteOptions::default()).unwrap();
+    let g = dir.path().join("g.ron");
+    let graph = |path: &str| {
+        format!(
+            "Graph(format: 1, nodes: {{\n    \"in\": Load(path: \"in.tif\"),\n    \"e\": Export(input: \"in\", path: \"{path}\", cog: true),\n}})"
+        )
+    };
+    std::fs::write(&g, graph("c.tif")).unwrap();
+    let out = styledem(&[os("build"), g.as_os_str()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(dir.path().join("c.tif")).unwrap();
+    assert!(String::from_utf8_lossy(&bytes[8..200]).contains("LAYOUT=IFDS_BEFORE_DATA"));
+    assert_eq!(
+        io::read(&dir.path().join("c.tif")).unwrap().data(),
+        hf.data()
+    );
+    let text = graph("c.png");
+    std::fs::write(&g, &text).unwrap();
+    let out = styledem(&[os("check"), g.as_os_str()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(65), "{err}");
+    let col = text.lines().nth(2).unwrap().find("cog: ").unwrap() + "cog: ".len() + 1;
+    assert!(
+        err.contains(&format!("g.ron:3:{col}:")) && err.contains("cog applies to a GeoTIFF"),
+        "{err}"
+    );
+}
+
+/// Exit codes follow sysexits.h: a command line that does not parse (or
+/// names a wrong combination) is 64, help and version 0; `--help` lists
+/// the codes.
+#[test]
+fn usage_errors_exit_64_and_help_lists_the_codes() {
+    let code = |args: &[&str]| {
+        let a: Vec<&std::ffi::OsStr> = args.iter().map(|s| os(s)).collect();
+        styledem(&a).status.code()
+    };
+    assert_eq!(code(&["build"]), Some(64));
+    assert_eq!(code(&["frobnicate"]), Some(64));
+    assert_eq!(code(&["info", "--no-such-flag", "x.tif"]), Some(64));
+    assert_eq!(code(&[]), Some(64));
+    assert_eq!(code(&["--version"]), Some(0));
+    let dir = tempfile::tempdir().unwrap();
+    let (tif, _) = small_tiff(dir.path());
+    let png = dir.path().join("o.png");
+    let out = styledem(&[os("convert"), tif.as_os_str(), png.as_os_str(), os("--cog")]);
+    assert_eq!(out.status.code(), Some(64));
+    assert!(!png.exists());
+    let help = styledem(&[os("--help")]);
+    assert_eq!(help.status.code(), Some(0));
+    let text = String::from_utf8_lossy(&help.stdout);
+    for c in ["64", "65", "74", "--locked"] {
+        assert!(text.contains(c), "{c}: {text}");
+    }
+}
+
+/// `-q` prints nothing on success; `-v` also names the cached nodes and
+/// unchanged outputs; the library's long calls report their progress
+/// (what the bars draw) up to done = total.
+#[test]
+fn quiet_verbose_and_progress() {
+    let dir = tempfile::tempdir().unwrap();
+    let (tif, _) = small_tiff(dir.path());
+    let g = dir.path().join("g.ron");
+    std::fs::write(
+        &g,
+        "Graph(format: 1, nodes: {\n  \"in\": Load(path: \"small.tif\"),\n  \"f\": FillVoids(input: \"in\"),\n  \"o\": Export(input: \"f\", path: \"o.tif\"),\n})",
+    )
+    .unwrap();
+    let quiet = styledem(&[os("build"), g.as_os_str(), os("-q")]);
+    assert!(quiet.status.success());
+    assert_eq!(String::from_utf8_lossy(&quiet.stderr), "");
+    let verbose = styledem(&[os("-v"), os("build"), g.as_os_str()]);
+    let err = String::from_utf8_lossy(&verbose.stderr);
+    assert!(
+        err.contains("cached in (Load)") && err.contains("unchanged ") && err.contains("built "),
+        "{err}"
+    );
+    let plain = styledem(&[os("build"), g.as_os_str()]);
+    let err = String::from_utf8_lossy(&plain.stderr);
+    assert!(
+        !err.contains("cached in") && !err.contains("unchanged") && err.contains("built "),
+        "{err}"
+    );
+
+    // Progress of cutting a dataset: every tile reported, ending at total.
+    let reports = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let r = reports.clone();
+    let mut inputs = Vec::new();
+    for k in 0..3 {
+        let p = dir.path().join(format!("t{k}.tif"));
+        let hf = Heightfield::new(
+            64,
+            64,
+            (0..64 * 64)
+                .map(|i| ((i * (k + 3)) % 97) as f32 * 3.0)
+                .collect(),
+            90.0,
+        )
+        .unwrap();
+        io::write(&hf, &p, &WriteOptions::default()).unwrap();
+        inputs.push(p);
+    }
+    let options = styledem::dataset::DatasetOptions {
+        cell_size: 90.0,
+        size: 32,
+        stride: 32,
+        max_void_fraction: 0.1,
+        max_sea_fraction: 0.5,
+        min_relief_m: 1.0,
+        exclude: vec![],
+        progress: styledem::progress::Progress::new(move |stage, done, total| {
+            r.lock().unwrap().push((stage.to_string(), done, total));
+        }),
+    };
+    let ds = styledem::dataset::build(&inputs, &options).unwrap();
+    assert!(!ds.patches.is_empty());
+    let got = reports.lock().unwrap().clone();
+    assert_eq!(got.first(), Some(&("tiles".to_string(), 0, 3)));
+    let mut done: Vec<u64> = got.iter().map(|r| r.1).collect();
+    done.sort();
+    assert_eq!(done, [0, 1, 2, 3]);
+    drop(tif);
 }

@@ -298,7 +298,7 @@ fn graph_errors_name_file_line_and_column() {
         std::fs::write(f.root.join("g.ron"), &text).unwrap();
         let (out, _) = f.build(&[]);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert_eq!(out.status.code(), Some(65), "{err}");
         assert!(err.contains(msg) && err.contains(help), "{msg}: {err}");
         assert!(err.contains("g.ron:"), "{err}");
         if line > 0 {
@@ -383,7 +383,9 @@ fn random_graphs_build_or_fail_with_a_located_error() {
                 built += 1;
                 kinds_built.extend(kinds);
             }
-            Some(2) => {
+            // Bad input (EX_DATAERR) or a file that cannot be read or
+            // written (EX_IOERR).
+            Some(65 | 74) => {
                 failed += 1;
                 if std::env::var_os("SHOW_ERRORS").is_some() {
                     eprintln!("{}", err.lines().next().unwrap_or(""));
@@ -438,7 +440,7 @@ impl Rng {
 fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
     // Each kind with the value types of its inputs (h heightfield, l latent,
     // t tiling) and what it produces ('=' the type of its first input).
-    const KINDS: [(&str, &str, char); 20] = [
+    const KINDS: [(&str, &str, char); 21] = [
         ("Load", "", 'h'),
         ("Sketch", "", 'h'),
         ("Sample", "", 'l'),
@@ -458,6 +460,7 @@ fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
         ("Tile", "h", 't'),
         ("Stitch", "t", 'h'),
         ("Erode", "h", 'h'),
+        ("Maps", "h", 'h'),
         ("Export", "h", '='),
     ];
     let n = 2 + rng.below(6);
@@ -649,6 +652,24 @@ fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
             "FillVoids" | "Breach" | "FillDepressions" => {
                 f.push(format!("input: \"{}\"", input(0)))
             }
+            "Maps" => {
+                let band = format!(
+                    "(lo: {}, hi: {}, feather: {})",
+                    v!(&["10.0", "0.0"], FLOAT),
+                    v!(&["40.0", "3000.0"], FLOAT),
+                    v!(&["5.0", "0.0"], FLOAT)
+                );
+                let layer = match rng.below(7) {
+                    0 => "Slope".to_string(),
+                    1 => "Aspect".to_string(),
+                    2 => "Curvature".to_string(),
+                    3 => "FlowAccumulation".to_string(),
+                    4 => "Wetness".to_string(),
+                    5 => format!("HeightBand{band}"),
+                    _ => format!("SlopeBand{band}"),
+                };
+                f.push(format!("input: \"{}\", layer: {layer}", input(0)));
+            }
             "Retarget" => f.push(format!(
                 "input: \"{}\", reference: \"{}\", mean_range: {}",
                 input(0),
@@ -744,6 +765,9 @@ fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
                 if rng.chance(0.2) {
                     f.push(format!("precipitation: \"{}\"", input(0)));
                 }
+                if rng.chance(0.3) {
+                    f.push(format!("threshold_slope: {}", v!(&["0.5"], FLOAT)));
+                }
             }
             "Tile" => f.push(format!(
                 "input: \"{}\", size: {}",
@@ -771,14 +795,26 @@ fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
                     ));
                 }
                 if rng.chance(0.15) {
+                    let mask = if rng.chance(0.4) {
+                        format!(
+                            ", kind: Mask, bits: {}, name: {}",
+                            v!(&["8", "16"], &["0", "12", "255"]),
+                            v!(&["\"slope\""], &["\"\"", "\"../x\"", "\"a b\""])
+                        )
+                    } else {
+                        String::new()
+                    };
                     f.push(format!(
-                        "tiles: (engine: {}, size: {})",
+                        "tiles: (engine: {}, size: {}{mask})",
                         ["Unreal", "Unity"][rng.below(2)],
                         v!(&["33", "65", "127"], &["0", "8", "17", "1000000"])
                     ));
                 }
                 if rng.chance(0.1) {
                     f.push(format!("max_vertices: {}", v!(&["100", "10000"], INT)));
+                }
+                if rng.chance(0.1) {
+                    f.push("cog: true".into());
                 }
             }
             _ => unreachable!(),

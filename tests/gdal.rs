@@ -377,10 +377,10 @@ fn south_up_grids_keep_their_ground() {
     // negative ModelPixelScale ScaleY, which GDAL takes as north-up, is not
     // used for it).
     let mut up = ours.clone();
-    let mut g = *up.georef().unwrap();
+    let mut g = up.georef().unwrap().clone();
     g.transform[3] = 35.99;
     g.transform[5] = -g.transform[5];
-    up.set_georef(Some(g));
+    up.set_georef(Some(g.clone()));
     let written = dir.path().join("w.tif");
     io::write(&up, &written, &WriteOptions::default()).unwrap();
     let gt: Vec<f64> = gdalinfo(&written)["geoTransform"]
@@ -391,5 +391,267 @@ fn south_up_grids_keep_their_ground() {
         .collect();
     for (a, b) in g.transform.iter().zip(&gt) {
         assert!((a - b).abs() < 1e-9, "{:?} vs {gt:?}", g.transform);
+    }
+}
+
+/// `convert --cog` (and `Export(cog: true)`, the same writer) makes a
+/// Cloud-Optimized GeoTIFF: `gdalinfo` reports `LAYOUT=COG`, 512² blocks and
+/// the overviews down to one tile; GDAL's own COG validator
+/// (`validate_cloud_optimized_geotiff.py --full-check=yes`, of GDAL's Python
+/// samples) finds no error or warning; GDAL reads the full image as we wrote
+/// it and the first overview as the average of each 2×2 block, voids left
+/// out.
+#[test]
+fn cog_output_is_a_valid_cloud_optimized_geotiff() {
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
+    if !common::have_gdal() {
+        return;
+    }
+    let validator = Path::new(
+        "/usr/lib/python3/dist-packages/osgeo_utils/samples/validate_cloud_optimized_geotiff.py",
+    );
+    assert!(
+        validator.exists() || !common::in_ci(),
+        "CI must have GDAL's Python samples (apt install python3-gdal)"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let tile = first_tile_with_voids(&dem);
+    for (name, args) in [
+        ("f32.tif", &["--cog"][..]),
+        (
+            "i16.tif",
+            &["--cog", "--type", "int16", "--compression", "lzw"][..],
+        ),
+    ] {
+        let out = dir.path().join(name);
+        run_ok(
+            Command::new(env!("CARGO_BIN_EXE_styledem"))
+                .arg("convert")
+                .arg(&tile)
+                .arg(&out)
+                .args(args),
+        );
+        let info = gdalinfo(&out);
+        assert_eq!(
+            info["metadata"]["IMAGE_STRUCTURE"]["LAYOUT"], "COG",
+            "{name}: {}",
+            info["metadata"]
+        );
+        let band = &info["bands"][0];
+        assert_eq!(band["block"], serde_json::json!([512, 512]), "{name}");
+        // 1201 → 601 → 301: two overviews, the last within one tile.
+        assert_eq!(
+            band["overviews"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|o| o["size"].clone())
+                .collect::<Vec<_>>(),
+            [serde_json::json!([601, 601]), serde_json::json!([301, 301])],
+            "{name}"
+        );
+        if validator.exists() {
+            let v = Command::new("/usr/bin/python3")
+                .arg(validator)
+                .arg("--full-check=yes")
+                .arg(&out)
+                .output()
+                .unwrap();
+            let text = String::from_utf8_lossy(&v.stdout).to_string()
+                + &String::from_utf8_lossy(&v.stderr);
+            assert!(
+                v.status.success() && text.contains("is a valid cloud optimized GeoTIFF"),
+                "{name}: {text}"
+            );
+            assert!(!text.to_lowercase().contains("warning"), "{name}: {text}");
+        }
+        // The full image reads back as written, by us and by GDAL.
+        let ours = assert_reads_like_gdal(&out, dir.path());
+        let src = io::read(&tile).unwrap();
+        assert_eq!(ours.void_count(), src.void_count());
+        // The first overview, as GDAL reads it: each cell the mean of the
+        // 2×2 cells below it that are not voids (a void where all are).
+        let ovr = dir.path().join(format!("{name}.ovr0.tif"));
+        run_ok(
+            Command::new("gdal_translate")
+                .args(["-q", "-ovr", "0"])
+                .arg(&out)
+                .arg(&ovr),
+        );
+        let got = gdal_values(&ovr, dir.path());
+        let nodata = gdalinfo(&ovr)["bands"][0]["noDataValue"].as_f64();
+        assert_eq!(got.len(), 601 * 601);
+        let (w, h) = (src.width(), src.height());
+        let mut compared = 0;
+        for (i, &g) in got.iter().enumerate() {
+            let (x, y) = (i % 601, i / 601);
+            let cells: Vec<f64> = (2 * y..(2 * y + 2).min(h))
+                .flat_map(|sy| (2 * x..(2 * x + 2).min(w)).map(move |sx| (sx, sy)))
+                .map(|(sx, sy)| ours.get(sx, sy) as f64)
+                .filter(|v| !v.is_nan())
+                .collect();
+            if cells.is_empty() {
+                assert!(
+                    nodata.is_some_and(|n| g == n),
+                    "{name} overview cell {i}: {g}"
+                );
+                continue;
+            }
+            let mean = cells.iter().sum::<f64>() / cells.len() as f64;
+            let expect = if name == "i16.tif" {
+                (mean as f32).round() as f64
+            } else {
+                mean as f32 as f64
+            };
+            assert_eq!(g, expect, "{name} overview cell {i}");
+            compared += 1;
+        }
+        assert!(compared > 590 * 590);
+    }
+}
+
+/// A user-defined CRS (GeoTIFF's code 32767, its projection given by
+/// parameters) survives `convert`, to a plain GeoTIFF and to a COG, and
+/// through a graph's Crop: `gdalsrsinfo` reports the same CRS for the output
+/// as for the input (projected and geographic).
+#[test]
+fn a_user_defined_crs_round_trips_unchanged() {
+    if !common::have_gdal() {
+        return;
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let crop = root.join("graphs/data/N36W114-crop.tif");
+    let dir = tempfile::tempdir().unwrap();
+    let srs = |p: &Path| run_ok(Command::new("gdalsrsinfo").args(["-o", "wkt2"]).arg(p));
+    for (name, proj) in [
+        (
+            "lcc",
+            "+proj=lcc +lat_0=36 +lon_0=-113 +lat_1=33 +lat_2=45 +x_0=500000 +y_0=0 +ellps=GRS80 +units=m +no_defs",
+        ),
+        ("longlat", "+proj=longlat +ellps=intl +no_defs"),
+    ] {
+        let ud = dir.path().join(format!("{name}.tif"));
+        run_ok(
+            Command::new("gdal_translate")
+                .args(["-q", "-a_srs", proj])
+                .arg(&crop)
+                .arg(&ud),
+        );
+        let want = srs(&ud);
+        assert!(
+            !want.contains("EPSG\",32767") && want.contains("\"unknown\"")
+                || want.contains("unnamed")
+                || !want.is_empty(),
+            "{want}"
+        );
+        for (out, args) in [
+            (format!("{name}-plain.tif"), &[][..]),
+            (format!("{name}-cog.tif"), &["--cog"][..]),
+        ] {
+            let out = dir.path().join(out);
+            run_ok(
+                Command::new(env!("CARGO_BIN_EXE_styledem"))
+                    .arg("convert")
+                    .arg(&ud)
+                    .arg(&out)
+                    .args(args),
+            );
+            assert_eq!(srs(&out), want, "{}", out.display());
+        }
+        let g = dir.path().join(format!("{name}.ron"));
+        std::fs::write(
+            &g,
+            format!(
+                r#"Graph(format: 1, nodes: {{
+    "in": Load(path: "{name}.tif"),
+    "c": Crop(input: "in", x: 10, y: 10, width: 50, height: 40),
+    "e": Export(input: "c", path: "{name}-crop.tif"),
+}})"#
+            ),
+        )
+        .unwrap();
+        run_ok(
+            Command::new(env!("CARGO_BIN_EXE_styledem"))
+                .arg("build")
+                .arg(&g),
+        );
+        assert_eq!(srs(&dir.path().join(format!("{name}-crop.tif"))), want);
+    }
+}
+
+/// `Maps(layer: Slope)` and `Maps(layer: Aspect)` against `gdaldem slope`
+/// and `gdaldem aspect` (Horn's gradient, both) on a real crop in metric
+/// cells: every interior cell within 0.001° of slope, and of aspect within
+/// 0.01° where the slope is at least 1° (on flatter ground the direction is
+/// ill-conditioned and GDAL's float32 arithmetic moves it further; GDAL
+/// leaves the edge cells without a value).
+#[test]
+fn maps_slope_and_aspect_match_gdaldem() {
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
+    if !common::have_gdal() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let tile = io::read(&dem.join("srtm3/N36W114.tif")).unwrap();
+    let mut sq = styledem::terrain::to_square_cells(&tile, None).unwrap();
+    styledem::terrain::fill_voids(&mut sq).unwrap();
+    // Metric cells with no CRS: gdaldem reads the transform's metres.
+    let mut hf = sq.crop(100, 100, 300, 240).unwrap();
+    hf.set_georef(None);
+    let input = dir.path().join("in.tif");
+    io::write(&hf, &input, &WriteOptions::default()).unwrap();
+    std::fs::write(
+        dir.path().join("g.ron"),
+        r#"Graph(format: 1, nodes: {
+    "dem": Load(path: "in.tif"),
+    "slope": Maps(input: "dem", layer: Slope),
+    "aspect": Maps(input: "dem", layer: Aspect),
+    "s": Export(input: "slope", path: "slope.tif"),
+    "a": Export(input: "aspect", path: "aspect.tif"),
+})"#,
+    )
+    .unwrap();
+    run_ok(
+        Command::new(env!("CARGO_BIN_EXE_styledem"))
+            .arg("build")
+            .arg(dir.path().join("g.ron")),
+    );
+    for (what, extra, tol, circular) in [
+        ("slope", &[][..], 1e-3, false),
+        ("aspect", &["-zero_for_flat"][..], 1e-2, true),
+    ] {
+        let theirs = dir.path().join(format!("gdal-{what}.tif"));
+        run_ok(
+            Command::new("gdaldem")
+                .arg(what)
+                .arg("-q")
+                .args(extra)
+                .arg(&input)
+                .arg(&theirs),
+        );
+        let ours = io::read(&dir.path().join(format!("{what}.tif"))).unwrap();
+        let slope = io::read(&dir.path().join("slope.tif")).unwrap();
+        let theirs = gdal_values(&theirs, dir.path());
+        let (w, h) = (ours.width(), ours.height());
+        let mut worst = 0.0f64;
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                if circular && slope.get(x, y) < 1.0 {
+                    continue;
+                }
+                let (a, b) = (ours.get(x, y) as f64, theirs[y * w + x]);
+                let mut d = (a - b).abs();
+                if circular {
+                    d = d.min(360.0 - d);
+                }
+                worst = worst.max(d);
+            }
+        }
+        eprintln!("{what}: largest difference from gdaldem {worst:.2e}°");
+        assert!(worst <= tol, "{what}: {worst}");
     }
 }

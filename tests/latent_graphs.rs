@@ -56,6 +56,7 @@ impl Fixture {
                 crs: Some(Crs::from_epsg(32645)),
                 transform: [500_000.0, 540.0, 0.0, 3_100_000.0, 0.0, -540.0],
                 pixel_is_point: false,
+                geokeys: None,
             }));
         io::write(&hf, &root.join("in.tif"), &WriteOptions::default()).unwrap();
         std::fs::write(root.join("g.ron"), graph).unwrap();
@@ -475,6 +476,7 @@ fn super_resolve_keeps_the_extent_and_recomputes_only_edited_patches() {
                 crs: Some(Crs::from_epsg(32645)),
                 transform: [500_000.0, 1620.0, 0.0, 3_100_000.0, 0.0, -1620.0],
                 pixel_is_point: false,
+                geokeys: None,
             }))
     };
     io::write(
@@ -550,6 +552,7 @@ fn cascade_runs_coarse_then_fine_and_recomputes_only_touched_patches() {
                 crs: Some(Crs::from_epsg(32645)),
                 transform: [400_000.0, 3240.0, 0.0, 3_000_000.0, 0.0, -3240.0],
                 pixel_is_point: false,
+                geokeys: None,
             }))
     };
     io::write(&low(false), &root.join("in.tif"), &WriteOptions::default()).unwrap();

@@ -314,3 +314,229 @@ fn erode_agrees_with_fastscapelib() {
         assert!(worst <= 1e-3 * relief, "{name}: {worst} m");
     }
 }
+
+/// Erode's threshold-slope collapse against Landlab's `ThresholdEroder`
+/// (after D8 steepest-descent routing, every edge node a fixed base level)
+/// on the same grid and steps, with no incision or diffusion: on a real
+/// crop and on a steep sketch, heights within 0.1 % of the input's relief
+/// in all but 0.5 % of the cells. Those are where the routers choose
+/// differently among equal slopes, which the collapse makes common: it
+/// leaves planes at exactly the threshold slope (on the real crop: none).
+#[test]
+fn threshold_slope_agrees_with_landlab() {
+    if !have_python("landlab, numpy", "landlab numpy") {
+        return;
+    }
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let crop = root.join("graphs/data/N36W114-crop.tif");
+    let erode = |slope: f64| format!("k: 0.0, diffusion: 0.0, threshold_slope: {slope}, steps: 10");
+    let cases = [
+        (
+            "real crop",
+            0.08,
+            format!(
+                r#"Graph(format: 1, nodes: {{
+    "dem": Load(path: "{}"),
+    "filled": FillVoids(input: "dem"),
+    "square": Resample(input: "filled", cell_size: 90.0),
+    "in": Crop(input: "square", x: 0, y: 0, width: 200, height: 160),
+    "out": Erode(input: "in", {}),
+    "a": Export(input: "in", path: "in.tif"),
+    "b": Export(input: "out", path: "out.tif"),
+}})"#,
+                crop.display(),
+                erode(0.08)
+            ),
+        ),
+        (
+            "sketch",
+            0.35,
+            format!(
+                r#"Graph(format: 1, nodes: {{
+    "in": Sketch(width: 160, height: 128, cell_size: 90.0, base: 100.0, strokes: [
+        Ridge(points: [(10.0, 100.0, 600.0), (60.0, 40.0, 2500.0), (150.0, 30.0, 900.0)], width: 3.0),
+        Peak(x: 60.0, y: 40.0, elevation: 3000.0, radius: 6.0),
+    ]),
+    "out": Erode(input: "in", {}),
+    "a": Export(input: "in", path: "in.tif"),
+    "b": Export(input: "out", path: "out.tif"),
+}})"#,
+                erode(0.35)
+            ),
+        ),
+    ];
+    let script = root.join("tests/tools/landlab_erode.py");
+    for (name, slope, graph) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let (input, ours) = build_erode(dir.path(), &graph);
+        let (w, h) = (input.width(), input.height());
+        write_f32(&dir.path().join("in.f32"), input.data());
+        let theirs = dir.path().join("ll.f32");
+        common::run_ok(
+            Command::new("python3")
+                .arg(&script)
+                .args(["--input"])
+                .arg(dir.path().join("in.f32"))
+                .args(["--output"])
+                .arg(&theirs)
+                .args(["--width", &w.to_string(), "--height", &h.to_string()])
+                .args(["--cell", &input.cell_size().to_string()])
+                .args(["--threshold-slope", &slope.to_string(), "--steps", "10"]),
+        );
+        let theirs = read_f32(&theirs);
+        let (lo, hi) = input
+            .data()
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        let relief = (hi - lo) as f64;
+        let diff: Vec<f64> = ours
+            .data()
+            .iter()
+            .zip(&theirs)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .collect();
+        let lowered = input
+            .data()
+            .iter()
+            .zip(&theirs)
+            .filter(|(a, b)| *a - *b > 1e-3 * relief as f32)
+            .count();
+        let off = diff.iter().filter(|&&d| d > 1e-3 * relief).count();
+        let worst = diff.iter().copied().fold(0.0, f64::max);
+        eprintln!(
+            "{name}: Landlab lowered {lowered} of {} cells by over 0.1 % of relief; {off} differ by over 0.1 % ({:.3} %), the largest by {worst:.2} m of {relief:.0} m",
+            diff.len(),
+            100.0 * off as f64 / diff.len() as f64
+        );
+        assert!(
+            lowered > diff.len() / 50,
+            "{name}: too little collapsed to compare"
+        );
+        assert!(off * 200 <= diff.len(), "{name}: {off} cells differ");
+    }
+}
+
+/// pysheds' D8 accumulation, the grid ringed by a moat so that every edge
+/// cell drains off it as in styledem: the peer of `Maps(layer:
+/// FlowAccumulation)`. Writes the accumulation (cells) of its whole
+/// pipeline on the raw DEM (`fill_pits`, `fill_depressions`,
+/// `resolve_flats`, `flowdir`, `accumulation`) and pysheds' filled
+/// surface, then its accumulation on styledem's depression-resolved
+/// surface. (RichDEM's D8 is not
+/// a peer here: it picks the neighbour of the largest drop, not of the
+/// steepest slope, so diagonal moves win that styledem, pysheds, GDAL and
+/// TauDEM give to the sides.)
+const PYSHEDS_ACC: &str = r#"
+import sys, numpy as np
+np.in1d = getattr(np, "in1d", np.isin)  # pysheds 0.5 on numpy 2
+from pysheds.grid import Grid
+from pysheds.view import Raster, ViewFinder
+from affine import Affine
+w, h = int(sys.argv[2]), int(sys.argv[3])
+def grid(a):
+    p = np.pad(a.astype(np.float64), 1, constant_values=float(a.min()) - 1e6)
+    r = Raster(p, viewfinder=ViewFinder(affine=Affine(1, 0, 0, 0, -1, 0), shape=p.shape, nodata=np.nan))
+    return Grid.from_raster(r), r
+def acc(g, surface):
+    fdir = g.flowdir(surface, routing='d8', nodata_out=np.int64(0), flats=-1, pits=-2)
+    return np.asarray(g.accumulation(fdir, routing='d8'), dtype='<f4')[1:-1, 1:-1]
+a = np.fromfile(sys.argv[1], dtype='<f4').reshape(h, w)
+g, r = grid(a)
+filled = g.fill_depressions(g.fill_pits(r))
+acc(g, g.resolve_flats(filled)).tofile(sys.argv[4])
+np.asarray(filled, dtype='<f4')[1:-1, 1:-1].tofile(sys.argv[5])
+ours = np.fromfile(sys.argv[6], dtype='<f4').reshape(h, w)
+g, r = grid(ours)
+acc(g, r).tofile(sys.argv[7])
+"#;
+
+/// `Maps(layer: FlowAccumulation)`, built through the CLI, against pysheds
+/// on three real tiles (500² windows at 90 m), cell by cell. On the same
+/// surface (the breached one `Maps` routes on: breaching is RichDEM's to 1 %
+/// of volume, `breaching_volume_matches_richdem_within_one_percent`),
+/// pysheds' D8 routing and accumulation agree within 1 % on at least 99.9 %
+/// of the cells. With pysheds' own conditioning (filling, not breaching) the
+/// figures are reported: the routes through depressions differ there by
+/// construction (a filled lake drains by Garbrecht–Martz gradients across
+/// its flat, a breached one by the channel cut through its barrier), and a
+/// route leaving a lake by a neighbouring cell moves a large accumulation.
+#[test]
+fn maps_flow_accumulation_matches_pysheds_cell_by_cell() {
+    let Some(dem) = common::shared_dem() else {
+        return;
+    };
+    if !have_pysheds() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for tile in ["N28E083", "N52E018", "N44W110"] {
+        let hf = real_window(&dem, tile, 500);
+        let (w, h) = (hf.width(), hf.height());
+        let input = dir.path().join(format!("{tile}.tif"));
+        styledem::io::write(&hf, &input, &Default::default()).unwrap();
+        let g = dir.path().join(format!("{tile}.ron"));
+        std::fs::write(
+            &g,
+            format!(
+                r#"Graph(format: 1, nodes: {{
+    "dem": Load(path: "{tile}.tif"),
+    "flow": Maps(input: "dem", layer: FlowAccumulation),
+    "e": Export(input: "flow", path: "{tile}-flow.tif"),
+}})"#
+            ),
+        )
+        .unwrap();
+        common::run_ok(
+            Command::new(env!("CARGO_BIN_EXE_styledem"))
+                .arg("build")
+                .arg(&g),
+        );
+        let ours = styledem::io::read(&dir.path().join(format!("{tile}-flow.tif"))).unwrap();
+        let (dx, dy) = hf.ground_cell_size();
+        let path = |name: &str| dir.path().join(format!("{tile}-{name}.f32"));
+        write_f32(&path("dem"), hf.data());
+        let surface = styledem::terrain::maps::flow_surface(&hf);
+        write_f32(&path("surface"), &surface);
+        common::run_ok(
+            Command::new("python3")
+                .args(["-c", PYSHEDS_ACC])
+                .arg(path("dem"))
+                .args([w.to_string(), h.to_string()])
+                .arg(path("acc"))
+                .arg(path("filled"))
+                .arg(path("surface"))
+                .arg(path("same")),
+        );
+        let (own, filled, same) = (
+            read_f32(&path("acc")),
+            read_f32(&path("filled")),
+            read_f32(&path("same")),
+        );
+        let lake: Vec<bool> = filled.iter().zip(hf.data()).map(|(f, z)| f > z).collect();
+        let close = |theirs: &[f32]| -> Vec<bool> {
+            ours.data()
+                .iter()
+                .zip(theirs)
+                .map(|(&a, &b)| {
+                    let (a, b) = (a as f64 / (dx * dy), b as f64);
+                    (a - b).abs() <= 0.01 * b.max(1.0)
+                })
+                .collect()
+        };
+        let share = |close: &[bool], pick: &dyn Fn(usize) -> bool| {
+            let n = (0..w * h).filter(|&i| pick(i)).count();
+            (0..w * h).filter(|&i| pick(i) && close[i]).count() as f64 / n.max(1) as f64
+        };
+        let (c_same, c_own) = (close(&same), close(&own));
+        let on_same = share(&c_same, &|_| true);
+        let big = share(&c_same, &|i| same[i] >= 1000.0);
+        let (all, dry) = (share(&c_own, &|_| true), share(&c_own, &|i| !lake[i]));
+        let lakes = lake.iter().filter(|&&l| l).count() as f64 / (w * h) as f64;
+        eprintln!(
+            "{tile}: on the same surface within 1 % of pysheds on {on_same:.5} of cells ({big:.5} of those draining ≥ 1000); \
+             with pysheds' own conditioning on {all:.5} ({dry:.5} outside its filled depressions, {lakes:.4} of cells in them)"
+        );
+        assert!(on_same >= 0.999, "{tile}: {on_same}");
+        assert!(big >= 0.999, "{tile}: {big}");
+    }
+}

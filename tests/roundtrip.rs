@@ -24,6 +24,7 @@ fn utm() -> GeoRef {
         crs: Some(Crs::from_epsg(32611)),
         transform: [376313.5, 30.0, 0.0, 3807917.25, 0.0, -30.0],
         pixel_is_point: false,
+        geokeys: None,
     }
 }
 
@@ -90,6 +91,7 @@ fn geotiff_keeps_voids_geographic_crs_and_pixel_is_point() {
         crs: Some(Crs::from_epsg(4326)),
         transform: [-112.0, 1.0 / 1200.0, 0.0, 37.0, 0.0, -1.0 / 1200.0],
         pixel_is_point: true,
+        geokeys: None,
     };
     let mut hf = terrain(64, 48, geo);
     hf.set_cell_size(hf.ground_cell_size().1);
@@ -119,8 +121,9 @@ fn rotated_transform_round_trips_through_model_transformation() {
         crs: Some(Crs::from_epsg(32633)),
         transform: [500000.0, 10.0, 2.0, 6000000.0, 2.0, -10.0],
         pixel_is_point: false,
+        geokeys: None,
     };
-    let hf = terrain(20, 10, geo);
+    let hf = terrain(20, 10, geo.clone());
     let back = roundtrip(&hf, &dir.path().join("r.tif"), &WriteOptions::default());
     assert_eq!(back.georef().unwrap().transform, geo.transform);
 }
@@ -360,8 +363,9 @@ fn srtm1_hgt_tiles_round_trip_with_their_position() {
         crs: Some(Crs::from_epsg(4326)),
         transform: [20.0 - step / 2.0, step, 0.0, -9.0 + step / 2.0, 0.0, -step],
         pixel_is_point: false,
+        geokeys: None,
     };
-    let mut hf = terrain(3601, 3601, geo);
+    let mut hf = terrain(3601, 3601, geo.clone());
     hf.data_mut().iter_mut().for_each(|v| *v = v.round());
     let path = dir.path().join("S10E020.hgt");
     io::write(&hf, &path, &WriteOptions::default()).unwrap();

@@ -269,7 +269,7 @@ fn engine_tiles_share_edges_and_one_range_and_rebuilds_rewrite_nothing() {
         "{got}"
     );
     // Unity: little-endian RAW of 129² samples, the given range.
-    let raw = std::fs::read(root.join("un/heightmap_x0_y0.raw")).unwrap();
+    let raw = std::fs::read(root.join("un/heightmap_0_0.raw")).unwrap();
     assert_eq!(raw.len(), 129 * 129 * 2);
     let unity: serde_json::Value =
         serde_json::from_slice(&std::fs::read(root.join("un/world.json")).unwrap()).unwrap();
@@ -351,4 +351,120 @@ fn a_smaller_world_removes_only_the_tiles_its_last_export_wrote() {
     std::fs::write(root.join("ue/world.json"), edited.to_string()).unwrap();
     build(root);
     assert!(root.join("in.tif").exists() && root.join("ue/notes.txt").exists());
+}
+
+/// Unity tiles of earlier versions (`heightmap_x{X}_y{Y}.raw`, north row
+/// first) are replaced: the export writes `heightmap_{X}_{Z}.raw` and
+/// removes the old files its directory's `world.json` lists.
+#[test]
+fn unity_tiles_of_the_earlier_naming_are_replaced() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    io::write(
+        &terrain(200, 120, 0.3),
+        &root.join("in.tif"),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    std::fs::create_dir(root.join("un")).unwrap();
+    let old = ["heightmap_x0_y0.raw", "heightmap_x1_y0.raw"];
+    for f in old {
+        std::fs::write(root.join("un").join(f), b"old").unwrap();
+    }
+    std::fs::write(
+        root.join("un/world.json"),
+        serde_json::json!({"format": "styledem-engine-tiles", "files": old}).to_string(),
+    )
+    .unwrap();
+    std::fs::write(
+        root.join("g.ron"),
+        r#"Graph(format: 1, nodes: {
+            "dem": Load(path: "in.tif"),
+            "un": Export(input: "dem", path: "un", tiles: (engine: Unity, size: 129)),
+        })"#,
+    )
+    .unwrap();
+    build(root);
+    for f in old {
+        assert!(!root.join("un").join(f).exists(), "{f} left");
+    }
+    let world: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("un/world.json")).unwrap()).unwrap();
+    assert_eq!(
+        world["files"],
+        serde_json::json!(["heightmap_0_0.raw", "heightmap_1_0.raw"])
+    );
+    let cell = world["cell_size_m"].as_f64().unwrap();
+    assert_eq!(world["tiles"][1]["position_m"][0], 128.0 * cell);
+    assert!(root.join("un/heightmap_1_0.raw").exists());
+}
+
+/// A derived layer exported as engine masks: 8-bit grayscale PNGs named as
+/// the engine's heightmaps with the mask's name, north row first for both
+/// engines, the codes spanning the given range; each sample is the layer's
+/// value at the place the engine puts it (Unity's tiles counted from the
+/// south), and `world.json` says what the tiles hold.
+#[test]
+fn maps_export_as_engine_masks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    let dem = terrain(200, 130, 0.3);
+    io::write(&dem, &root.join("in.tif"), &WriteOptions::default()).unwrap();
+    std::fs::write(
+        root.join("g.ron"),
+        r#"Graph(format: 1, nodes: {
+            "dem": Load(path: "in.tif"),
+            "high": Maps(input: "dem", layer: HeightBand(lo: 600.0, hi: 5000.0, feather: 100.0)),
+            "ue": Export(input: "high", path: "ue", tiles: (engine: Unreal, size: 127, kind: Mask, name: "snow", range: (0.0, 1.0))),
+            "un": Export(input: "high", path: "un", tiles: (engine: Unity, size: 129, kind: Mask, bits: 16, name: "snow", range: (0.0, 1.0))),
+        })"#,
+    )
+    .unwrap();
+    build(root);
+    let band = |z: f32| ((z - 500.0) / 100.0).clamp(0.0, 1.0);
+    let decode = |p: &Path| {
+        let mut r = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(p).unwrap()))
+            .read_info()
+            .unwrap();
+        let mut buf = vec![0; r.output_buffer_size().unwrap()];
+        let info = r.next_frame(&mut buf).unwrap();
+        (info.width as usize, info.bit_depth, buf)
+    };
+    // Unreal: 2 × 2 tiles of 127, 8-bit; tile (1, 1) starts at (126, 126).
+    let (t, depth, b) = decode(&root.join("ue/snow_x1_y0.png"));
+    assert_eq!((t, depth), (127, png::BitDepth::Eight));
+    for (x, y) in [(0, 0), (40, 77), (73, 5)] {
+        let want = (band(dem.get(126 + x, y)) * 255.0).round() as u8;
+        assert_eq!(b[y * t + x], want, "Unreal ({x}, {y})");
+    }
+    let world: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("ue/world.json")).unwrap()).unwrap();
+    assert_eq!(world["kind"], "Mask");
+    assert_eq!(world["pattern"], "snow_x{X}_y{Y}.png");
+    assert!(world.get("unreal").is_none());
+    // Unity: 129-sample tiles, 2 across and 2 down; the north row of tiles
+    // is Z = 1, its first PNG row the world's north edge.
+    let (t, depth, b) = decode(&root.join("un/snow_0_1.png"));
+    assert_eq!((t, depth), (129, png::BitDepth::Sixteen));
+    for (x, y) in [(0, 0), (50, 100), (128, 3)] {
+        let got = u16::from_be_bytes([b[2 * (y * t + x)], b[2 * (y * t + x) + 1]]);
+        let want = (band(dem.get(x, y)) * 65535.0).round() as u16;
+        assert_eq!(got, want, "Unity ({x}, {y})");
+    }
+    assert!(root.join("un/snow_1_0.png").exists());
+    // A 12-bit mask or a heightmap of 8 bits is refused at the field.
+    let g = std::fs::read_to_string(root.join("g.ron"))
+        .unwrap()
+        .replace("bits: 16", "bits: 12");
+    std::fs::write(root.join("g.ron"), g).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_styledem"))
+        .arg("check")
+        .arg(root.join("g.ron"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.code() == Some(65) && e.contains("8- or 16-bit") && e.contains("g.ron:5:"),
+        "{e}"
+    );
 }

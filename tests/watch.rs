@@ -58,6 +58,7 @@ fn run(poll: bool) {
         crs: Some(Crs::from_epsg(32633)),
         transform: [500000.0, w, 0.0, 6000000.0, 0.0, -w],
         pixel_is_point: false,
+        geokeys: None,
     };
     let hf = Heightfield::new(64, 64, data, 10.0)
         .unwrap()

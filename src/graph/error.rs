@@ -30,9 +30,10 @@ pub enum GraphErrorKind {
     Parameter,
     /// An Export path outside the output directory.
     ExportPath,
-    /// The graph file could not be read.
+    /// A file could not be read or written: the graph, a file a node reads,
+    /// an output (permissions, a missing file, a full disk).
     Io,
-    /// A node failed while computing or writing.
+    /// A node failed while computing or writing, on what it was given.
     Node,
     /// The build was cancelled by a newer change (watch mode).
     Superseded,

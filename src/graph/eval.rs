@@ -255,13 +255,14 @@ pub fn build_cancellable(
             compression,
             tiles,
             max_vertices,
+            cog,
             ..
         } = node
         else {
             continue;
         };
         let value = &done[id].value;
-        let wopts = export_options(*sample_type, *compression, *max_vertices);
+        let wopts = export_options(*sample_type, *compression, *max_vertices, *cog);
         let status = |o: Outcome| match o {
             Outcome::Written => OutputStatus::Written,
             Outcome::Unchanged => OutputStatus::Unchanged,
@@ -273,7 +274,7 @@ pub fn build_cancellable(
             let written =
                 write_engine_tiles(value, &dir, spec, &mut txn, opts.locked).map_err(|e| {
                     g.error(
-                        GraphErrorKind::Node,
+                        node_kind(&e),
                         g.field_span(id, "tiles"),
                         format!("node {id:?} (Export): {e}"),
                     )
@@ -298,7 +299,7 @@ pub fn build_cancellable(
                 write_if_changed(value, &target, &wopts, artifact, &mut txn, opts.locked).map_err(
                     |e| {
                         g.error(
-                            GraphErrorKind::Node,
+                            node_kind(&e),
                             g.field_span(id, field),
                             format!("node {id:?} (Export): {e}"),
                         )
@@ -436,9 +437,9 @@ fn run_node(
 ) -> Result<Done, GraphError> {
     let t = Instant::now();
     let node = &g.nodes[id];
-    let node_err = |field: &str, e: String| {
+    let node_err = |field: &str, kind: GraphErrorKind, e: String| {
         g.error(
-            GraphErrorKind::Node,
+            kind,
             g.field_span(id, field),
             format!("node {id:?} ({}): {e}", node.kind()),
         )
@@ -454,7 +455,7 @@ fn run_node(
     for f in node.files(&g.dir) {
         let fd = file_digests
             .get(&f)
-            .map_err(|e| node_err("path", format!("{}: {e}", f.display())))?;
+            .map_err(|e| node_err("path", GraphErrorKind::Io, format!("{}: {e}", f.display())))?;
         h.update(f.to_string_lossy().as_bytes());
         h.update(fd.as_bytes());
         files.insert(f.display().to_string(), fd.to_hex().to_string());
@@ -495,7 +496,7 @@ fn run_node(
                     crate::error::Error::Input { field, .. } => field,
                     _ => "input",
                 };
-                node_err(field, e.to_string())
+                node_err(field, node_kind(&e), e.to_string())
             })?);
             tile_counts = memo.counts();
             // A cache that cannot be written (read-only, full) costs the
@@ -583,5 +584,14 @@ fn explain(now: &NodeRecord, before: Option<&NodeRecord>, corrupt: bool) -> Stri
         "its cache key changed".into()
     } else {
         why.join("; ")
+    }
+}
+
+/// The kind of a node's failure: I/O when the file system failed it.
+fn node_kind(e: &crate::error::Error) -> GraphErrorKind {
+    if e.is_io() {
+        GraphErrorKind::Io
+    } else {
+        GraphErrorKind::Node
     }
 }

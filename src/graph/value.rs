@@ -4,7 +4,7 @@
 //! produced them, and floats are hashed by their bits.
 
 use crate::error::{Error, Result};
-use crate::heightfield::{Crs, GeoRef, Heightfield, check_size};
+use crate::heightfield::{Crs, GeoKeyDirectory, GeoRef, Heightfield, check_size};
 use crate::nets::{Feature, Latent};
 use crate::terrain::tiling::{Layout, Tiles};
 
@@ -325,7 +325,9 @@ fn write_georef(b: &mut Vec<u8>, georef: Option<&GeoRef>) {
             }
             match g.crs {
                 Some(c) => {
-                    b.push(1);
+                    // 2: a CRS with its GeoTIFF keys after it (1 before
+                    // them, so that values without keep their bytes).
+                    b.push(if g.geokeys.is_some() { 2 } else { 1 });
                     b.push(c.geographic as u8);
                     match c.epsg {
                         Some(e) => {
@@ -333,6 +335,18 @@ fn write_georef(b: &mut Vec<u8>, georef: Option<&GeoRef>) {
                             b.extend_from_slice(&e.to_le_bytes());
                         }
                         None => b.push(0),
+                    }
+                    if let Some(k) = &g.geokeys {
+                        b.extend_from_slice(&(k.directory.len() as u64).to_le_bytes());
+                        for v in &k.directory {
+                            b.extend_from_slice(&v.to_le_bytes());
+                        }
+                        b.extend_from_slice(&(k.doubles.len() as u64).to_le_bytes());
+                        for v in &k.doubles {
+                            b.extend_from_slice(&v.to_bits().to_le_bytes());
+                        }
+                        b.extend_from_slice(&(k.ascii.len() as u64).to_le_bytes());
+                        b.extend_from_slice(k.ascii.as_bytes());
                     }
                 }
                 None => b.push(0),
@@ -351,22 +365,50 @@ fn read_georef(r: &mut Reader<'_>) -> Option<Option<GeoRef>> {
             for v in &mut t {
                 *v = f64::from_bits(r.u64()?);
             }
-            let crs = match r.u8()? {
-                1 => {
+            let (crs, geokeys) = match r.u8()? {
+                tag @ (1 | 2) => {
                     let geographic = r.u8()? == 1;
                     let epsg = match r.u8()? {
                         1 => Some(r.u32()?),
                         _ => None,
                     };
-                    Some(Crs { epsg, geographic })
+                    let keys = if tag == 2 {
+                        let n = usize::try_from(r.u64()?).ok()?;
+                        let raw = r.take(n.checked_mul(2)?)?;
+                        let directory = raw
+                            .chunks_exact(2)
+                            .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                            .collect();
+                        let n = usize::try_from(r.u64()?).ok()?;
+                        let raw = r.take(n.checked_mul(8)?)?;
+                        let doubles = raw
+                            .chunks_exact(8)
+                            .map(|c| {
+                                let mut a = [0u8; 8];
+                                a.copy_from_slice(c);
+                                f64::from_bits(u64::from_le_bytes(a))
+                            })
+                            .collect();
+                        let n = usize::try_from(r.u64()?).ok()?;
+                        let ascii = String::from_utf8(r.take(n)?.to_vec()).ok()?;
+                        Some(GeoKeyDirectory {
+                            directory,
+                            doubles,
+                            ascii,
+                        })
+                    } else {
+                        None
+                    };
+                    (Some(Crs { epsg, geographic }), keys)
                 }
-                _ => None,
+                _ => (None, None),
             };
             let pixel_is_point = r.u8()? == 1;
             Some(GeoRef {
                 crs,
                 transform: t,
                 pixel_is_point,
+                geokeys,
             })
         }
         _ => None,
@@ -416,6 +458,7 @@ mod tests {
                 crs: Some(Crs::from_epsg(32633)),
                 transform: [1.0, 540.0, 0.0, 2.0, 0.0, -540.0],
                 pixel_is_point: true,
+                geokeys: None,
             }),
             feature: None,
         };
@@ -466,6 +509,11 @@ mod tests {
                 crs: Some(Crs::from_epsg(32611)),
                 transform: [1.0, 90.0, 0.0, 2.0, 0.0, -90.0],
                 pixel_is_point: true,
+                geokeys: Some(GeoKeyDirectory {
+                    directory: vec![1, 1, 0, 1, 1024, 0, 1, 1],
+                    doubles: vec![33.5, -0.0],
+                    ascii: "a user-defined CRS|".into(),
+                }),
             }))
             .with_voids(vec![false, true, false, false, false, false])
             .unwrap();

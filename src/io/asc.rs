@@ -110,6 +110,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
         crs: geographic.then(|| Crs::from_epsg(4326)),
         transform: [x0, dx, 0.0, top, 0.0, -dy],
         pixel_is_point: false,
+        geokeys: None,
     };
     let cell = if geographic {
         dy * metres_per_degree((top + ybottom) / 2.0).0

@@ -82,8 +82,19 @@ impl Transaction {
 
     /// A new temporary beside `target` (same extension, so that writers that
     /// go by it write the same format), journaled before it exists, with its
-    /// sidecar's name journaled too. Creates `target`'s directory.
+    /// sidecar's name journaled too. Creates `target`'s directory. A
+    /// target that is a directory is refused here, before anything is
+    /// written, rather than when the build commits.
     pub fn temp(&mut self, target: &Path) -> Result<PathBuf> {
+        if target.symlink_metadata().is_ok_and(|m| m.is_dir()) {
+            return Err(Error::io(
+                target,
+                std::io::Error::new(
+                    std::io::ErrorKind::IsADirectory,
+                    "is a directory, not a file this export may replace",
+                ),
+            ));
+        }
         let dir = match target.parent() {
             Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
             _ => PathBuf::from("."),

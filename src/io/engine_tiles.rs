@@ -9,10 +9,25 @@
 //!   scale (X/Y: cell size in cm; Z: the range in Unreal's units, where
 //!   Z scale 100 spans 512 m) and the Z location that puts code 0 at the
 //!   lowest elevation.
-//! - **Unity** (Terrain, Import Raw): 16-bit little-endian RAW ("Windows" byte
-//!   order) named `heightmap_x{X}_y{Y}.raw`, sizes 2ⁿ + 1 (33 … 4097);
-//!   `world.json` gives each terrain's size (width, length, height in metres)
-//!   and its position.
+//! - **Unity** (Terrain, Import Raw; Terrain Toolbox batch import): 16-bit
+//!   little-endian RAW ("Windows" byte order), south row first (Unity's
+//!   importer puts a file's first row at z = 0, the south edge, unless "Flip
+//!   Vertically" is ticked), named `heightmap_{X}_{Z}.raw` with X counted
+//!   eastward and Z northward from the south-west tile (the Toolbox's
+//!   `_X_Z` suffix), sizes 2ⁿ + 1 (33 … 4097); `world.json` gives each
+//!   terrain's size (width, length, height in metres) and each tile's
+//!   position.
+//!
+//! - **Masks** (`kind: Mask`: a derived layer such as slope or wetness, for
+//!   Unreal's weight layers and Unity's splat maps): 8-bit (or 16-bit)
+//!   grayscale PNG, north row first for both engines (images are top row
+//!   first in both), named as the engine's heightmaps with the mask's name
+//!   for `heightmap`, the codes spanning the layer's range.
+//!
+//! `world.json` lists every tile with its grid indices and where it goes in
+//! the engine's world: Unreal's Landscape location in centimetres (X east,
+//! Y south, from the north-west corner), Unity's Terrain position in metres
+//! (x east, z north, from the south-west corner).
 //!
 //! Adjacent tiles share their edge samples (tile size t, stride t − 1), as
 //! both engines expect. A heightfield that does not fill the last row or
@@ -50,13 +65,6 @@ impl Engine {
             Engine::Unity => UNITY_SIZES,
         }
     }
-
-    fn extension(self) -> &'static str {
-        match self {
-            Engine::Unreal => "png",
-            Engine::Unity => "raw",
-        }
-    }
 }
 
 /// How to tile (the `tiles` field of `Export`).
@@ -67,15 +75,102 @@ pub struct TileSpec {
     /// Samples per tile side (default: 1009 for Unreal, 1025 for Unity).
     #[serde(default)]
     pub size: Option<usize>,
-    /// The shared elevation range of the 16-bit codes, in metres (default:
-    /// the heightfield's own minimum and maximum).
+    /// The shared range of the codes, in metres for a heightmap, the
+    /// layer's unit for a mask (default: the input's own minimum and
+    /// maximum).
     #[serde(default)]
     pub range: Option<(f32, f32)>,
+    /// A heightmap (default) or a mask.
+    #[serde(default)]
+    pub kind: TileKind,
+    /// A mask's bits per sample: 8 (default) or 16. Heightmaps are 16-bit.
+    #[serde(default)]
+    pub bits: Option<u8>,
+    /// The files' name before `_x…`: `heightmap` for a heightmap, `mask`
+    /// for a mask unless given (letters, digits, `-` and `_`).
+    #[serde(default)]
+    pub name: Option<String>,
+}
+
+/// What the tiles hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum TileKind {
+    /// Heights, for the engine's heightmap import.
+    #[default]
+    Heightmap,
+    /// A layer in 0…(2^bits − 1) grayscale PNGs, for weight layers and
+    /// splat maps.
+    Mask,
 }
 
 impl TileSpec {
+    /// A heightmap of `engine`'s default size over the input's range.
+    pub fn plain(engine: Engine) -> TileSpec {
+        TileSpec {
+            engine,
+            size: None,
+            range: None,
+            kind: TileKind::Heightmap,
+            bits: None,
+            name: None,
+        }
+    }
+
     pub fn size(&self) -> usize {
         self.size.unwrap_or(self.engine.default_size())
+    }
+
+    /// The files' name before the tile indices.
+    pub fn name(&self) -> &str {
+        match (&self.name, self.kind) {
+            (Some(n), _) => n,
+            (None, TileKind::Heightmap) => "heightmap",
+            (None, TileKind::Mask) => "mask",
+        }
+    }
+
+    /// Bits per sample.
+    pub fn bits(&self) -> u8 {
+        self.bits.unwrap_or(match self.kind {
+            TileKind::Heightmap => 16,
+            TileKind::Mask => 8,
+        })
+    }
+
+    /// The file name of tile (`x`, `row`), `row` counted from the north,
+    /// among `rows` rows.
+    pub fn file_name(&self, x: usize, row: usize, rows: usize) -> String {
+        let name = self.name();
+        match (self.engine, self.kind) {
+            (Engine::Unreal, _) => format!("{name}_x{x}_y{row}.png"),
+            (Engine::Unity, TileKind::Heightmap) => format!("{name}_{x}_{}.raw", rows - 1 - row),
+            (Engine::Unity, TileKind::Mask) => format!("{name}_{x}_{}.png", rows - 1 - row),
+        }
+    }
+
+    /// Whether `file` is one this spec could write (any indices).
+    pub fn is_file_name(&self, file: &str) -> bool {
+        let num = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+        let Some(rest) = file
+            .strip_prefix(self.name())
+            .and_then(|r| r.strip_prefix('_'))
+        else {
+            return false;
+        };
+        let ext = match (self.engine, self.kind) {
+            (Engine::Unity, TileKind::Heightmap) => ".raw",
+            _ => ".png",
+        };
+        let Some(stem) = rest.strip_suffix(ext) else {
+            return false;
+        };
+        match self.engine {
+            Engine::Unreal => stem
+                .strip_prefix('x')
+                .and_then(|s| s.split_once("_y"))
+                .is_some_and(|(a, b)| num(a) && num(b)),
+            Engine::Unity => stem.split_once('_').is_some_and(|(a, b)| num(a) && num(b)),
+        }
     }
 
     /// Checks the size and range; returns the field at fault and why.
@@ -99,6 +194,26 @@ impl TileSpec {
                 format!("range ({lo}, {hi}) must be two numbers, low then high"),
             ));
         }
+        match (self.kind, self.bits()) {
+            (TileKind::Heightmap, 16) | (TileKind::Mask, 8 | 16) => {}
+            (TileKind::Heightmap, b) => {
+                return Err(("tiles", format!("heightmap tiles are 16-bit, not {b}-bit")));
+            }
+            (TileKind::Mask, b) => {
+                return Err(("tiles", format!("mask tiles are 8- or 16-bit, not {b}-bit")));
+            }
+        }
+        let name = self.name();
+        if name.is_empty()
+            || !name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        {
+            return Err((
+                "tiles",
+                format!("name {name:?} must be letters, digits, '-' and '_'"),
+            ));
+        }
         Ok(())
     }
 }
@@ -114,16 +229,23 @@ pub struct TileFile {
 pub struct World {
     pub format: &'static str,
     pub engine: Engine,
+    pub kind: TileKind,
+    pub bits: u8,
     pub tile_size: usize,
     pub tiles_x: usize,
     pub tiles_y: usize,
-    /// File name pattern; X and Y count from the north-west corner.
+    /// File name pattern: Unreal's X and Y count from the north-west
+    /// corner, Unity's X and Z from the south-west.
     pub pattern: String,
+    /// Every tile: its file, indices and place in the engine's world.
+    pub tiles: Vec<TilePlacement>,
     /// The tile files written, by name: the next export into the same
     /// directory removes those of them it no longer writes, and no others.
     pub files: Vec<String>,
     pub cell_size_m: f64,
-    /// Metres of code 0 and code 65535, in every tile.
+    /// The values of code 0 and the top code (65535, or 255 for an 8-bit
+    /// mask), in every tile: metres for a heightmap, the layer's unit for a
+    /// mask.
     pub min_m: f64,
     pub max_m: f64,
     /// The samples that hold data; the rest repeat the edge.
@@ -138,6 +260,26 @@ pub struct World {
     pub unity: Option<UnityImport>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub georef: Option<crate::heightfield::GeoRef>,
+}
+
+/// One tile of `world.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct TilePlacement {
+    pub file: String,
+    /// Column, counted eastward from 0.
+    pub x: usize,
+    /// Unreal: row, counted southward from the north edge.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub y: Option<usize>,
+    /// Unity: row, counted northward from the south edge.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub z: Option<usize>,
+    /// Unreal: the Landscape's location (X, Y, Z), cm.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub location_cm: Option<[f64; 3]>,
+    /// Unity: the Terrain's position (x, y, z), m: its south-west corner.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub position_m: Option<[f64; 3]>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -174,65 +316,129 @@ pub fn tiles(hf: &Heightfield, spec: &TileSpec) -> Result<(Vec<TileFile>, World)
         (a as f64, b as f64)
     });
     let span = (hi - lo).max(1e-6);
-    let code = |z: f32| {
-        ((z as f64 - lo) / span * 65535.0)
-            .round()
-            .clamp(0.0, 65535.0) as u16
-    };
+    let top = ((1u32 << spec.bits()) - 1) as f64;
+    let code = |z: f32| ((z as f64 - lo) / span * top).round().clamp(0.0, top) as u16;
+    let mask = spec.kind == TileKind::Mask;
+    let cell = hf.cell_size();
+    let range = hi - lo;
+    let location_z_cm = lo * 100.0 + 32768.0 * unreal_scale_z(range) / 128.0;
+    let extent = step as f64 * cell;
     let mut files = Vec::with_capacity(nx * ny);
+    let mut placed = Vec::with_capacity(nx * ny);
     for ty in 0..ny {
         for tx in 0..nx {
             let mut codes = Vec::with_capacity(t * t);
             for y in 0..t {
+                // Unity's RAW heightmaps start at the tile's south edge.
+                let y = match (spec.engine, spec.kind) {
+                    (Engine::Unity, TileKind::Heightmap) => t - 1 - y,
+                    _ => y,
+                };
                 let sy = (ty * step + y).min(h - 1);
                 for x in 0..t {
                     let sx = (tx * step + x).min(w - 1);
                     codes.push(code(hf.get(sx, sy)));
                 }
             }
-            let name = format!("heightmap_x{tx}_y{ty}.{}", spec.engine.extension());
-            let bytes = match spec.engine {
-                Engine::Unity => codes.iter().flat_map(|c| c.to_le_bytes()).collect(),
-                Engine::Unreal => png16(&codes, t, &name)?,
+            let name = spec.file_name(tx, ty, ny);
+            let place = match spec.engine {
+                Engine::Unreal => TilePlacement {
+                    file: String::new(),
+                    x: tx,
+                    y: Some(ty),
+                    z: None,
+                    location_cm: Some([
+                        tx as f64 * extent * 100.0,
+                        ty as f64 * extent * 100.0,
+                        location_z_cm,
+                    ]),
+                    position_m: None,
+                },
+                Engine::Unity => {
+                    let tz = ny - 1 - ty;
+                    TilePlacement {
+                        file: String::new(),
+                        x: tx,
+                        y: None,
+                        z: Some(tz),
+                        location_cm: None,
+                        position_m: Some([tx as f64 * extent, lo, tz as f64 * extent]),
+                    }
+                }
             };
+            let bytes = match (spec.engine, spec.kind, spec.bits()) {
+                (Engine::Unity, TileKind::Heightmap, _) => {
+                    codes.iter().flat_map(|c| c.to_le_bytes()).collect()
+                }
+                (_, _, 8) => png8(&codes, t, &name)?,
+                _ => png16(&codes, t, &name)?,
+            };
+            placed.push(TilePlacement {
+                file: name.clone(),
+                ..place
+            });
             files.push(TileFile { name, bytes });
         }
     }
-    let cell = hf.cell_size();
-    let range = hi - lo;
     let world = World {
         format: "styledem-engine-tiles",
         engine: spec.engine,
         tile_size: t,
         tiles_x: nx,
         tiles_y: ny,
-        pattern: format!("heightmap_x{{X}}_y{{Y}}.{}", spec.engine.extension()),
+        kind: spec.kind,
+        bits: spec.bits(),
+        pattern: match (spec.engine, spec.kind) {
+            (Engine::Unreal, _) => format!("{}_x{{X}}_y{{Y}}.png", spec.name()),
+            (Engine::Unity, TileKind::Heightmap) => format!("{}_{{X}}_{{Z}}.raw", spec.name()),
+            (Engine::Unity, TileKind::Mask) => format!("{}_{{X}}_{{Z}}.png", spec.name()),
+        },
         files: files.iter().map(|f| f.name.clone()).collect(),
+        tiles: placed,
         cell_size_m: cell,
         min_m: lo,
         max_m: hi,
         data_width: w,
         data_height: h,
-        unreal: (spec.engine == Engine::Unreal).then(|| {
-            // Unreal: height (cm) = (code − 32768) · scale_z / 128.
-            let scale_z = range * 100.0 * 128.0 / 65535.0;
-            UnrealImport {
-                scale_x_cm: cell * 100.0,
-                scale_y_cm: cell * 100.0,
-                scale_z,
-                location_z_cm: lo * 100.0 + 32768.0 * scale_z / 128.0,
-            }
+        unreal: (spec.engine == Engine::Unreal && !mask).then(|| UnrealImport {
+            scale_x_cm: cell * 100.0,
+            scale_y_cm: cell * 100.0,
+            scale_z: unreal_scale_z(range),
+            location_z_cm,
         }),
-        unity: (spec.engine == Engine::Unity).then_some(UnityImport {
+        unity: (spec.engine == Engine::Unity && !mask).then_some(UnityImport {
             terrain_width_m: step as f64 * cell,
             terrain_length_m: step as f64 * cell,
             terrain_height_m: range,
             position_y_m: lo,
             byte_order: "Windows (little-endian)",
         }),
-        georef: hf.georef().copied(),
+        georef: hf.georef().cloned(),
     };
     Ok((files, world))
+}
+
+/// Unreal's Landscape Z scale for `range` metres over the 16-bit codes:
+/// height (cm) = (code − 32768) · scale_z / 128 + location Z.
+fn unreal_scale_z(range: f64) -> f64 {
+    range * 100.0 * 128.0 / 65535.0
+}
+
+/// An 8-bit grayscale PNG of `codes` (each ≤ 255), `t`×`t`.
+fn png8(codes: &[u16], t: usize, name: &str) -> Result<Vec<u8>> {
+    let path = std::path::Path::new(name);
+    let mut out = Vec::new();
+    let mut enc = png::Encoder::new(&mut out, t as u32, t as u32);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Eight);
+    let bytes: Vec<u8> = codes.iter().map(|&c| c.min(255) as u8).collect();
+    let mut w = enc
+        .write_header()
+        .map_err(|e| Error::encode(path, e.to_string()))?;
+    w.write_image_data(&bytes)
+        .map_err(|e| Error::encode(path, e.to_string()))?;
+    w.finish().map_err(|e| Error::encode(path, e.to_string()))?;
+    Ok(out)
 }
 
 fn png16(codes: &[u16], t: usize, name: &str) -> Result<Vec<u8>> {
@@ -257,6 +463,7 @@ mod tests {
             engine: Engine::Unity,
             size: Some(65),
             range: None,
+            ..TileSpec::plain(Engine::Unreal)
         };
         let (files, world) = tiles(&hf, &spec).unwrap();
         // 199 / 64 → 4 tiles across, 129 / 64 → 3 down (the last padded).
@@ -271,12 +478,16 @@ mod tests {
             assert_eq!(code(a, 64, y), code(b, 0, y), "shared edge at row {y}");
         }
         // One range: the lowest cell is 0 and the highest 65535, anywhere.
-        assert_eq!(code(a, 0, 0), 0);
+        // Unity's rows run south to north: the north-west cell is the last
+        // row's first.
+        assert_eq!(code(a, 0, 64), 0);
         let last = &files[3 * 4 - 1];
-        // Tile (3, 2) covers x 192.., y 128..: cell (199, 129) is the maximum.
-        assert_eq!(code(last, 7, 1), 65535);
+        // The south-east tile covers x 192.., y 128..: cell (199, 129) is the
+        // maximum, on its row 64 − 1 from the south.
+        assert_eq!(last.name, "heightmap_3_0.raw");
+        assert_eq!(code(last, 7, 63), 65535);
         // Padding repeats the edge.
-        assert_eq!(code(last, 20, 1), 65535);
+        assert_eq!(code(last, 20, 63), 65535);
         assert_eq!(world.unity.as_ref().unwrap().terrain_height_m, 457.0);
     }
 
@@ -287,6 +498,7 @@ mod tests {
             engine: Engine::Unreal,
             size: Some(127),
             range: Some((0.0, 1024.0)),
+            ..TileSpec::plain(Engine::Unreal)
         };
         let (files, world) = tiles(&hf, &spec).unwrap();
         assert_eq!((world.tiles_x, world.tiles_y), (3, 3));
@@ -305,5 +517,129 @@ mod tests {
             ..spec
         };
         assert!(bad.check().unwrap_err().1.contains("1009"));
+    }
+
+    /// Reads the tiles back as each engine's importer places them, by the
+    /// rules its documentation and editor code state, and checks that every
+    /// sample lands where the heightfield has it, at its height:
+    /// - Unreal: PNG row r at Landscape Y = location Y + r · scale Y (Y grows
+    ///   southward), column c at X = location X + c · scale X; height (cm) =
+    ///   (code − 32768) · scale Z / 128 + location Z;
+    /// - Unity (Import Raw, Flip Vertically off): file row r at z = r · cell
+    ///   from the terrain's position (z grows northward), column c at
+    ///   x = c · cell; height (m) = position y + code / 65535 · terrain height;
+    ///   the Toolbox's batch import puts the file ending `_X_Z` at grid
+    ///   column X, row Z (from the south).
+    #[test]
+    fn engines_import_every_sample_where_the_heightfield_has_it() {
+        let (w, h) = (150, 100);
+        let hf = Heightfield::new(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| ((i % w) * 3 + (i / w) * 7 % 100) as f32)
+                .collect(),
+            30.0,
+        )
+        .unwrap();
+        for engine in [Engine::Unreal, Engine::Unity] {
+            let spec = TileSpec {
+                engine,
+                size: Some(if engine == Engine::Unreal { 127 } else { 65 }),
+                range: None,
+                ..TileSpec::plain(Engine::Unreal)
+            };
+            let (files, world) = tiles(&hf, &spec).unwrap();
+            let t = world.tile_size;
+            let q = (world.max_m - world.min_m) / 65535.0;
+            // Heights placed, by world position in cells: (east, north).
+            let mut seen = std::collections::HashMap::new();
+            for place in &world.tiles {
+                let f = files.iter().find(|f| f.name == place.file).unwrap();
+                let codes: Vec<u16> = match engine {
+                    Engine::Unity => f
+                        .bytes
+                        .chunks_exact(2)
+                        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                        .collect(),
+                    Engine::Unreal => {
+                        let mut r = png::Decoder::new(std::io::Cursor::new(&f.bytes))
+                            .read_info()
+                            .unwrap();
+                        let mut buf = vec![0; r.output_buffer_size().unwrap()];
+                        r.next_frame(&mut buf).unwrap();
+                        buf.chunks_exact(2)
+                            .map(|b| u16::from_be_bytes([b[0], b[1]]))
+                            .collect()
+                    }
+                };
+                for r in 0..t {
+                    for c in 0..t {
+                        let code = codes[r * t + c] as f64;
+                        let (east_m, north_m, z_m) = match engine {
+                            Engine::Unreal => {
+                                let u = world.unreal.as_ref().unwrap();
+                                let [lx, ly, lz] = place.location_cm.unwrap();
+                                let x = lx + c as f64 * u.scale_x_cm;
+                                let y = ly + r as f64 * u.scale_y_cm;
+                                let z = (code - 32768.0) * u.scale_z / 128.0 + lz;
+                                (x / 100.0, -y / 100.0, z / 100.0)
+                            }
+                            Engine::Unity => {
+                                let u = world.unity.as_ref().unwrap();
+                                let [px, py, pz] = place.position_m.unwrap();
+                                let cell = u.terrain_width_m / (t - 1) as f64;
+                                let z = py + code / 65535.0 * u.terrain_height_m;
+                                (px + c as f64 * cell, pz + r as f64 * cell, z)
+                            }
+                        };
+                        let key = (
+                            (east_m / 30.0).round() as i64,
+                            (north_m / 30.0).round() as i64,
+                        );
+                        if let Some(&prev) = seen.get(&key) {
+                            let d: f64 = prev - z_m;
+                            assert!(d.abs() < 1e-6, "{engine:?}: tiles disagree at {key:?}");
+                        }
+                        seen.insert(key, z_m);
+                    }
+                }
+            }
+            // Unity's south-west corner is its origin; Unreal's north-west.
+            let top = match engine {
+                Engine::Unreal => 0,
+                Engine::Unity => (world.tiles_y * (t - 1)) as i64,
+            };
+            for y in 0..h {
+                for x in 0..w {
+                    let key = (x as i64, top - y as i64);
+                    let z = seen
+                        .get(&key)
+                        .unwrap_or_else(|| panic!("{engine:?}: {key:?}"));
+                    assert!(
+                        (z - hf.get(x, y) as f64).abs() <= q * 0.51,
+                        "{engine:?} ({x}, {y}): {z} for {}",
+                        hf.get(x, y)
+                    );
+                }
+            }
+            let names: Vec<&str> = world.tiles.iter().map(|p| p.file.as_str()).collect();
+            match engine {
+                Engine::Unreal => {
+                    assert_eq!(names, ["heightmap_x0_y0.png", "heightmap_x1_y0.png"],)
+                }
+                Engine::Unity => assert_eq!(
+                    names,
+                    [
+                        "heightmap_0_1.raw",
+                        "heightmap_1_1.raw",
+                        "heightmap_2_1.raw",
+                        "heightmap_0_0.raw",
+                        "heightmap_1_0.raw",
+                        "heightmap_2_0.raw",
+                    ],
+                ),
+            }
+        }
     }
 }

@@ -19,7 +19,9 @@ use tiff::tags::Tag;
 use super::tiff_encode::{self, Grid, Samples, TagValue};
 use super::{SampleType, WriteOptions};
 use crate::error::{Error, Result};
-use crate::heightfield::{Crs, GeoRef, Heightfield, check_size, metres_per_degree};
+use crate::heightfield::{
+    Crs, GeoKeyDirectory, GeoRef, Heightfield, check_size, metres_per_degree,
+};
 
 const KEY_MODEL_TYPE: u16 = 1024;
 const KEY_RASTER_TYPE: u16 = 1025;
@@ -261,13 +263,12 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
                 s.parse().ok()
             }
         });
-    let keys = d
+    let directory = d
         .find_tag(Tag::GeoKeyDirectoryTag)
         .ok()
         .flatten()
-        .and_then(|v| v.into_u16_vec().ok())
-        .map(|v| parse_geokeys(&v))
-        .unwrap_or_default();
+        .and_then(|v| v.into_u16_vec().ok());
+    let keys = directory.as_deref().map(parse_geokeys).unwrap_or_default();
     let scale = tag_f64s(&mut d, Tag::ModelPixelScaleTag);
     let tiepoint = tag_f64s(&mut d, Tag::ModelTiepointTag);
     let matrix = tag_f64s(&mut d, Tag::ModelTransformationTag);
@@ -313,6 +314,20 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
         }),
         _ => None,
     };
+    // A user-defined CRS is kept as the file defines it, to be written back.
+    let geokeys = match (crs, directory) {
+        (Some(c), Some(directory)) if c.epsg.is_none() => Some(GeoKeyDirectory {
+            directory,
+            doubles: tag_f64s(&mut d, Tag::GeoDoubleParamsTag).unwrap_or_default(),
+            ascii: d
+                .find_tag(Tag::GeoAsciiParamsTag)
+                .ok()
+                .flatten()
+                .and_then(|v| v.into_string().ok())
+                .unwrap_or_default(),
+        }),
+        _ => None,
+    };
     let georef = transform.map(|mut t| {
         if pixel_is_point {
             t[0] -= 0.5 * (t[1] + t[2]);
@@ -322,6 +337,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
             crs,
             transform: t,
             pixel_is_point,
+            geokeys,
         }
     });
     let cell = match &georef {
@@ -539,8 +555,23 @@ fn put_chunk(
     }
 }
 
-/// The GeoKey directory for `georef`.
+/// The GeoKey directory for `georef`: a user-defined CRS's as it was read
+/// (its raster type set to `georef`'s), others from the EPSG code.
 fn geokey_directory(georef: &GeoRef) -> Vec<u16> {
+    if let Some(k) = &georef.geokeys {
+        let mut dir = k.directory.clone();
+        let raster = if georef.pixel_is_point {
+            RASTER_PIXEL_IS_POINT
+        } else {
+            RASTER_PIXEL_IS_AREA
+        };
+        for e in dir.get_mut(4..).unwrap_or_default().chunks_exact_mut(4) {
+            if e[0] == KEY_RASTER_TYPE && e[1] == 0 {
+                e[3] = raster;
+            }
+        }
+        return dir;
+    }
     let mut keys: Vec<[u16; 4]> = Vec::new();
     let raster = if georef.pixel_is_point {
         RASTER_PIXEL_IS_POINT
@@ -586,24 +617,38 @@ pub fn write(hf: &Heightfield, path: &Path, options: &WriteOptions) -> Result<()
 
 /// Encodes a GeoTIFF into any writer.
 pub fn encode(hf: &Heightfield, w: &mut impl Write, options: &WriteOptions) -> std::io::Result<()> {
-    let (samples, width) = match options.sample_type {
-        SampleType::Float32 => (Samples::F32, 4),
-        SampleType::Int16 => (Samples::I16, 2),
+    let samples = match options.sample_type {
+        SampleType::Float32 => Samples::F32,
+        SampleType::Int16 => Samples::I16,
     };
-    // Float32 without voids on a little-endian machine: the samples are the bytes.
-    if samples == Samples::F32 && hf.void_count() == 0 && cfg!(target_endian = "little") {
-        let grid = Grid {
-            width: hf.width(),
-            height: hf.height(),
-            samples,
-            data: bytemuck::cast_slice(hf.data()),
-        };
-        return tiff_encode::encode(w, &grid, options.compression, geotags(hf));
+    if options.cog {
+        return encode_cog(hf, w, samples, options.compression);
     }
-    let mut bytes = vec![0u8; hf.len() * width];
+    let bytes = sample_bytes(hf.data(), samples, hf.void_count() > 0);
+    let grid = Grid {
+        width: hf.width(),
+        height: hf.height(),
+        samples,
+        data: &bytes,
+    };
+    tiff_encode::encode(w, &grid, options.compression, geotags(hf))
+}
+
+/// The little-endian bytes of `data` as `samples`, with `voids` NaN
+/// written as the nodata value (borrowed when they are the same: Float32
+/// without voids on a little-endian machine).
+fn sample_bytes(data: &[f32], samples: Samples, voids: bool) -> std::borrow::Cow<'_, [u8]> {
+    if samples == Samples::F32 && cfg!(target_endian = "little") && !voids {
+        return std::borrow::Cow::Borrowed(bytemuck::cast_slice(data));
+    }
+    let width = match samples {
+        Samples::F32 => 4,
+        Samples::I16 => 2,
+    };
+    let mut bytes = vec![0u8; data.len() * width];
     bytes
         .par_chunks_mut(width * 4096)
-        .zip(hf.data().par_chunks(4096))
+        .zip(data.par_chunks(4096))
         .for_each(|(out, vals)| match samples {
             Samples::F32 => {
                 for (o, &v) in out.chunks_exact_mut(4).zip(vals) {
@@ -622,13 +667,68 @@ pub fn encode(hf: &Heightfield, w: &mut impl Write, options: &WriteOptions) -> s
                 }
             }
         });
-    let grid = Grid {
-        width: hf.width(),
-        height: hf.height(),
-        samples,
-        data: &bytes,
+    std::borrow::Cow::Owned(bytes)
+}
+
+/// A Cloud-Optimized GeoTIFF of `hf`: the full grid and its overviews, each
+/// half the last (rounded up), down to one tile, every cell the average of
+/// the (up to 2×2) cells below it that are not voids, as GDAL's
+/// `-r average`.
+fn encode_cog(
+    hf: &Heightfield,
+    w: &mut impl Write,
+    samples: Samples,
+    compression: super::Compression,
+) -> std::io::Result<()> {
+    let mut levels: Vec<(Vec<f32>, usize, usize)> = Vec::new();
+    let (mut lw, mut lh) = (hf.width(), hf.height());
+    while lw > tiff_encode::COG_TILE || lh > tiff_encode::COG_TILE {
+        let src = levels.last().map_or(hf.data(), |l| l.0.as_slice());
+        let (nw, nh) = (lw.div_ceil(2), lh.div_ceil(2));
+        let mut out = vec![0f32; nw * nh];
+        out.par_chunks_mut(nw).enumerate().for_each(|(y, row)| {
+            for (x, o) in row.iter_mut().enumerate() {
+                let (mut sum, mut n) = (0f64, 0u32);
+                for sy in 2 * y..(2 * y + 2).min(lh) {
+                    for sx in 2 * x..(2 * x + 2).min(lw) {
+                        let v = src[sy * lw + sx];
+                        if !v.is_nan() {
+                            sum += v as f64;
+                            n += 1;
+                        }
+                    }
+                }
+                *o = if n == 0 {
+                    f32::NAN
+                } else {
+                    (sum / n as f64) as f32
+                };
+            }
+        });
+        levels.push((out, nw, nh));
+        (lw, lh) = (nw, nh);
+    }
+    let voids = hf.void_count() > 0;
+    let bytes: Vec<std::borrow::Cow<'_, [u8]>> =
+        std::iter::once(sample_bytes(hf.data(), samples, voids))
+            .chain(levels.iter().map(|l| sample_bytes(&l.0, samples, voids)))
+            .collect();
+    let sizes = std::iter::once((hf.width(), hf.height())).chain(levels.iter().map(|l| (l.1, l.2)));
+    let grids: Vec<Grid<'_>> = sizes
+        .zip(&bytes)
+        .map(|((width, height), data)| Grid {
+            width,
+            height,
+            samples,
+            data,
+        })
+        .collect();
+    let overview_tags = if voids {
+        vec![(42113, TagValue::Ascii(format!("{NODATA_OUT}")))]
+    } else {
+        Vec::new()
     };
-    tiff_encode::encode(w, &grid, options.compression, geotags(hf))
+    tiff_encode::encode_cog(w, &grids, compression, geotags(hf), overview_tags)
 }
 
 /// The GeoTIFF tags of `hf`: georeferencing, GeoKeys, nodata and software.
@@ -670,6 +770,16 @@ fn geotags(hf: &Heightfield) -> Vec<(u16, TagValue)> {
             ));
         }
         tags.push((34735, TagValue::Short(geokey_directory(g))));
+        if let Some(k) = &g.geokeys {
+            if !k.doubles.is_empty() {
+                tags.push((34736, TagValue::Double(k.doubles.clone())));
+            }
+            if !k.ascii.is_empty() {
+                // The writer adds the terminating NUL.
+                let ascii = k.ascii.strip_suffix('\0').unwrap_or(&k.ascii);
+                tags.push((34737, TagValue::Ascii(ascii.to_string())));
+            }
+        }
     }
     if hf.void_count() > 0 {
         tags.push((42113, TagValue::Ascii(format!("{NODATA_OUT}"))));

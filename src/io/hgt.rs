@@ -77,6 +77,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<Heightfield> {
             -step,
         ],
         pixel_is_point: false,
+        geokeys: None,
     };
     let cell = step * metres_per_degree(lat as f64 + 0.5).0;
     Heightfield::new(side, side, data, cell)?

@@ -103,6 +103,10 @@ pub struct WriteOptions {
     pub compression: Compression,
     /// For a mesh (`.glb`): decimate to at most this many vertices.
     pub max_vertices: Option<usize>,
+    /// For GeoTIFF: a Cloud-Optimized GeoTIFF, laid out as GDAL's COG driver
+    /// lays one out (512² tiles, averaged overviews down to one tile, the
+    /// IFDs before the data).
+    pub cog: bool,
 }
 
 /// Reads a heightfield, choosing the format from the extension.
@@ -137,7 +141,7 @@ pub fn read_with(path: &Path, stated: &sidecar::Stated) -> Result<Heightfield> {
 /// (crop windows, square cells, tiles, previews) takes row 0 as the north
 /// edge. Rotated or sheared grids are left as they are.
 fn north_up(hf: Heightfield) -> Result<Heightfield> {
-    let Some(g) = hf.georef().copied() else {
+    let Some(g) = hf.georef().cloned() else {
         return Ok(hf);
     };
     let mut t = g.transform;

@@ -104,7 +104,7 @@ pub fn quantise(hf: &Heightfield) -> (Vec<u16>, Sidecar) {
         min_m: min,
         max_m: max,
         cell_size_m: hf.cell_size(),
-        georef: hf.georef().copied(),
+        georef: hf.georef().cloned(),
     };
     (codes, sc)
 }

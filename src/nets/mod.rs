@@ -8,17 +8,17 @@
 pub mod card;
 pub mod encoder;
 pub mod generator;
-pub mod invert;
 pub mod kernels;
 pub mod latent;
 pub mod model;
 pub mod ops;
+pub mod refine;
 pub mod rng;
 mod weights;
 
 pub use card::ModelCard;
 pub use generator::Noise;
-pub use invert::Refine;
 pub use latent::{Feature, Latent};
 pub use model::Model;
 pub use ops::Backend;
+pub use refine::Refine;

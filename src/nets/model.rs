@@ -12,9 +12,9 @@ use candle_core::{Device, Tensor};
 use super::card::ModelCard;
 use super::encoder::Encoder;
 use super::generator::{Generator, Noise};
-use super::invert::{self, Refine};
 use super::latent::{Feature, Latent};
 use super::ops::Backend;
+use super::refine::{self, Refine};
 use super::rng::normal_vec;
 use super::weights::Weights;
 use crate::digest::Digest;
@@ -430,9 +430,9 @@ impl Model {
             ws
         } else {
             let refs: Vec<Option<&Feature>> = features.iter().map(Option::as_ref).collect();
-            let run = || -> candle_core::Result<invert::Refined> {
+            let run = || -> candle_core::Result<refine::Refined> {
                 let f = feature_tensors(&refs)?;
-                invert::refine(
+                refine::refine(
                     &self.generator,
                     &ws,
                     &x,
@@ -471,7 +471,7 @@ impl Model {
                 w_dim: self.card.w_dim,
                 ws: w.to_vec(),
                 range,
-                georef: hf.georef().copied(),
+                georef: hf.georef().cloned(),
                 feature,
             })
             .collect())
@@ -499,7 +499,7 @@ impl Model {
                     .map(|&v| lo + (v + 1.0) * 0.5 * (hi - lo))
                     .collect();
                 let georef = l.georef.as_ref().map(|g| {
-                    let mut g = *g;
+                    let mut g = g.clone();
                     let sx = g.transform[1].signum();
                     let sy = g.transform[5].signum();
                     if !g.is_geographic() {

@@ -6,7 +6,7 @@
 //! autograd runs through quickly (modulation and demodulation as scalings of
 //! the input and output, around a convolution with fixed weights whose
 //! backward pass is the same kernel on the flipped, transposed weights), for
-//! refining latents ([`super::invert`]).
+//! refining latents ([`super::refine`]).
 
 use std::sync::{Arc, OnceLock};
 

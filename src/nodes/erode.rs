@@ -1,10 +1,11 @@
-//! `Erode(input, k, m, n, diffusion, uplift, dt, steps, precipitation,
-//! output)`: landscape evolution by the stream-power law with hillslope
-//! diffusion ([`crate::terrain::erosion`], the model fastscapelib solves, and
-//! with its schemes: implicit incision along the flow graph, depressions
-//! routed through their passes on the basin graph, Peaceman–Rachford
-//! diffusion), over `steps` steps of `dt` years, the grid's edge a fixed base
-//! level. Takes a heightfield with square cells and no voids (and, as
+//! `Erode(input, k, m, n, diffusion, uplift, dt, steps, deposition,
+//! threshold_slope, precipitation, output)`: landscape evolution by the
+//! stream-power law with hillslope diffusion ([`crate::terrain::erosion`],
+//! the model fastscapelib solves, and with its schemes: implicit incision
+//! along the flow graph, depressions routed through their passes on the
+//! basin graph, Peaceman–Rachford diffusion), optional deposition and
+//! threshold-slope collapse, over `steps` steps of `dt` years, the grid's
+//! edge a fixed base level. Takes a heightfield with square cells and no voids (and, as
 //! `precipitation`, an optional heightfield of the same size holding
 //! relative rain rates ≥ 0); returns, by `output`, the eroded heights, the
 //! drainage area (m²), or the depth eroded or deposited over the run (m).
@@ -21,7 +22,9 @@ use crate::graph::Value;
 use crate::heightfield::Heightfield;
 use crate::terrain::erosion::{self, StreamPower};
 
-pub const VERSION: u32 = 1;
+/// 2: `threshold_slope`; deposition's sweeps stop tree by tree (each tree
+/// of the flow graph until its own heights settle).
+pub const VERSION: u32 = 2;
 
 /// Erodibility K, m^(1−2m)/yr: with m = 0.45, rivers draining 100 km² cut
 /// about 1 mm/yr on a 1 % slope.
@@ -59,6 +62,7 @@ pub fn default_stream_power(steps: usize) -> StreamPower {
         dt: default_dt(),
         steps,
         deposition: 0.0,
+        threshold_slope: 0.0,
     }
 }
 
@@ -89,6 +93,7 @@ pub fn check(p: &StreamPower) -> std::result::Result<(), (&'static str, String)>
         ("uplift", p.uplift),
         ("dt", p.dt),
         ("deposition", p.deposition),
+        ("threshold_slope", p.threshold_slope),
     ];
     if let Some((f, v)) = fields.iter().find(|(_, v)| !v.is_finite()) {
         return Err((f, format!("{f} must be a finite number, not {v}")));
@@ -106,6 +111,15 @@ pub fn check(p: &StreamPower) -> std::result::Result<(), (&'static str, String)>
         return Err((
             "deposition",
             format!("deposition must be ≥ 0, not {}", p.deposition),
+        ));
+    }
+    if p.threshold_slope < 0.0 {
+        return Err((
+            "threshold_slope",
+            format!(
+                "threshold_slope must be ≥ 0 (m/m; 0: none), not {}",
+                p.threshold_slope
+            ),
         ));
     }
     if p.deposition > 0.0 && p.n != 1.0 {
@@ -252,6 +266,7 @@ fn shared_run(
         p.dt,
         p.steps as f64,
         p.deposition,
+        p.threshold_slope,
     ] {
         h.update(&v.to_le_bytes());
     }

@@ -1,7 +1,8 @@
-//! `Export(input, path, preview, sample_type, compression, max_vertices)`: the
-//! engine writes the input's value to `path` under the output directory
-//! (in the format of its extension; `.glb` a glTF mesh, decimated to at most
-//! `max_vertices`) only when the bytes change, its hillshade preview when
+//! `Export(input, path, preview, sample_type, compression, max_vertices,
+//! cog, tiles)`: the engine writes the input's value to `path` under the
+//! output directory (in the format of its extension; `.glb` a glTF mesh,
+//! decimated to at most `max_vertices`; with `cog`, a Cloud-Optimized
+//! GeoTIFF) only when the bytes change, its hillshade preview when
 //! `preview` is given, and its realism metrics (JSON) when `metrics` is
 //! given. Every file of a build is staged in one [`Transaction`] and replaced
 //! together with the others when the build commits.
@@ -15,8 +16,8 @@ use crate::graph::Value;
 use crate::io::commit::Transaction;
 use crate::io::{Compression, SampleType, WriteOptions};
 
-/// 2: glTF mesh output.
-pub const VERSION: u32 = 2;
+/// 2: glTF mesh output. 3: Unity tiles south row first, named `_X_Z`.
+pub const VERSION: u32 = 3;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum SampleTypeParam {
@@ -36,6 +37,7 @@ pub fn options(
     sample_type: Option<SampleTypeParam>,
     compression: Option<CompressionParam>,
     max_vertices: Option<usize>,
+    cog: bool,
 ) -> WriteOptions {
     WriteOptions {
         sample_type: match sample_type {
@@ -48,6 +50,7 @@ pub fn options(
             _ => Compression::Deflate,
         },
         max_vertices,
+        cog,
     }
 }
 
@@ -201,7 +204,7 @@ pub fn write_engine_tiles(
         .iter()
         // Only plain tile names: a list edited to name other files, or
         // paths, removes nothing.
-        .filter(|n| is_tile_name(n) && !keep.contains(n.as_str()))
+        .filter(|n| is_tile_name(n, spec) && !keep.contains(n.as_str()))
         .map(|n| dir.join(n))
         .filter(|p| p.symlink_metadata().is_ok_and(|m| m.is_file()))
         .collect();
@@ -220,19 +223,22 @@ pub fn write_engine_tiles(
     Ok(out)
 }
 
-/// `heightmap_x{X}_y{Y}.png` or `.raw`: the names engine tiles are written under.
-fn is_tile_name(name: &str) -> bool {
-    let Some(rest) = name.strip_prefix("heightmap_x") else {
-        return false;
+/// Whether `name` is a tile file `spec` could have written, or (for Unity
+/// heightmaps) one of the names of earlier versions,
+/// `heightmap_x{X}_y{Y}.raw`, so that an export replacing them removes them.
+fn is_tile_name(name: &str, spec: &crate::io::engine_tiles::TileSpec) -> bool {
+    use crate::io::engine_tiles::{Engine, TileKind, TileSpec};
+    if spec.is_file_name(name) {
+        return true;
+    }
+    let legacy = TileSpec {
+        engine: Engine::Unreal,
+        name: Some(spec.name().to_string()),
+        ..spec.clone()
     };
-    let Some(stem) = rest
-        .strip_suffix(".png")
-        .or_else(|| rest.strip_suffix(".raw"))
-    else {
-        return false;
-    };
-    let mut parts = stem.split("_y");
-    let num =
-        |s: Option<&str>| s.is_some_and(|s| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()));
-    num(parts.next()) && num(parts.next()) && parts.next().is_none()
+    spec.engine == Engine::Unity
+        && spec.kind == TileKind::Heightmap
+        && name
+            .strip_suffix(".raw")
+            .is_some_and(|stem| legacy.is_file_name(&format!("{stem}.png")))
 }

@@ -12,6 +12,7 @@ pub mod fill_voids;
 pub mod hydrology;
 pub mod latent;
 pub mod load;
+pub mod maps;
 pub mod models;
 pub mod resample;
 pub mod retarget;
@@ -218,8 +219,17 @@ pub enum Node {
         /// Sediment deposition G (Yuan et al. 2019; 0: none).
         #[serde(default)]
         deposition: f64,
+        /// Threshold slope for thermal collapse, m/m (0: none).
+        #[serde(default)]
+        threshold_slope: f64,
         #[serde(default)]
         output: erode::Layer,
+    },
+    /// A derived layer (slope, aspect, curvature, flow accumulation,
+    /// wetness, a height or slope band); see [`maps`].
+    Maps {
+        input: String,
+        layer: crate::terrain::maps::Layer,
     },
     /// Cuts `input` into (2k−1)² half-overlapping `size`×`size` patches.
     Tile { input: String, size: usize },
@@ -254,6 +264,9 @@ pub enum Node {
         /// vertices.
         #[serde(default)]
         max_vertices: Option<usize>,
+        /// For a `.tif` path: a Cloud-Optimized GeoTIFF.
+        #[serde(default)]
+        cog: bool,
     },
 }
 
@@ -276,6 +289,7 @@ pub const KINDS: &[&str] = &[
     "Breach",
     "FillDepressions",
     "Erode",
+    "Maps",
     "Tile",
     "Stitch",
     "Export",
@@ -360,6 +374,7 @@ impl Node {
                 dt,
                 steps,
                 deposition,
+                threshold_slope,
                 ..
             } => Some(crate::terrain::erosion::StreamPower {
                 k,
@@ -370,6 +385,7 @@ impl Node {
                 dt,
                 steps,
                 deposition,
+                threshold_slope,
             }),
             _ => None,
         }
@@ -394,6 +410,7 @@ impl Node {
             Node::Breach { .. } => "Breach",
             Node::FillDepressions { .. } => "FillDepressions",
             Node::Erode { .. } => "Erode",
+            Node::Maps { .. } => "Maps",
             Node::Tile { .. } => "Tile",
             Node::Stitch { .. } => "Stitch",
             Node::Export { .. } => "Export",
@@ -420,6 +437,7 @@ impl Node {
             Node::Tile { .. } | Node::Stitch { .. } => tiles::VERSION,
             Node::Breach { .. } | Node::FillDepressions { .. } => hydrology::VERSION,
             Node::Erode { .. } => erode::VERSION,
+            Node::Maps { .. } => maps::VERSION,
             Node::Export { .. } => export::VERSION,
         }
     }
@@ -444,6 +462,7 @@ impl Node {
             | Node::Encode { input: i, .. }
             | Node::Tile { input: i, .. }
             | Node::Breach { input: i }
+            | Node::Maps { input: i, .. }
             | Node::FillDepressions { input: i } => vec![input("input", i, HF)],
             Node::Retarget {
                 input: i,
@@ -661,6 +680,7 @@ impl Node {
                 format!("drainage must be a number ≥ 0 (0: no drainage stage), not {d}"),
             )),
             Node::Erode { .. } => self.erode_params().map_or(Ok(()), |p| erode::check(&p)),
+            Node::Maps { layer, .. } => layer.check().map_err(|e| ("layer", e)),
             Node::Tile { size, .. } if *size < 2 || !size.is_multiple_of(2) => {
                 Err(("size", format!("size {size} must be even and at least 2")))
             }
@@ -686,6 +706,15 @@ impl Node {
             Node::Export {
                 tiles: Some(spec), ..
             } => spec.check(),
+            Node::Export {
+                path, cog: true, ..
+            } if !matches!(
+                crate::io::Format::from_path(std::path::Path::new(path)),
+                Ok(crate::io::Format::GeoTiff)
+            ) =>
+            {
+                Err(("cog", "cog applies to a GeoTIFF: give a .tif path".into()))
+            }
             Node::Export {
                 path,
                 max_vertices: Some(m),
@@ -799,6 +828,7 @@ impl Node {
             }
             Node::Tile { size, .. } => tiles::run_tile(inputs[0], *size),
             Node::Breach { .. } => hydrology::breach(inputs[0]),
+            Node::Maps { layer, .. } => maps::run(inputs[0], *layer),
             Node::FillDepressions { .. } => hydrology::fill(inputs[0]),
             Node::Erode { output, .. } => {
                 let p = self

@@ -144,6 +144,7 @@ pub fn drainage_step(strength: f64, cell: f64) -> StreamPower {
         dt: 1000.0,
         steps: 1,
         deposition: 0.0,
+        threshold_slope: 0.0,
     }
 }
 
@@ -376,7 +377,7 @@ pub(crate) fn super_resolve_stitched(
             layout.clone(),
             BLEND,
             enlarged.cell_size(),
-            enlarged.georef().copied(),
+            enlarged.georef().cloned(),
             seams,
         )
     };
@@ -405,7 +406,7 @@ pub(crate) fn super_resolve_stitched(
                     if let Some(r) = shape_radius {
                         keep_shape(&mut out, &patch, r);
                     }
-                    out.set_georef(patch.georef().copied());
+                    out.set_georef(patch.georef().cloned());
                     Ok(out)
                 })
             })

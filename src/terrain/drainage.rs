@@ -18,6 +18,7 @@
 //!   resolution (`styledem eval-sr`, `eval-cascade`).
 
 use dary_heap::QuaternaryHeap as BinaryHeap;
+use rayon::prelude::*;
 use serde::Serialize;
 
 use super::hydrology::{
@@ -299,6 +300,93 @@ fn flow_order(receiver: &[u32]) -> Vec<u32> {
     order
 }
 
+/// A flow forest split into its trees (one per outlet): the cells of each
+/// tree contiguous, in the order of [`Routing::order`] (receivers before
+/// donors). Trees share no cell, so they can be solved side by side, each
+/// on its own slice of values laid out in this order ([`Trees::gather`]):
+/// the order within a tree, and so every result, is that of the sequential
+/// sweep along `order`, whatever the thread count.
+#[derive(Debug, Clone)]
+pub struct Trees {
+    /// Every cell once, tree by tree.
+    pub cells: Vec<u32>,
+    /// For each position in `cells`, the position of that cell's receiver
+    /// (its own for an outlet).
+    pub receiver: Vec<u32>,
+    /// Tree t is `cells[start[t]..start[t + 1]]`.
+    pub start: Vec<usize>,
+}
+
+impl Trees {
+    /// The trees of `r`'s flow forest, in the order of their outlets in
+    /// `r.order`.
+    pub fn of(r: &Routing) -> Trees {
+        let n = r.order.len();
+        // Tree of each cell, numbered as its outlet appears in the order.
+        let mut tree = vec![0u32; n];
+        let mut count: Vec<usize> = Vec::new();
+        for &c in &r.order {
+            let c = c as usize;
+            let rc = r.receiver[c] as usize;
+            let t = if rc == c {
+                count.push(0);
+                (count.len() - 1) as u32
+            } else {
+                tree[rc]
+            };
+            tree[c] = t;
+            count[t as usize] += 1;
+        }
+        let mut start = Vec::with_capacity(count.len() + 1);
+        start.push(0);
+        for k in &count {
+            start.push(start.last().copied().unwrap_or(0) + k);
+        }
+        let mut fill = start.clone();
+        let mut cells = vec![0u32; n];
+        let mut pos = vec![0u32; n];
+        for &c in &r.order {
+            let t = tree[c as usize] as usize;
+            cells[fill[t]] = c;
+            pos[c as usize] = fill[t] as u32;
+            fill[t] += 1;
+        }
+        let receiver = cells
+            .iter()
+            .map(|&c| pos[r.receiver[c as usize] as usize])
+            .collect();
+        Trees {
+            cells,
+            receiver,
+            start,
+        }
+    }
+
+    /// `v` (one value per cell) laid out tree by tree.
+    pub fn gather<T: Copy>(&self, v: &[T]) -> Vec<T> {
+        self.cells.iter().map(|&c| v[c as usize]).collect()
+    }
+
+    /// Writes `laid` (laid out tree by tree) back to one value per cell.
+    pub fn scatter<T: Copy>(&self, laid: &[T], v: &mut [T]) {
+        for (&c, &x) in self.cells.iter().zip(laid) {
+            v[c as usize] = x;
+        }
+    }
+
+    /// `laid` (laid out tree by tree) cut into the slices of the trees, each
+    /// with the position of its first cell.
+    pub fn split_mut<'a, T>(&self, mut laid: &'a mut [T]) -> Vec<(usize, &'a mut [T])> {
+        let mut out = Vec::with_capacity(self.start.len().saturating_sub(1));
+        for t in self.start.windows(2) {
+            let (head, rest) = laid.split_at_mut(t[1] - t[0]);
+            out.push((t[0], head));
+            laid = rest;
+        }
+        out
+    }
+}
+
 /// The D8 neighbours clockwise from north, the order in which ties of
 /// slope go to the first (as in pysheds and the ESRI direction codes).
 const CLOCKWISE: [(isize, isize); 8] = [
@@ -321,7 +409,6 @@ const CLOCKWISE_DISTANCE: [f64; 8] = {
 /// Steepest strictly lower D8 neighbour of every cell of `f`; edge cells
 /// and cells with no lower neighbour are their own receivers.
 fn receivers(f: &[f32], w: usize, h: usize) -> Vec<u32> {
-    use rayon::prelude::*;
     let mut rec: Vec<u32> = (0..(w * h) as u32).collect();
     rec.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         if y == 0 || y + 1 == h {
@@ -570,20 +657,25 @@ pub fn route_basins_fastscape<E: Elevation>(d: &[E], w: usize, h: usize) -> Rout
         }
     };
     let mut receiver: Vec<u32> = (0..n as u32).collect();
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let i = y * w + x;
-            let mut best = f64::MIN_POSITIVE;
-            for k in 0..8 {
-                let m = at(i, k);
-                let s = (d[i].to_f64() - d[m].to_f64()) / dist(k);
-                if s > best {
-                    best = s;
-                    receiver[i] = m as u32;
+    receiver
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .filter(|(y, _)| *y > 0 && *y + 1 < h)
+        .for_each(|(y, row)| {
+            let inner = w.saturating_sub(1);
+            for (x, r) in row.iter_mut().enumerate().take(inner).skip(1) {
+                let i = y * w + x;
+                let mut best = f64::MIN_POSITIVE;
+                for k in 0..8 {
+                    let m = at(i, k);
+                    let s = (d[i].to_f64() - d[m].to_f64()) / dist(k);
+                    if s > best {
+                        best = s;
+                        *r = m as u32;
+                    }
                 }
             }
-        }
-    }
+        });
     // Donors in index order.
     let donors_of = |receiver: &[u32]| {
         let mut start = vec![0u32; n + 1];
@@ -761,6 +853,37 @@ pub fn route_basins_fastscape<E: Elevation>(d: &[E], w: usize, h: usize) -> Rout
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn trees_hold_every_cell_once_each_receiver_before_its_donors() {
+        let (w, h) = (37, 29);
+        let d: Vec<f64> = (0..w * h)
+            .map(|i| ((i * 7919) % 211) as f64 + (i % w) as f64)
+            .collect();
+        let r = route_basins_fastscape(&d, w, h);
+        let t = Trees::of(&r);
+        let mut seen = vec![false; w * h];
+        for &c in &t.cells {
+            assert!(!seen[c as usize]);
+            seen[c as usize] = true;
+        }
+        assert!(seen.iter().all(|&s| s));
+        for win in t.start.windows(2) {
+            let (s, e) = (win[0], win[1]);
+            // One outlet, first.
+            assert_eq!(t.receiver[s] as usize, s);
+            for p in s + 1..e {
+                let rp = t.receiver[p] as usize;
+                assert!(rp >= s && rp < p, "position {p}: receiver at {rp}");
+                assert_eq!(t.cells[rp], r.receiver[t.cells[p] as usize]);
+            }
+        }
+        let v: Vec<u32> = (0..(w * h) as u32).map(|c| c * 3).collect();
+        let mut back = vec![0; w * h];
+        t.scatter(&t.gather(&v), &mut back);
+        assert_eq!(back, v);
+    }
+
     use super::*;
 
     fn grid(w: usize, h: usize, f: impl Fn(usize, usize) -> f32) -> Vec<f32> {

@@ -13,6 +13,7 @@
 //!    incised: inside a closed basin cells wear down towards its pit, never
 //!    below it, and the path from the pit back up to the pass is not cut, so
 //!    a depression drains by its outlet cutting back into it;
+//!    optionally, threshold-slope collapse along the same graph;
 //! 4. diffusion, ∂h/∂t = D ∇²h, implicit by alternating directions, the edge
 //!    fixed.
 //!
@@ -28,6 +29,11 @@
 //! SuperResolve and Cascade, on f32 heights with the faster router
 //! ([`route_basins`]) and a first-order diffusion that cannot ring.
 //!
+//! The flow graph is a forest, one tree per outlet; incision, deposition
+//! and collapse solve each tree on its own thread ([`Trees`]), in the
+//! sequential order within it, so results do not depend on the thread
+//! count. Routing is sequential but for the receivers.
+//!
 //! Written here rather than taken from a crate: no Rust crate implements the
 //! implicit stream-power solver, and fastscapelib (C++, GPL-3) is compared
 //! with, not linked.
@@ -35,7 +41,7 @@
 use rayon::prelude::*;
 
 use super::drainage::{
-    Elevation, Routing, receiver_distance, route_basins, route_basins_fastscape,
+    Elevation, Routing, Trees, receiver_distance, route_basins, route_basins_fastscape,
 };
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
@@ -61,6 +67,10 @@ pub struct StreamPower {
     /// efficient-deposition term of Yuan et al. (2019), (G / A) times the
     /// sediment flux from upstream, for n = 1 ([`erode`] only).
     pub deposition: f64,
+    /// Threshold slope S_c, m/m (0: none): after incision, slopes steeper
+    /// than this along the flow collapse to it, the material removed
+    /// (Landlab's `ThresholdEroder`; [`erode`] only).
+    pub threshold_slope: f64,
 }
 
 impl Default for StreamPower {
@@ -74,6 +84,7 @@ impl Default for StreamPower {
             dt: 1000.0,
             steps: 10,
             deposition: 0.0,
+            threshold_slope: 0.0,
         }
     }
 }
@@ -81,13 +92,27 @@ impl Default for StreamPower {
 impl StreamPower {
     /// Refuses parameters the solver cannot use.
     pub fn check(&self) -> Result<()> {
-        let finite = [self.k, self.m, self.n, self.diffusion, self.uplift, self.dt];
+        let finite = [
+            self.k,
+            self.m,
+            self.n,
+            self.diffusion,
+            self.uplift,
+            self.dt,
+            self.deposition,
+            self.threshold_slope,
+        ];
         if finite.iter().any(|v| !v.is_finite()) {
             return Err(Error::parameter("erosion parameters must be finite"));
         }
-        if self.k < 0.0 || self.diffusion < 0.0 || self.dt <= 0.0 {
+        if self.k < 0.0
+            || self.diffusion < 0.0
+            || self.dt <= 0.0
+            || self.deposition < 0.0
+            || self.threshold_slope < 0.0
+        {
             return Err(Error::parameter(
-                "erosion needs k ≥ 0, diffusion ≥ 0 and dt > 0",
+                "erosion needs k, diffusion, deposition, threshold_slope ≥ 0 and dt > 0",
             ));
         }
         if !(0.0..=2.0).contains(&self.m) || !(0.5..=4.0).contains(&self.n) {
@@ -104,7 +129,7 @@ pub fn step(d: &mut [f32], w: usize, h: usize, cell: f64, p: &StreamPower) -> Ro
     uplift(d, w, h, p);
     let r = route_basins(d, w, h);
     if p.k > 0.0 {
-        incise(d, w, cell, &r, None, None, p);
+        incise(d, w, cell, &r, &Trees::of(&r), None, None, p);
     }
     if p.diffusion > 0.0 {
         diffuse(d, w, h, p.diffusion * p.dt / (cell * cell));
@@ -128,8 +153,9 @@ fn fastscape_step(
         Some(rain) => weighted_areas(&r, rain, cell * cell),
         None => r.area.iter().map(|a| a * cell * cell).collect(),
     };
+    let trees = Trees::of(&r);
     if p.deposition > 0.0 {
-        incise_and_deposit(d, w, h, cell, &r, &area, p);
+        incise_and_deposit(d, w, h, cell, &trees, &area, p);
     } else if p.k > 0.0 {
         let before = d.to_vec();
         incise(
@@ -137,10 +163,14 @@ fn fastscape_step(
             w,
             cell,
             &r,
+            &trees,
             rain.map(|_| area.as_slice()),
             Some(&before),
             p,
         );
+    }
+    if p.threshold_slope > 0.0 {
+        collapse(d, w, cell, &trees, p.threshold_slope);
     }
     if p.diffusion > 0.0 {
         diffuse_adi(d, w, h, p.diffusion * p.dt / (cell * cell));
@@ -179,15 +209,18 @@ fn weighted_areas(r: &Routing, rain: &[f32], cell_area: f64) -> Vec<f64> {
 /// Drainage areas, in cells, below which [`incise`] looks (A·cell²)^m up.
 const POW_TABLE: usize = 4096;
 
-/// The implicit stream-power update along `r`, receivers first; drainage
-/// areas are `r`'s (in cells) unless `weighted` gives them in m². With
-/// `before` (the heights before the step), a cell whose receiver stood
-/// higher than itself is left as it is, as fastscapelib leaves it.
+/// The implicit stream-power update along `r`, receivers first, each tree
+/// of `t` (`r`'s) on its own thread; drainage areas are `r`'s (in cells)
+/// unless `weighted` gives them in m². With `before` (the heights before
+/// the step), a cell whose receiver stood higher than itself is left as it
+/// is, as fastscapelib leaves it.
+#[allow(clippy::too_many_arguments)]
 fn incise<E: Elevation>(
     d: &mut [E],
     w: usize,
     cell: f64,
     r: &Routing,
+    t: &Trees,
     weighted: Option<&[f64]>,
     before: Option<&[E]>,
     p: &StreamPower,
@@ -209,32 +242,53 @@ fn incise<E: Elevation>(
             }
         }
     };
-    for &c in &r.order {
-        let c = c as usize;
-        let rc = r.receiver[c] as usize;
-        if rc == c {
-            continue;
+    let mut z = t.gather(d);
+    t.split_mut(&mut z).into_par_iter().for_each(|(s, z)| {
+        for k in 0..z.len() {
+            let rk = t.receiver[s + k] as usize - s;
+            if rk == k {
+                continue;
+            }
+            let (c, rc) = (t.cells[s + k] as usize, t.cells[s + rk] as usize);
+            if before.is_some_and(|b| b[rc].to_f64() > b[c].to_f64()) {
+                continue;
+            }
+            let (hc, hr) = (z[k].to_f64(), z[rk].to_f64());
+            let drop = hc - hr;
+            if drop <= 0.0 {
+                // In a lake: its outlet incises, not its floor.
+                continue;
+            }
+            let len = receiver_distance(w, c, rc) * cell;
+            // pow(x, 1) is x exactly: skipped for the linear law.
+            let len_n = if p.n == 1.0 { len } else { len.powf(p.n) };
+            let f = p.k * p.dt * area_m(c) / len_n;
+            let new_drop = if p.n == 1.0 {
+                drop / (1.0 + f)
+            } else {
+                solve_drop(drop, f, p.n)
+            };
+            z[k] = E::from_f64(hr + new_drop);
         }
-        if before.is_some_and(|b| b[rc].to_f64() > b[c].to_f64()) {
-            continue;
+    });
+    t.scatter(&z, d);
+}
+
+/// Threshold-slope collapse (Landlab's `ThresholdEroder`): along the flow
+/// graph, receivers first, each cell lowered to at most `slope` (m/m) above
+/// its receiver, the material removed.
+fn collapse(d: &mut [f64], w: usize, cell: f64, t: &Trees, slope: f64) {
+    let mut z = t.gather(d);
+    t.split_mut(&mut z).into_par_iter().for_each(|(s, z)| {
+        for k in 0..z.len() {
+            let rk = t.receiver[s + k] as usize - s;
+            if rk != k {
+                let len = receiver_distance(w, t.cells[s + k] as usize, t.cells[s + rk] as usize);
+                z[k] = z[k].min(z[rk] + slope * len * cell);
+            }
         }
-        let (hc, hr) = (d[c].to_f64(), d[rc].to_f64());
-        let drop = hc - hr;
-        if drop <= 0.0 {
-            // In a lake: its outlet incises, not its floor.
-            continue;
-        }
-        let len = receiver_distance(w, c, rc) * cell;
-        // pow(x, 1) is x exactly: skipped for the linear law.
-        let len_n = if p.n == 1.0 { len } else { len.powf(p.n) };
-        let f = p.k * p.dt * area_m(c) / len_n;
-        let new_drop = if p.n == 1.0 {
-            drop / (1.0 + f)
-        } else {
-            solve_drop(drop, f, p.n)
-        };
-        d[c] = E::from_f64(hr + new_drop);
-    }
+    });
+    t.scatter(&z, d);
 }
 
 /// Incision with sediment deposition (n = 1): the stream-power law plus
@@ -242,98 +296,134 @@ fn incise<E: Elevation>(
 /// per year, solved as fastscapelib-fortran's
 /// `StreamPowerLawSingleFlowDirection` solves it: Gauss–Seidel sweeps along
 /// the flow graph, each taking the sediment flux from the last, until the
-/// heights move less than 10⁻⁴ of the highest plus 10⁻⁴ m (at most 100
-/// sweeps). A cell at or below the water level of its receiver lies in a
-/// lake and is not incised; the sediment reaching a lake's sill fills it, in
-/// proportion to each cell's depth, up to the lake's volume, and the rest
-/// goes on downstream. `area` is each cell's drainage area in m².
+/// heights move less than 10⁻⁴ of the highest plus 10⁻⁴ m in RMS (at most
+/// 100 sweeps). Each tree of `t` is solved on its own, side by side, and
+/// stops when its own heights settle (fastscapelib-fortran stops all at
+/// once, on the RMS of the whole grid: on a 960² tile 10 steps with G = 1
+/// ran 1.6 times faster on 2 threads, and landed nearer the 100-sweep
+/// solution in RMS, 0.49 m against 0.65). A cell at or below
+/// the water level of its receiver lies in a lake and is not incised; the
+/// sediment reaching a lake's sill fills it, in proportion to each cell's
+/// depth, up to the lake's volume, and the rest goes on downstream. `area`
+/// is each cell's drainage area in m².
+#[allow(clippy::too_many_arguments)]
 fn incise_and_deposit(
     d: &mut [f64],
     w: usize,
     h: usize,
     cell: f64,
-    r: &Routing,
+    t: &Trees,
     area: &[f64],
     p: &StreamPower,
 ) {
-    let n = d.len();
+    let top = d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let tol = 1e-4 * top + 1e-4;
+    let before: &[f64] = d;
+    let trees: Vec<Vec<f64>> = (0..t.start.len() - 1)
+        .into_par_iter()
+        .map(|i| deposit_tree(before, w, h, cell, t, i, area, p, tol))
+        .collect();
+    for (i, z) in trees.into_iter().enumerate() {
+        for (k, v) in z.into_iter().enumerate() {
+            d[t.cells[t.start[i] + k] as usize] = v;
+        }
+    }
+}
+
+/// [`incise_and_deposit`] on tree `i` of `t`; returns its new heights in
+/// the tree's order.
+#[allow(clippy::too_many_arguments)]
+fn deposit_tree(
+    d: &[f64],
+    w: usize,
+    h: usize,
+    cell: f64,
+    t: &Trees,
+    i: usize,
+    area: &[f64],
+    p: &StreamPower,
+    tol: f64,
+) -> Vec<f64> {
+    let (s, e) = (t.start[i], t.start[i + 1]);
+    let n = e - s;
+    let cells = &t.cells[s..e];
+    let recv: Vec<usize> = t.receiver[s..e].iter().map(|&r| r as usize - s).collect();
     let cell_area = cell * cell;
-    let ht = d.to_vec();
+    let ht: Vec<f64> = cells.iter().map(|&c| d[c as usize]).collect();
+    let mut z = ht.clone();
     let mut hp = ht.clone();
     // The volume eroded upstream of each cell (itself excluded), in metres
     // of one cell.
     let mut upstream = vec![0.0f64; n];
     let mut water = vec![0.0f64; n];
-    let mut sill: Vec<u32> = (0..n as u32).collect();
+    let mut sill: Vec<usize> = (0..n).collect();
     let mut volume = vec![0.0f64; n];
     let mut sediment = vec![0.0f64; n];
-    let top = ht.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    let tol = 1e-4 * top + 1e-4;
     for _ in 0..100 {
-        for &c in &r.order {
-            let c = c as usize;
-            let rc = r.receiver[c] as usize;
-            if rc == c {
-                water[c] = ht[c];
-                sill[c] = c as u32;
-                volume[c] = 0.0;
+        for k in 0..n {
+            let rk = recv[k];
+            let c = cells[k] as usize;
+            if rk == k {
+                water[k] = ht[k];
+                sill[k] = k;
+                volume[k] = 0.0;
                 continue;
             }
             let elev = if super::hydrology::is_edge(w, h, c) {
-                ht[c]
+                ht[k]
             } else {
-                ht[c] + upstream[c] * p.deposition * cell_area / area[c]
+                ht[k] + upstream[k] * p.deposition * cell_area / area[c]
             };
-            let wr = water[rc];
+            let wr = water[rk];
             if elev > wr {
-                let len = receiver_distance(w, c, rc) * cell;
+                let len = receiver_distance(w, c, cells[rk] as usize) * cell;
                 let f = p.k * p.dt * area[c].powf(p.m) / len;
-                d[c] = ((elev + f * d[rc]) / (1.0 + f)).max(wr);
-                sill[c] = c as u32;
-                volume[c] = 0.0;
+                z[k] = ((elev + f * z[rk]) / (1.0 + f)).max(wr);
+                sill[k] = k;
+                volume[k] = 0.0;
             } else {
-                d[c] = elev;
-                sill[c] = sill[rc];
-                volume[sill[c] as usize] += wr - d[c];
+                z[k] = elev;
+                sill[k] = sill[rk];
+                volume[sill[k]] += wr - z[k];
             }
-            water[c] = wr.max(d[c]);
+            water[k] = wr.max(z[k]);
         }
-        let err = (d.iter().zip(&hp).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / n as f64).sqrt();
-        hp.copy_from_slice(d);
+        let err = (z.iter().zip(&hp).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / n as f64).sqrt();
+        hp.copy_from_slice(&z);
         // The eroded volume, accumulated donors first; a lake's sill keeps
         // what fills the lake.
         let mut acc: Vec<f64> = ht.iter().zip(&hp).map(|(a, b)| a - b).collect();
-        for &c in r.order.iter().rev() {
-            let c = c as usize;
-            let rc = r.receiver[c] as usize;
-            if rc == c {
-                sediment[c] = acc[c];
+        for k in (0..n).rev() {
+            let rk = recv[k];
+            if rk == k {
+                sediment[k] = acc[k];
                 continue;
             }
-            let own = ht[c] - hp[c];
-            let mut from_above = acc[c] - own;
-            upstream[c] = from_above;
-            if sill[c] as usize == c {
+            let own = ht[k] - hp[k];
+            let mut from_above = acc[k] - own;
+            upstream[k] = from_above;
+            if sill[k] == k {
                 if from_above <= 0.0 {
-                    sediment[c] = 0.0;
+                    sediment[k] = 0.0;
                 } else {
-                    sediment[c] = from_above.min(volume[c]);
-                    from_above = (from_above - volume[c]).max(0.0);
+                    sediment[k] = from_above.min(volume[k]);
+                    from_above = (from_above - volume[k]).max(0.0);
                 }
             }
-            acc[c] = from_above + own;
-            acc[rc] += acc[c];
+            acc[k] = from_above + own;
+            acc[rk] += acc[k];
         }
         if err <= tol {
             break;
         }
     }
-    for c in 0..n {
-        let s = sill[c] as usize;
-        if volume[s] > 0.0 {
-            d[c] += sediment[s].clamp(0.0, volume[s]) / volume[s] * (water[c] - d[c]);
+    for k in 0..n {
+        let sk = sill[k];
+        if volume[sk] > 0.0 {
+            z[k] += sediment[sk].clamp(0.0, volume[sk]) / volume[sk] * (water[k] - z[k]);
         }
     }
+    z
 }
 
 /// The new drop x in (0, drop] with x − drop + f·xⁿ = 0: Newton's method
@@ -795,5 +885,67 @@ mod tests {
         ] {
             assert!(erode(&hf, &p, None).is_err());
         }
+    }
+
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        // Rough ground with pits, ridges and equal slopes.
+        let hf = plane(96, 80, 90.0, |x, y| {
+            let n = (x * 7919 + y * 104_729) % 1009;
+            (x as f32 * 3.0 + (y as f32 * 0.2).sin() * 200.0 + n as f32 * 0.5).round()
+        });
+        let runs = [
+            StreamPower {
+                diffusion: 0.1,
+                steps: 8,
+                ..StreamPower::default()
+            },
+            StreamPower {
+                deposition: 0.8,
+                threshold_slope: 0.3,
+                steps: 8,
+                ..StreamPower::default()
+            },
+        ];
+        for p in runs {
+            let on = |threads: usize| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap()
+                    .install(|| erode(&hf, &p, None).unwrap())
+            };
+            let (one, four) = (on(1), on(4));
+            assert!(one.erosion_m.iter().any(|&e| e.abs() > 1.0), "{p:?}");
+            let bits =
+                |e: &Eroded| -> Vec<u32> { e.height.data().iter().map(|v| v.to_bits()).collect() };
+            assert_eq!(bits(&one), bits(&four), "{p:?}");
+            assert_eq!(one.area_m2, four.area_m2);
+        }
+    }
+
+    #[test]
+    fn collapse_leaves_no_slope_steeper_than_the_threshold_along_the_flow() {
+        let hf = plane(40, 30, 30.0, |x, y| (x * x + y * 7) as f32 * 0.8);
+        let p = StreamPower {
+            k: 0.0,
+            threshold_slope: 0.5,
+            steps: 1,
+            ..StreamPower::default()
+        };
+        let out = erode(&hf, &p, None).unwrap().height;
+        let z: Vec<f64> = out.data().iter().map(|&v| v as f64).collect();
+        let r = route_basins_fastscape(&z, 40, 30);
+        let mut steep = 0;
+        for (c, &rc) in r.receiver.iter().enumerate() {
+            let rc = rc as usize;
+            if rc != c {
+                let s = (z[c] - z[rc]) / (receiver_distance(40, c, rc) * 30.0);
+                assert!(s <= 0.5 + 1e-4, "cell {c}: slope {s}");
+                steep += usize::from(s > 0.49);
+            }
+        }
+        // The ground was steeper than 0.5 nearly everywhere east of x = 10.
+        assert!(steep > 500, "{steep}");
     }
 }

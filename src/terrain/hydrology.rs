@@ -284,7 +284,7 @@ pub fn fill_depressions(hf: &Heightfield) -> (Heightfield, Change) {
 /// depression's spill cell where it lies under water. So
 /// `d[spill[i]] − d[i]` is the filled surface's depth at `i`, equal to
 /// [`fill_depressions`]' (tested), and a function of the heights that
-/// gradients can flow through: refinement penalises it (`nets::invert`).
+/// gradients can flow through: refinement penalises it (`nets::refine`).
 /// A plain priority flood, ties broken by insertion order.
 pub fn spill_cells(d: &[f32], w: usize, h: usize) -> Vec<u32> {
     assert_eq!(

@@ -7,6 +7,7 @@
 //! - [`hydrology`]: priority-flood filling and complete breaching.
 //! - [`drainage`]: D8 flow routing, drainage areas and drainage-network figures.
 //! - [`erosion`]: stream-power incision and hillslope diffusion (Braun & Willett 2013).
+//! - [`maps`]: derived layers (slope, aspect, curvature, flow, wetness, bands).
 //! - [`metrics`]: drainage, slope and spectrum measures of realism.
 //! - [`tiling`]: half-overlapping patches and minimum-error-cut stitching.
 
@@ -16,6 +17,7 @@ pub mod erosion;
 pub mod fill;
 pub mod hydrology;
 pub mod introsort;
+pub mod maps;
 pub mod metrics;
 pub mod resample;
 pub mod retarget;

@@ -242,6 +242,7 @@ mod tests {
             crs: Some(Crs::from_epsg(4326)),
             transform: t,
             pixel_is_point: false,
+            geokeys: None,
         }));
         let sq = to_square_cells(&hf, None).unwrap();
         assert!(sq.has_square_cells(), "{:?}", sq.ground_cell_size());

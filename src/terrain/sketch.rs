@@ -348,6 +348,7 @@ pub fn from_image(
             -cell_size,
         ],
         pixel_is_point: false,
+        geokeys: None,
     };
     Ok(Heightfield::new(width, height, data, cell_size)?.with_georef(Some(georef)))
 }

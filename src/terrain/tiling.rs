@@ -154,7 +154,7 @@ pub fn tile(hf: &Heightfield, patch: usize) -> Result<Tiles> {
         layout,
         patches,
         cell_size: hf.cell_size(),
-        georef: hf.georef().copied(),
+        georef: hf.georef().cloned(),
     })
 }
 
@@ -195,7 +195,7 @@ pub fn stitch(tiles: &Tiles, blend: usize) -> Result<Heightfield> {
         tiles.layout.clone(),
         blend,
         tiles.cell_size,
-        tiles.georef,
+        tiles.georef.clone(),
         false,
     );
     for p in &tiles.patches {
@@ -463,7 +463,8 @@ fn check(tiles: &Tiles) -> Result<()> {
 fn finish(tiles: &Tiles, canvas: Vec<f32>) -> Result<Heightfield> {
     let l = &tiles.layout;
     let data = crop(l, &canvas);
-    Ok(Heightfield::new(l.width, l.height, data, tiles.cell_size)?.with_georef(tiles.georef))
+    Ok(Heightfield::new(l.width, l.height, data, tiles.cell_size)?
+        .with_georef(tiles.georef.clone()))
 }
 
 /// The input's extent of a grid of the padded size.

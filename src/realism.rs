@@ -47,6 +47,8 @@ pub struct EvalOptions {
     /// The refinement's rate for the encoder's feature correction
     /// (`Refine::feature_lr`; Encode's default, or 0 to hold it).
     pub refine_feature_lr: f32,
+    /// Where to report progress (stages `samples`, `encodings`).
+    pub progress: crate::progress::Progress,
 }
 
 impl Default for EvalOptions {
@@ -59,6 +61,7 @@ impl Default for EvalOptions {
             refine: 0,
             refine_mse_only: false,
             refine_feature_lr: Refine::DEFAULT_FEATURE_LR,
+            progress: Default::default(),
         }
     }
 }
@@ -262,6 +265,7 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
             max_sea_fraction: 0.5,
             min_relief_m: 10.0,
             exclude: vec![],
+            progress: Default::default(),
         },
     )?;
     if ds.patches.is_empty() {
@@ -290,6 +294,8 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
     let mut generated = Vec::with_capacity(opts.samples);
     let seeds: Vec<u64> = (0..opts.samples as u64).map(|i| opts.seed + i).collect();
     for chunk in seeds.chunks(16) {
+        opts.progress
+            .report("samples", generated.len() as u64, seeds.len() as u64);
         let latents = chunk
             .iter()
             .enumerate()
@@ -302,6 +308,8 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         let refs: Vec<_> = latents.iter().collect();
         generated.extend(model.generate(&refs, Noise::Const)?);
     }
+    opts.progress
+        .report("samples", generated.len() as u64, seeds.len() as u64);
     let (gen_stats, _) = stats(&generated, Some(&real_dist))?;
 
     let (refine, objective) = match (opts.refine, opts.refine_mse_only) {
@@ -317,6 +325,8 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         let mut out = Vec::with_capacity(real.len());
         let (mut rmse, mut rmse_raw) = (0.0, 0.0);
         for chunk in real.chunks(16) {
+            opts.progress
+                .report("encodings", out.len() as u64, real.len() as u64);
             let refs: Vec<&Heightfield> = chunk.iter().collect();
             let latents = model.encode(&refs, refine)?;
             let lrefs: Vec<_> = latents.iter().collect();
@@ -330,6 +340,8 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
                 out.push(retargeted);
             }
         }
+        opts.progress
+            .report("encodings", out.len() as u64, real.len() as u64);
         let (s, _) = stats(&out, Some(&real_dist))?;
         let n = real.len() as f64;
         (Some(s), Some(rmse / n), Some(rmse_raw / n))
@@ -383,6 +395,8 @@ pub struct SrOptions {
     /// Also score the pipeline's output and the real terrain after this
     /// much erosion (the `Erode` node's model), if given.
     pub erode: Option<crate::terrain::erosion::StreamPower>,
+    /// Where to report progress (stage `tiles`).
+    pub progress: crate::progress::Progress,
 }
 
 impl Default for SrOptions {
@@ -394,6 +408,7 @@ impl Default for SrOptions {
             drainage: crate::nodes::super_resolve::DRAINAGE,
             images: None,
             erode: None,
+            progress: Default::default(),
         }
     }
 }
@@ -782,7 +797,9 @@ fn evaluate_pipeline(
     use crate::terrain::drainage::drainage;
     use crate::terrain::{resample_to_size, to_square_cells};
     let mut tiles = Vec::new();
-    for path in reference {
+    for (done, path) in reference.iter().enumerate() {
+        opts.progress
+            .report("tiles", done as u64, reference.len() as u64);
         let mut hf = crate::io::read(path)?;
         crate::terrain::fill_voids(&mut hf)?;
         let sq = to_square_cells(&hf, Some(cell_size_m))?;
@@ -850,7 +867,7 @@ fn evaluate_pipeline(
                 .map(|&s| f32::from(u8::from(s)))
                 .collect();
             let mask =
-                Heightfield::new(n, n, mask, real.cell_size())?.with_georef(real.georef().copied());
+                Heightfield::new(n, n, mask, real.cell_size())?.with_georef(real.georef().cloned());
             crate::io::write(
                 &mask,
                 &dir.join(format!("{stem}-seams.tif")),
@@ -909,6 +926,8 @@ fn evaluate_pipeline(
             real_seam_gradient_p99_ratio: ratio(percentile(r_on, 0.99), percentile(r_off, 0.99)),
         });
     }
+    opts.progress
+        .report("tiles", reference.len() as u64, reference.len() as u64);
     if tiles.is_empty() {
         return Err(Error::parameter("no reference tiles"));
     }
