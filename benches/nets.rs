@@ -258,7 +258,7 @@ fn cascade_pipeline() {
     let hf = Heightfield::new(n, n, data, 3240.0).expect("grid");
     let ctx = RunContext {
         graph_dir: Path::new("."),
-        tiles: None,
+        patches: None,
     };
     let run = |drainage: f64| {
         let s = super_resolve(&ctx, &c, &hf, None, None, Noise::Seeded(0), drainage, &[])
@@ -373,7 +373,7 @@ fn super_resolve_pipeline(threads: usize) {
             let hf = Heightfield::new(n, n, data, m.card.cell_size_m).expect("grid");
             let ctx = RunContext {
                 graph_dir: Path::new("."),
-                tiles: None,
+                patches: None,
             };
             // The pipeline the torch one mirrors (no drainage stage), then
             // as SuperResolve runs it by default.

@@ -36,7 +36,7 @@ fn main() -> anyhow::Result<()> {
     let before = peak_rss_mib().unwrap_or(0.0);
     let ctx = styledem::nodes::RunContext {
         graph_dir: std::path::Path::new("."),
-        tiles: None,
+        patches: None,
     };
     let t = Instant::now();
     let out = styledem::nodes::super_resolve::super_resolve(

@@ -118,7 +118,7 @@ pub fn build(inputs: &[PathBuf], options: &DatasetOptions) -> Result<Dataset> {
     let cut_so_far = std::sync::atomic::AtomicU64::new(0);
     let total = paths.len() as u64;
     options.progress.report("tiles", 0, total);
-    let per_tile: Vec<(Vec<Patch>, Counts)> = (0..paths.len())
+    let per_patch: Vec<(Vec<Patch>, Counts)> = (0..paths.len())
         .into_par_iter()
         .map(|i| {
             let region = match srtm_position(paths[i], &grids[i]) {
@@ -136,7 +136,7 @@ pub fn build(inputs: &[PathBuf], options: &DatasetOptions) -> Result<Dataset> {
         .collect::<Result<_>>()?;
     let mut counts = Counts::default();
     let mut patches = Vec::new();
-    for (p, c) in per_tile {
+    for (p, c) in per_patch {
         patches.extend(p);
         counts.kept += c.kept;
         counts.void += c.void;

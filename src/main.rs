@@ -764,7 +764,7 @@ fn build_cmd(a: BuildArgs) -> anyhow::Result<ExitCode> {
         }
         let line = (n.status == Status::Computed && !v.quiet).then(|| {
             // Nodes that work patch by patch say how many they recomputed.
-            let parts = n.tiles.as_ref().map_or(String::new(), |t| {
+            let parts = n.patches.as_ref().map_or(String::new(), |t| {
                 format!(
                     ", {} of {} patches computed",
                     t.computed,

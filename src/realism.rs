@@ -592,7 +592,7 @@ pub fn evaluate_super_resolution(
     let f = opts.factor.max(2);
     let ctx = crate::nodes::RunContext {
         graph_dir: std::path::Path::new("."),
-        tiles: None,
+        patches: None,
     };
     let noise = crate::nodes::super_resolve::patch_noise_seed(opts.noise_seed);
     evaluate_pipeline(
@@ -637,7 +637,7 @@ pub fn evaluate_cascade(
     }
     let ctx = crate::nodes::RunContext {
         graph_dir: std::path::Path::new("."),
-        tiles: None,
+        patches: None,
     };
     let noise = crate::nodes::super_resolve::patch_noise_seed(opts.noise_seed);
     evaluate_pipeline(

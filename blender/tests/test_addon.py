@@ -9,7 +9,7 @@ its operator (an Export to GeoTIFF, converted to a mesh, and one straight to
 height range against the GeoTIFF that `styledem info --json` describes;
 then lists the graph's parameters and sets one, which must land in the
 graph file with its comments kept.
-`tests/blender.rs` runs it.
+`tests/integration/blender.rs` runs it.
 """
 
 import json

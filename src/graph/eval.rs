@@ -62,17 +62,18 @@ pub struct NodeReport {
     pub digest: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
-    /// For nodes that work tile by tile: tiles computed and taken from the cache.
+    /// For nodes that work patch by patch: patches computed and taken from
+    /// the cache.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub tiles: Option<TileCounts>,
+    pub patches: Option<PatchCounts>,
     /// Something the user should know that did not stop the build.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub warning: Option<String>,
 }
 
-/// Per-tile work of one node.
+/// Per-patch work of one node.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-pub struct TileCounts {
+pub struct PatchCounts {
     pub computed: usize,
     pub cached: usize,
 }
@@ -98,6 +99,8 @@ pub struct OutputReport {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct BuildReport {
+    /// The report's format: 2 since the per-node `tiles` became `patches`.
+    pub format: u32,
     pub tool: String,
     pub graph: String,
     pub graph_digest: String,
@@ -119,6 +122,9 @@ impl BuildReport {
             .any(|o| o.status == OutputStatus::WouldChange)
     }
 }
+
+/// The build report's format ([`BuildReport::format`]).
+pub const REPORT_FORMAT: u32 = 2;
 
 /// What the last build recorded about a node, for `--explain`.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -336,6 +342,7 @@ pub fn build_cancellable(
         .filter(|n| n.status == Status::Computed)
         .count();
     Ok(BuildReport {
+        format: REPORT_FORMAT,
         tool: concat!("styledem ", env!("CARGO_PKG_VERSION")).to_string(),
         graph: g.path.display().to_string(),
         graph_digest: hex(&graph_digest(g)),
@@ -365,19 +372,19 @@ impl FileDigests {
     }
 }
 
-/// The per-tile cache of one node's run: a tile's result is cached under a key
-/// of the node's kind, version and parameters and the digests of that tile's
+/// The per-patch cache of one node's run: a patch's result is cached under a key
+/// of the node's kind, version and parameters and the digests of that patch's
 /// inputs alone.
-pub struct TileMemo<'a> {
+pub struct PatchMemo<'a> {
     cache: &'a Cache,
     params_key: Digest,
     computed: std::sync::atomic::AtomicUsize,
     cached: std::sync::atomic::AtomicUsize,
 }
 
-impl<'a> TileMemo<'a> {
+impl<'a> PatchMemo<'a> {
     fn new(cache: &'a Cache, params_key: Digest) -> Self {
-        TileMemo {
+        PatchMemo {
             cache,
             params_key,
             computed: Default::default(),
@@ -385,10 +392,10 @@ impl<'a> TileMemo<'a> {
         }
     }
 
-    fn counts(&self) -> Option<TileCounts> {
+    fn counts(&self) -> Option<PatchCounts> {
         use std::sync::atomic::Ordering::Relaxed;
         let (computed, cached) = (self.computed.load(Relaxed), self.cached.load(Relaxed));
-        (computed + cached > 0).then_some(TileCounts { computed, cached })
+        (computed + cached > 0).then_some(PatchCounts { computed, cached })
     }
 
     /// The cached result for a tile whose inputs are `parts` (plus the
@@ -460,7 +467,7 @@ fn run_node(
         h.update(fd.as_bytes());
         files.insert(f.display().to_string(), fd.to_hex().to_string());
     }
-    // Per-tile keys cover the same kind, version, parameters and files (model
+    // Per-patch keys cover the same kind, version, parameters and files (model
     // weights), but only the tile's own inputs (so one changed tile
     // recomputes alone).
     let params_key = *h.clone().finalize().as_bytes();
@@ -480,16 +487,16 @@ fn run_node(
         inputs: input_digests,
         files,
     };
-    let mut tile_counts = None;
+    let mut patch_counts = None;
     let mut warning = None;
     let (value, digest, status, corrupt) = match cache.get(&key) {
         Lookup::Hit(v, d) => (v, d, Status::Cached, false),
         Lookup::Miss { corrupt } => {
             let refs: Vec<&Value> = inputs.iter().map(|v| v.as_ref()).collect();
-            let memo = TileMemo::new(cache, params_key);
+            let memo = PatchMemo::new(cache, params_key);
             let ctx = RunContext {
                 graph_dir: &g.dir,
-                tiles: Some(&memo),
+                patches: Some(&memo),
             };
             let v = Arc::new(node.run(&ctx, &refs).map_err(|e| {
                 let field = match &e {
@@ -498,7 +505,7 @@ fn run_node(
                 };
                 node_err(field, node_kind(&e), e.to_string())
             })?);
-            tile_counts = memo.counts();
+            patch_counts = memo.counts();
             // A cache that cannot be written (read-only, full) costs the
             // next build this value, not this build.
             let d = match cache.put(&key, v.clone()) {
@@ -523,7 +530,7 @@ fn run_node(
             ms: t.elapsed().as_secs_f64() * 1e3,
             digest: hex(&digest),
             reason,
-            tiles: tile_counts,
+            patches: patch_counts,
             warning,
         },
         value,

@@ -6,7 +6,7 @@
 use crate::error::{Error, Result};
 use crate::heightfield::{Crs, GeoKeyDirectory, GeoRef, Heightfield, check_size};
 use crate::nets::{Feature, Latent};
-use crate::terrain::tiling::{Layout, Tiles};
+use crate::terrain::tiling::{Layout, Tiling};
 
 pub use crate::digest::{Digest, hex};
 
@@ -23,7 +23,7 @@ pub enum ValueType {
     /// A W+ latent of one model.
     Latent,
     /// Half-overlapping patches of a heightfield, with their layout.
-    Tiles,
+    Tiling,
 }
 
 impl ValueType {
@@ -31,7 +31,7 @@ impl ValueType {
         match self {
             ValueType::Heightfield => "heightfield",
             ValueType::Latent => "latent",
-            ValueType::Tiles => "tiling",
+            ValueType::Tiling => "tiling",
         }
     }
 }
@@ -47,7 +47,7 @@ impl std::fmt::Display for ValueType {
 pub enum Value {
     Heightfield(Heightfield),
     Latent(Latent),
-    Tiles(Tiles),
+    Tiling(Tiling),
 }
 
 impl Value {
@@ -55,7 +55,7 @@ impl Value {
         match self {
             Value::Heightfield(_) => ValueType::Heightfield,
             Value::Latent(_) => ValueType::Latent,
-            Value::Tiles(_) => ValueType::Tiles,
+            Value::Tiling(_) => ValueType::Tiling,
         }
     }
 
@@ -71,9 +71,9 @@ impl Value {
         }
     }
 
-    pub fn as_tiles(&self) -> Option<&Tiles> {
+    pub fn as_tiles(&self) -> Option<&Tiling> {
         match self {
-            Value::Tiles(t) => Some(t),
+            Value::Tiling(t) => Some(t),
             _ => None,
         }
     }
@@ -96,7 +96,7 @@ impl Value {
                     .map_or(0, |f| (f.x.len() + f.img.len()) * 4 + 16);
                 l.ws.len() * 4 + f + 160
             }
-            Value::Tiles(t) => t.patches.iter().map(|p| p.len() * 5 + 128).sum::<usize>() + 160,
+            Value::Tiling(t) => t.patches.iter().map(|p| p.len() * 5 + 128).sum::<usize>() + 160,
         }
     }
 
@@ -110,7 +110,7 @@ impl Value {
                 b.push(1);
                 write_heightfield(&mut b, hf);
             }
-            Value::Tiles(t) => {
+            Value::Tiling(t) => {
                 b.push(3);
                 let l = &t.layout;
                 for n in [l.patch, l.nx, l.ny, l.width, l.height, t.patches.len()] {
@@ -186,7 +186,7 @@ impl Value {
                 if r.at != bytes.len() {
                     return Err(bad("trailing bytes"));
                 }
-                Ok(Value::Tiles(Tiles {
+                Ok(Value::Tiling(Tiling {
                     layout: Layout {
                         patch,
                         nx,
@@ -285,7 +285,7 @@ fn write_heightfield(b: &mut Vec<u8>, hf: &Heightfield) {
 }
 
 /// The digest of one heightfield's canonical bytes, as a value (without
-/// building the value): per-tile cache keys use it.
+/// building the value): per-patch cache keys use it.
 pub fn heightfield_digest(hf: &Heightfield) -> Digest {
     let mut b = Vec::with_capacity(hf.len() * 4 + 128);
     b.extend_from_slice(MAGIC);

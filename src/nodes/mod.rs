@@ -90,7 +90,7 @@ pub enum Node {
     FillVoids { input: String },
     /// Gives `input` the elevation distribution of `reference`: exact
     /// histogram matching, or (`mean_range: true`) only mean and range; of
-    /// two heightfields, or tile by tile of two tilings of one layout.
+    /// two heightfields, or patch by patch of two tilings of one layout.
     Retarget {
         input: String,
         reference: String,
@@ -335,21 +335,22 @@ pub fn model_dir(graph_dir: &Path, model: &str) -> PathBuf {
 pub struct RunContext<'a> {
     /// The graph file's directory: `Load` paths are relative to it.
     pub graph_dir: &'a Path,
-    /// The per-tile cache, for nodes that work tile by tile (none: compute).
-    pub tiles: Option<&'a crate::graph::eval::TileMemo<'a>>,
+    /// The per-patch cache, for nodes that work patch by patch (none:
+    /// compute).
+    pub patches: Option<&'a crate::graph::eval::PatchMemo<'a>>,
 }
 
 impl RunContext<'_> {
-    /// A tile's result: from the per-tile cache when its inputs `parts` (and
+    /// A patch's result: from the per-patch cache when its inputs `parts` (and
     /// the whole values of digests `shared`) were seen with the same
     /// parameters and files, otherwise `f()`'s.
-    pub fn per_tile(
+    pub fn per_patch(
         &self,
         parts: &[&Heightfield],
         shared: &[crate::graph::Digest],
         f: impl FnOnce() -> Result<Heightfield>,
     ) -> Result<Heightfield> {
-        match self.tiles {
+        match self.patches {
             Some(m) => m.get_or_compute(parts, shared, f),
             None => f(),
         }
@@ -446,8 +447,8 @@ impl Node {
         const HF: &[ValueType] = &[ValueType::Heightfield];
         const LATENT: &[ValueType] = &[ValueType::Latent];
         const ANY: &[ValueType] = &[ValueType::Heightfield, ValueType::Latent];
-        const TILES: &[ValueType] = &[ValueType::Tiles];
-        const HF_OR_TILES: &[ValueType] = &[ValueType::Heightfield, ValueType::Tiles];
+        const TILES: &[ValueType] = &[ValueType::Tiling];
+        const HF_OR_TILES: &[ValueType] = &[ValueType::Heightfield, ValueType::Tiling];
         let input = |field, node, accepts| Input {
             field,
             node,
@@ -590,7 +591,7 @@ impl Node {
                 same("reference", &inputs[0], &inputs[1], "input and reference")
             }
             Node::Tile { .. } => Ok(Ty {
-                kind: ValueType::Tiles,
+                kind: ValueType::Tiling,
                 model: None,
             }),
             _ => Ok(hf),

@@ -1,6 +1,6 @@
 //! `Retarget(input, reference, mean_range)`: histogram matching to a
 //! reference, of a heightfield or of each tile to the matching reference tile
-//! (cached tile by tile).
+//! (cached patch by patch).
 
 use rayon::prelude::*;
 
@@ -27,7 +27,7 @@ pub fn run(
     mean_range: bool,
 ) -> Result<Value> {
     match (input, reference) {
-        (Value::Tiles(a), Value::Tiles(r)) => {
+        (Value::Tiling(a), Value::Tiling(r)) => {
             if a.layout != r.layout {
                 return Err(Error::parameter(
                     "input and reference are tiled differently (patch size or extent)",
@@ -37,9 +37,9 @@ pub fn run(
                 .patches
                 .par_iter()
                 .zip(&r.patches)
-                .map(|(p, q)| ctx.per_tile(&[p, q], &[], || one(p, q, mean_range)))
+                .map(|(p, q)| ctx.per_patch(&[p, q], &[], || one(p, q, mean_range)))
                 .collect::<Result<Vec<_>>>()?;
-            Ok(Value::Tiles(a.with_patches(patches)?))
+            Ok(Value::Tiling(a.with_patches(patches)?))
         }
         (a, r) => Ok(Value::Heightfield(one(
             super::heightfield(a)?,

@@ -391,7 +391,7 @@ pub(crate) fn super_resolve_stitched(
                 let (noise, place) = patch_noise(noise, i, j);
                 let mut shared = shared.clone();
                 shared.extend(place);
-                ctx.per_tile(&[&patch], &shared, || {
+                ctx.per_patch(&[&patch], &shared, || {
                     let mut lat = m
                         .encode_w_plus(&[&patch], crate::nets::Refine::NONE)?
                         .remove(0);
@@ -607,7 +607,7 @@ mod tests {
         let ramp = Heightfield::new(w, h, data, 1620.0).unwrap();
         let ctx = RunContext {
             graph_dir: std::path::Path::new("."),
-            tiles: None,
+            patches: None,
         };
         let detail = |noise| {
             let out = super_resolve(&ctx, &m, &ramp, None, None, noise, 0.0, &[]).unwrap();

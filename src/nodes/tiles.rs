@@ -29,7 +29,7 @@ pub fn default_blend() -> usize {
 }
 
 pub fn run_tile(input: &Value, size: usize) -> Result<Value> {
-    tile(super::heightfield(input)?, size).map(Value::Tiles)
+    tile(super::heightfield(input)?, size).map(Value::Tiling)
 }
 
 pub fn run_stitch(tiles: &Value, method: StitchMethod, blend: usize) -> Result<Value> {

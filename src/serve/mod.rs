@@ -120,7 +120,7 @@ impl Server {
                     .nodes
                     .iter()
                     .filter_map(|n| {
-                        n.tiles.map(|t| {
+                        n.patches.map(|t| {
                             json!({ "node": n.id, "kind": n.kind,
                                     "computed": t.computed, "cached": t.cached })
                         })

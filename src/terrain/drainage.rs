@@ -6,7 +6,7 @@
 //!   cell drains to the grid's edge; a depression's cells drain through its
 //!   spill point. This is the flow graph that erosion ([`super::erosion`])
 //!   solves along and that RichDEM's `FillDepressions(epsilon=True)` +
-//!   `FlowAccumulation(method="D8")` computes (`tests/richdem.rs`).
+//!   `FlowAccumulation(method="D8")` computes (`tests/integration/richdem.rs`).
 //! - [`route_basins`]: a flow graph with the same spill points, found in
 //!   linear time on the basin graph (Cordonnier et al. 2019), each closed
 //!   basin's pit draining back up through its lowest pass: the router of

@@ -23,7 +23,7 @@
 //! ([`route_basins_fastscape`]), no incision of a cell whose receiver stood
 //! higher (a lake cell beside the spill), Peaceman–Rachford diffusion; it
 //! agrees with fastscapelib to a fraction of a metre after 100 steps
-//! (`tests/richdem.rs`); with `deposition`, incision also lays down
+//! (`tests/integration/richdem.rs`); with `deposition`, incision also lays down
 //! sediment (Yuan et al. 2019), solved as fastscapelib-fortran solves it.
 //! [`step`] is one step of the drainage stage of
 //! SuperResolve and Cascade, on f32 heights with the faster router

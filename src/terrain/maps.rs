@@ -183,13 +183,19 @@ fn gradients(hf: &Heightfield) -> Vec<(f64, f64)> {
                     at(x, y + 1),
                     at(x + 1, y + 1),
                 ];
-                let east = ((v[2] + 2.0 * v[4] + v[7]) - (v[0] + 2.0 * v[3] + v[5])) / (8.0 * dx);
-                // Rows run south: the north row is y − 1.
-                let north = ((v[0] + 2.0 * v[1] + v[2]) - (v[5] + 2.0 * v[6] + v[7])) / (8.0 * dy);
-                (east, north)
+                horn(&v, dx, dy)
             })
         })
         .collect()
+}
+
+/// Horn's gradient (∂z/∂east, ∂z/∂north) from a cell's 8 neighbours in
+/// row-major order (NW, N, NE, W, E, SW, S, SE; rows run south), on cells
+/// of `dx` × `dy` metres.
+pub fn horn(v: &[f64; 8], dx: f64, dy: f64) -> (f64, f64) {
+    let east = ((v[2] + 2.0 * v[4] + v[7]) - (v[0] + 2.0 * v[3] + v[5])) / (8.0 * dx);
+    let north = ((v[0] + 2.0 * v[1] + v[2]) - (v[5] + 2.0 * v[6] + v[7])) / (8.0 * dy);
+    (east, north)
 }
 
 /// The five-point Laplacian in 1/km, the edge repeating its nearest cells.

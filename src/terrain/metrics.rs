@@ -59,8 +59,7 @@ pub fn slopes_deg(hf: &Heightfield) -> Vec<f64> {
             if v.iter().any(|v| v.is_nan()) {
                 continue;
             }
-            let gx = ((v[2] + 2.0 * v[4] + v[7]) - (v[0] + 2.0 * v[3] + v[5])) / (8.0 * dx);
-            let gy = ((v[5] + 2.0 * v[6] + v[7]) - (v[0] + 2.0 * v[1] + v[2])) / (8.0 * dy);
+            let (gx, gy) = super::maps::horn(&v, dx, dy);
             out.push(gx.hypot(gy).atan().to_degrees());
         }
     }

@@ -46,7 +46,7 @@ impl Layout {
 /// Patches in raster order (j major), with their layout and the input's
 /// georeferencing (carried so the stitched result keeps it).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Tiles {
+pub struct Tiling {
     pub layout: Layout,
     pub patches: Vec<Heightfield>,
     /// The input's cell size and georeferencing, for the stitched result.
@@ -54,10 +54,10 @@ pub struct Tiles {
     pub georef: Option<GeoRef>,
 }
 
-impl Tiles {
+impl Tiling {
     /// The same layout with other patches (of the same size), for per-tile
     /// operations.
-    pub fn with_patches(&self, patches: Vec<Heightfield>) -> Result<Tiles> {
+    pub fn with_patches(&self, patches: Vec<Heightfield>) -> Result<Tiling> {
         let s = self.layout.patch;
         if patches.len() != self.patches.len()
             || patches.iter().any(|p| p.width() != s || p.height() != s)
@@ -66,7 +66,7 @@ impl Tiles {
                 "per-tile results must keep the number and size of the tiles",
             ));
         }
-        Ok(Tiles {
+        Ok(Tiling {
             patches,
             ..self.clone()
         })
@@ -139,7 +139,7 @@ pub fn cut_patch(hf: &Heightfield, layout: &Layout, i: usize, j: usize) -> Resul
 }
 
 /// Cuts `hf` into half-overlapping `patch`×`patch` tiles.
-pub fn tile(hf: &Heightfield, patch: usize) -> Result<Tiles> {
+pub fn tile(hf: &Heightfield, patch: usize) -> Result<Tiling> {
     let layout = Layout::of(hf.width(), hf.height(), patch)?;
     if hf.void_count() > 0 {
         return Err(Error::parameter("fill voids before tiling"));
@@ -150,7 +150,7 @@ pub fn tile(hf: &Heightfield, patch: usize) -> Result<Tiles> {
             patches.push(cut_patch(hf, &layout, i, j)?);
         }
     }
-    Ok(Tiles {
+    Ok(Tiling {
         layout,
         patches,
         cell_size: hf.cell_size(),
@@ -189,7 +189,7 @@ pub fn min_vertical_cut(cost: &[f64], w: usize, h: usize) -> Vec<usize> {
 
 /// Stitches with the minimum-error boundary cut, blending `blend` cells on
 /// either side of each cut.
-pub fn stitch(tiles: &Tiles, blend: usize) -> Result<Heightfield> {
+pub fn stitch(tiles: &Tiling, blend: usize) -> Result<Heightfield> {
     check(tiles)?;
     let mut st = Stitcher::new(
         tiles.layout.clone(),
@@ -422,7 +422,7 @@ impl Stitcher {
 
 /// Plain feathered stitching: each patch weighted by a tent that falls to
 /// zero at its border.
-pub fn stitch_feathered(tiles: &Tiles) -> Result<Heightfield> {
+pub fn stitch_feathered(tiles: &Tiling) -> Result<Heightfield> {
     let l = &tiles.layout;
     let (pw, ph) = l.padded();
     let s = l.patch;
@@ -447,7 +447,7 @@ pub fn stitch_feathered(tiles: &Tiles) -> Result<Heightfield> {
     finish(tiles, canvas)
 }
 
-fn check(tiles: &Tiles) -> Result<()> {
+fn check(tiles: &Tiling) -> Result<()> {
     let l = &tiles.layout;
     if tiles.patches.len() != l.nx * l.ny
         || tiles
@@ -460,7 +460,7 @@ fn check(tiles: &Tiles) -> Result<()> {
     Ok(())
 }
 
-fn finish(tiles: &Tiles, canvas: Vec<f32>) -> Result<Heightfield> {
+fn finish(tiles: &Tiling, canvas: Vec<f32>) -> Result<Heightfield> {
     let l = &tiles.layout;
     let data = crop(l, &canvas);
     Ok(Heightfield::new(l.width, l.height, data, tiles.cell_size)?

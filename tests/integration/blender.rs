@@ -6,7 +6,7 @@
 //! following of `styledem watch` (`blender/tests/test_addon.py`).
 //! Without Blender the test says so and skips, except in CI.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

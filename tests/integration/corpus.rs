@@ -1,7 +1,7 @@
 //! Every file of the real DEM corpus reads with the sizes, ranges and
 //! georeferencing its README gives.
 
-mod common;
+use crate::common;
 
 use rayon::prelude::*;
 use styledem::io;

@@ -1,6 +1,6 @@
 //! Round trips through every format keep values and georeferencing.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -4,7 +4,7 @@
 //! errors (a heightfield where a latent belongs, latents of two models) are
 //! located in the graph file. Uses the fixture model in `tests/fixtures`.
 
-mod common;
+use crate::common;
 
 use common::computed;
 
@@ -98,7 +98,7 @@ fn assert_agrees_with_input(out: &Heightfield, input: &Heightfield) {
 
 /// A node's tile counts in a build report.
 fn tiles(report: &serde_json::Value, id: &str) -> serde_json::Value {
-    common::report_node(report, id)["tiles"].clone()
+    common::report_node(report, id)["patches"].clone()
 }
 
 #[test]

@@ -3,7 +3,7 @@
 //! the cache; early cutoff; corrupt cache entries are recomputed; concurrent
 //! builds share a cache; outputs do not depend on the thread count; --locked.
 
-mod common;
+use crate::common;
 
 use common::computed;
 

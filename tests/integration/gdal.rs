@@ -2,7 +2,7 @@
 //! for every layout GDAL can write; what we write, GDAL reads back with the
 //! same values and georeferencing.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,7 +1,7 @@
 //! `styledem dataset` on real tiles: the file holds consistent, normalised
 //! patches; excluded tiles contribute nothing; the output is deterministic.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

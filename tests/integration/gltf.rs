@@ -4,7 +4,7 @@
 //! glTF 2.0 with the crop's extent in metres and its height range. Without
 //! the validator (and Node.js) the test says so and skips, except in CI.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -2,7 +2,7 @@
 //! and corrupted headers give errors (or, by chance, a valid grid), never a
 //! panic. A deterministic companion to the cargo-fuzz targets in `fuzz/`.
 
-mod common;
+use crate::common;
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::Path;

@@ -5,7 +5,7 @@
 //! `pysheds`, `fastscapelib` and numpy, which `.ci/test` installs; each test
 //! skips without its package outside CI.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

@@ -4,7 +4,7 @@
 //! Without Chromium or puppeteer-core the page test says so and skips,
 //! except in CI.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -272,8 +272,8 @@ fn a_stroke_on_the_page_lands_in_the_graph_and_rebuilds_its_patches() {
             .find(|n| n["id"] == "restyled")
             .expect("restyled ran");
         (
-            sr["tiles"]["computed"].as_u64().unwrap_or(0),
-            sr["tiles"]["cached"].as_u64().unwrap_or(0),
+            sr["patches"]["computed"].as_u64().unwrap_or(0),
+            sr["patches"]["cached"].as_u64().unwrap_or(0),
         )
     };
     let (first, _) = patches(&nodes);

@@ -1,7 +1,7 @@
 //! The command line end to end: info, convert and preview on real data, and
 //! bad input giving one clear line and its exit code (65 bad data, 74 I/O), never a panic.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::{Command, Output};

@@ -13,7 +13,7 @@ use styledem::Heightfield;
 use styledem::nets::{Backend, Feature, Latent, Model, Noise, Refine};
 use styledem::terrain::retarget::match_histogram;
 
-mod common;
+use crate::common;
 
 fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-tiny")

@@ -3,7 +3,7 @@
 //! only the tiles that hold it (the build report counts tiles computed and
 //! cached per node).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;
@@ -67,8 +67,8 @@ fn tiles_stitch_back_exactly_and_recompute_only_edited_tiles() {
 
     let first = build(&root);
     // 200×150 in 64² tiles: k = 4 × 3, so 7 × 5 = 35 patches.
-    assert_eq!(node(&first, "matched")["tiles"]["computed"], 35);
-    assert_eq!(node(&first, "matched")["tiles"]["cached"], 0);
+    assert_eq!(node(&first, "matched")["patches"]["computed"], 35);
+    assert_eq!(node(&first, "matched")["patches"]["cached"], 0);
     let back = io::read(&root.join("back.tif")).unwrap();
     assert_eq!(
         back.data(),
@@ -110,8 +110,8 @@ fn tiles_stitch_back_exactly_and_recompute_only_edited_tiles() {
     let second = build(&root);
     let m = node(&second, "matched");
     assert_eq!(m["status"], "computed");
-    assert_eq!(m["tiles"]["computed"], 1, "{m}");
-    assert_eq!(m["tiles"]["cached"], 34);
+    assert_eq!(m["patches"]["computed"], 1, "{m}");
+    assert_eq!(m["patches"]["cached"], 34);
     let back = io::read(&root.join("back.tif")).unwrap();
     assert_eq!(back.data(), edited.data());
 }

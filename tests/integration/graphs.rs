@@ -3,7 +3,7 @@
 //! read only the crops in `graphs/data/`, so this needs nothing beside the
 //! repository.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 
@@ -89,10 +89,10 @@ fn moving_the_brush_recomputes_only_the_patches_under_it() {
     };
     let sr_tif = tmp.path().join("out/brush-sr90/sr-90m.tif");
     let first = at("Circle(x: 8.0, y: 8.0, radius: 6.0");
-    assert_eq!(common::report_node(&first, "sr")["tiles"]["computed"], 25);
+    assert_eq!(common::report_node(&first, "sr")["patches"]["computed"], 25);
     let before = styledem::io::read(&sr_tif).unwrap();
     let second = at("Circle(x: 8.0, y: 8.0, radius: 7.0");
-    let t = &common::report_node(&second, "sr")["tiles"];
+    let t = &common::report_node(&second, "sr")["patches"];
     let computed = t["computed"].as_u64().unwrap();
     assert!((1..=9).contains(&computed), "{t}");
     assert_eq!(computed + t["cached"].as_u64().unwrap(), 25);
