@@ -11,6 +11,7 @@ use rayon::prelude::*;
 use super::Compression;
 
 /// A tag value.
+#[derive(Clone)]
 pub enum TagValue {
     Short(Vec<u16>),
     Long(Vec<u32>),
@@ -405,11 +406,11 @@ pub fn encode_cog(
         ));
         tags.push((324, TagValue::Offsets(offsets)));
         if l == 0 {
-            tags.extend(extra.iter().map(clone_tag));
+            tags.extend(extra.iter().cloned());
         } else {
             // NewSubfileType: a reduced-resolution version of the image.
             tags.push((254, TagValue::Long(vec![1])));
-            tags.extend(overview_extra.iter().map(clone_tag));
+            tags.extend(overview_extra.iter().cloned());
         }
         tags.sort_by_key(|t| t.0);
         tags
@@ -463,17 +464,6 @@ pub fn encode_cog(
         }
     }
     Ok(())
-}
-
-fn clone_tag((tag, v): &(u16, TagValue)) -> (u16, TagValue) {
-    let v = match v {
-        TagValue::Short(x) => TagValue::Short(x.clone()),
-        TagValue::Long(x) => TagValue::Long(x.clone()),
-        TagValue::Double(x) => TagValue::Double(x.clone()),
-        TagValue::Ascii(x) => TagValue::Ascii(x.clone()),
-        TagValue::Offsets(x) => TagValue::Offsets(x.clone()),
-    };
-    (*tag, v)
 }
 
 #[cfg(test)]

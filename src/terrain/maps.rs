@@ -173,20 +173,25 @@ fn gradients(hf: &Heightfield) -> Vec<(f64, f64)> {
         .flat_map_iter(|y| {
             (0..w).map(move |x| {
                 let (x, y) = (x as isize, y as isize);
-                let v = [
-                    at(x - 1, y - 1),
-                    at(x, y - 1),
-                    at(x + 1, y - 1),
-                    at(x - 1, y),
-                    at(x + 1, y),
-                    at(x - 1, y + 1),
-                    at(x, y + 1),
-                    at(x + 1, y + 1),
-                ];
-                horn(&v, dx, dy)
+                horn(&window(&at, x, y), dx, dy)
             })
         })
         .collect()
+}
+
+/// The 8 neighbours of (x, y) by `at`, in row-major order (NW, N, NE, W,
+/// E, SW, S, SE), as [`horn`] takes them.
+pub fn window(at: &impl Fn(isize, isize) -> f64, x: isize, y: isize) -> [f64; 8] {
+    [
+        at(x - 1, y - 1),
+        at(x, y - 1),
+        at(x + 1, y - 1),
+        at(x - 1, y),
+        at(x + 1, y),
+        at(x - 1, y + 1),
+        at(x, y + 1),
+        at(x + 1, y + 1),
+    ]
 }
 
 /// Horn's gradient (∂z/∂east, ∂z/∂north) from a cell's 8 neighbours in

@@ -46,16 +46,7 @@ pub fn slopes_deg(hf: &Heightfield) -> Vec<f64> {
             if hf.get(x as usize, y as usize).is_nan() {
                 continue;
             }
-            let v = [
-                at(x - 1, y - 1),
-                at(x, y - 1),
-                at(x + 1, y - 1),
-                at(x - 1, y),
-                at(x + 1, y),
-                at(x - 1, y + 1),
-                at(x, y + 1),
-                at(x + 1, y + 1),
-            ];
+            let v = super::maps::window(&at, x, y);
             if v.iter().any(|v| v.is_nan()) {
                 continue;
             }
