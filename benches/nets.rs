@@ -238,8 +238,7 @@ fn main() {
 /// model to 90 m (576² cells), without and with the drainage stage.
 fn cascade_pipeline() {
     use styledem::Heightfield;
-    use styledem::nodes::RunContext;
-    use styledem::nodes::super_resolve::{DRAINAGE, super_resolve};
+    use styledem::pipeline::{DRAINAGE, NoCache, Options, super_resolve};
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     let (Ok(c), Ok(f)) = (
         Model::load(&root.join("srtm-540m")),
@@ -256,14 +255,14 @@ fn cascade_pipeline() {
         })
         .collect();
     let hf = Heightfield::new(n, n, data, 3240.0).expect("grid");
-    let ctx = RunContext {
-        graph_dir: Path::new("."),
-        patches: None,
-    };
     let run = |drainage: f64| {
-        let s = super_resolve(&ctx, &c, &hf, None, None, Noise::Seeded(0), drainage, &[])
-            .expect("coarse");
-        super_resolve(&ctx, &f, &s, None, None, Noise::Seeded(0), drainage, &[]).expect("fine")
+        let opts = Options {
+            noise: Noise::Seeded(0),
+            drainage,
+            ..Options::default()
+        };
+        let s = super_resolve(&c, &hf, &opts, &NoCache).expect("coarse");
+        super_resolve(&f, &s, &opts, &NoCache).expect("fine")
     };
     let cells = run(0.0).len();
     let before = time(3, || {
@@ -331,8 +330,7 @@ fn refine_steps(torch_runs: &[(&str, Option<serde_json::Value>)]) {
 /// matching by argsort, a Hann-window blend instead of the cut).
 fn super_resolve_pipeline(threads: usize) {
     use styledem::Heightfield;
-    use styledem::nodes::RunContext;
-    use styledem::nodes::super_resolve::{DRAINAGE, super_resolve};
+    use styledem::pipeline::{DRAINAGE, NoCache, Options, super_resolve};
     println!();
     println!(
         "{:<8} {:>4} {:>8} {:>12} {:>12} {:>8} {:>14} {:>14}",
@@ -371,17 +369,18 @@ fn super_resolve_pipeline(threads: usize) {
                 })
                 .collect();
             let hf = Heightfield::new(n, n, data, m.card.cell_size_m).expect("grid");
-            let ctx = RunContext {
-                graph_dir: Path::new("."),
-                patches: None,
+            let opts = |drainage| Options {
+                noise: Noise::Const,
+                drainage,
+                ..Options::default()
             };
             // The pipeline the torch one mirrors (no drainage stage), then
             // as SuperResolve runs it by default.
             let ours = time(3, || {
-                super_resolve(&ctx, &m, &hf, None, None, Noise::Const, 0.0, &[]).expect("run");
+                super_resolve(&m, &hf, &opts(0.0), &NoCache).expect("run");
             });
             let drained = time(3, || {
-                super_resolve(&ctx, &m, &hf, None, None, Noise::Const, DRAINAGE, &[]).expect("run");
+                super_resolve(&m, &hf, &opts(DRAINAGE), &NoCache).expect("run");
             });
             let t = torch
                 .as_ref()

@@ -34,21 +34,12 @@ fn main() -> anyhow::Result<()> {
         .collect();
     let low = styledem::Heightfield::new(n, n, data, cell)?;
     let before = peak_rss_mib().unwrap_or(0.0);
-    let ctx = styledem::nodes::RunContext {
-        graph_dir: std::path::Path::new("."),
-        patches: None,
-    };
     let t = Instant::now();
-    let out = styledem::nodes::super_resolve::super_resolve(
-        &ctx,
-        &model,
-        &low,
-        None,
-        None,
-        styledem::nets::Noise::Const,
-        styledem::nodes::super_resolve::DRAINAGE,
-        &[],
-    )?;
+    let opts = styledem::pipeline::Options {
+        noise: styledem::nets::Noise::Const,
+        ..Default::default()
+    };
+    let out = styledem::pipeline::super_resolve(&model, &low, &opts, &styledem::pipeline::NoCache)?;
     println!(
         "{}² → {}² ({} m cells): {:.1} s, peak RSS {:.0} MiB (before the run {:.0} MiB)",
         n,

@@ -71,6 +71,12 @@ pub enum Error {
     #[error("{}", excerpt(reason))]
     Input { field: &'static str, reason: String },
 
+    /// Not an error of the input: a sharded build's patch that another
+    /// shard computes and the cache does not hold yet, so the node (and what
+    /// needs it) waits for a later round or the final build.
+    #[error("left to another shard (some patches are not in the cache yet)")]
+    Deferred,
+
     /// The operating system refused a read or a write.
     #[error("{}: {source}", shown(path))]
     Io {

@@ -6,7 +6,9 @@
 //! - [`terrain`]: terrain operations (resampling, void filling).
 //! - [`dataset`]: training patches cut from real DEM tiles.
 //! - [`nets`]: the StyleDEM generator and encoder, and W+ latents.
-//! - [`graph`]: the graph engine; [`nodes`]: the node kinds.
+//! - [`pipeline`]: the patch pipelines (super-resolution, the cascade).
+//! - [`graph`]: the graph engine, which knows no terrain; [`nodes`]: the
+//!   node kinds, the terrain vocabulary it evaluates.
 //! - [`realism`]: the realism evaluations (`eval`, `eval-sr`, `eval-cascade`);
 //!   [`progress`]: their progress reports.
 //!
@@ -20,6 +22,7 @@ pub mod heightfield;
 pub mod io;
 pub mod nets;
 pub mod nodes;
+pub mod pipeline;
 pub mod progress;
 pub mod realism;
 pub mod safetensors_file;

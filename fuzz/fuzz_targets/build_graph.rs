@@ -35,20 +35,21 @@ fuzz_target!(|data: &[u8]| {
     // About 16 MB of heights at most, so that each run is quick.
     styledem::heightfield::set_cell_budget(1 << 22);
     let path = dir.path().join("fuzz.ron");
-    let g = match styledem::graph::parse(&path, text) {
+    let g = match styledem::nodes::parse(&path, text) {
         Ok(g) => g,
         Err(e) => {
             let _ = e.to_string();
             return;
         }
     };
-    let cache = styledem::graph::Cache::new(Some(dir.path().join("cache")), 64 << 20);
+    let cache = styledem::nodes::Cache::new(Some(dir.path().join("cache")), 64 << 20);
     let opts = styledem::graph::BuildOptions {
         out_dir: dir.path().join("out"),
         jobs: Some(1),
         explain: false,
         locked: false,
         allow_outside_out: false,
+        shard: None,
     };
     match styledem::graph::build(&g, &cache, &opts, &|_| {}) {
         Ok(report) => {

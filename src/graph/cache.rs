@@ -14,37 +14,48 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
-use super::value::{Digest, Value, hex};
+use super::node::EngineValue;
+use crate::digest::{Digest, hex};
 
 /// Default bound of the memory tier.
 pub const DEFAULT_MEMORY_BYTES: usize = 2 << 30;
 
-struct MemEntry {
-    value: Arc<Value>,
+struct MemEntry<V> {
+    value: Arc<V>,
     digest: Digest,
     bytes: usize,
     tick: u64,
 }
 
-#[derive(Default)]
-struct Mem {
-    map: HashMap<Digest, MemEntry>,
+struct Mem<V> {
+    map: HashMap<Digest, MemEntry<V>>,
     bytes: usize,
     tick: u64,
 }
 
+impl<V> Default for Mem<V> {
+    fn default() -> Self {
+        Mem {
+            map: HashMap::new(),
+            bytes: 0,
+            tick: 0,
+        }
+    }
+}
+
 /// Result of a lookup.
-pub enum Lookup {
-    Hit(Arc<Value>, Digest),
+pub enum Lookup<V> {
+    Hit(Arc<V>, Digest),
     /// No entry, or an entry that failed verification (then `corrupt`).
     Miss {
         corrupt: bool,
     },
 }
 
-pub struct Cache {
+/// The cache of one engine's values.
+pub struct Cache<V> {
     dir: Option<PathBuf>,
-    mem: Mutex<Mem>,
+    mem: Mutex<Mem<V>>,
     limit: usize,
 }
 
@@ -68,10 +79,10 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         })
 }
 
-impl Cache {
+impl<V: EngineValue> Cache<V> {
     /// A cache with a disk tier in `dir` (none when `None`) and a memory tier
     /// of at most `memory_bytes`.
-    pub fn new(dir: Option<PathBuf>, memory_bytes: usize) -> Cache {
+    pub fn new(dir: Option<PathBuf>, memory_bytes: usize) -> Cache<V> {
         // Temporaries of writes that a kill interrupted, swept at most once
         // an hour (the sweep lists every entry; a failed write removes its
         // own temporary at once).
@@ -115,7 +126,7 @@ impl Cache {
     }
 
     /// Looks a cache key up, memory first, then disk.
-    pub fn get(&self, key: &Digest) -> Lookup {
+    pub fn get(&self, key: &Digest) -> Lookup<V> {
         if let Ok(mut m) = self.mem.lock() {
             m.tick += 1;
             let tick = m.tick;
@@ -150,7 +161,7 @@ impl Cache {
             let _ = std::fs::remove_file(&cas);
             return Lookup::Miss { corrupt: true };
         }
-        match Value::from_bytes(&bytes) {
+        match V::from_bytes(&bytes) {
             Ok(v) => {
                 let v = Arc::new(v);
                 self.put_mem(*key, v.clone(), digest);
@@ -163,7 +174,7 @@ impl Cache {
         }
     }
 
-    fn put_mem(&self, key: Digest, value: Arc<Value>, digest: Digest) {
+    fn put_mem(&self, key: Digest, value: Arc<V>, digest: Digest) {
         let bytes = value.size_bytes();
         if bytes > self.limit {
             return;
@@ -194,7 +205,7 @@ impl Cache {
     }
 
     /// Stores a computed value under its cache key in both tiers; returns its digest.
-    pub fn put(&self, key: &Digest, value: Arc<Value>) -> std::io::Result<Digest> {
+    pub fn put(&self, key: &Digest, value: Arc<V>) -> std::io::Result<Digest> {
         let bytes = value.to_bytes();
         let digest = *blake3::hash(&bytes).as_bytes();
         if let (Some(cas), Some(ac)) = (self.cas_path(&digest), self.ac_path(key)) {
@@ -209,7 +220,7 @@ impl Cache {
 
     /// Keeps a value in the memory tier only (when the disk tier cannot be
     /// written); returns its digest.
-    pub fn put_memory_only(&self, key: &Digest, value: Arc<Value>) -> Digest {
+    pub fn put_memory_only(&self, key: &Digest, value: Arc<V>) -> Digest {
         let digest = *blake3::hash(&value.to_bytes()).as_bytes();
         self.put_mem(*key, value, digest);
         digest
@@ -231,6 +242,22 @@ impl Cache {
     pub fn read_record(&self, name: &str) -> Option<Vec<u8>> {
         std::fs::read(self.dir.as_ref()?.join("records").join(name)).ok()
     }
+
+    /// The auxiliary records whose names start with `prefix`, in name order.
+    pub fn records(&self, prefix: &str) -> Vec<Vec<u8>> {
+        let Some(dir) = &self.dir else {
+            return Vec::new();
+        };
+        let mut names: Vec<String> = std::fs::read_dir(dir.join("records"))
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| e.file_name().into_string().ok())
+            .filter(|n| n.starts_with(prefix) && n.ends_with(".json"))
+            .collect();
+        names.sort();
+        names.iter().filter_map(|n| self.read_record(n)).collect()
+    }
 }
 
 fn parse_hex(s: &str) -> Option<Digest> {
@@ -246,17 +273,13 @@ fn parse_hex(s: &str) -> Option<Digest> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::toy::Val;
     use super::*;
-    use crate::heightfield::Heightfield;
 
     #[test]
     fn an_entry_under_another_keys_name_is_a_miss() {
         let dir = tempfile::tempdir().unwrap();
-        let value = |n: usize| {
-            Arc::new(Value::Heightfield(
-                Heightfield::new(n, n, vec![1.0; n * n], 30.0).unwrap(),
-            ))
-        };
+        let value = |n: usize| Arc::new(Val::Nums(vec![1.0; n]));
         let (k1, k2) = ([1u8; 32], [2u8; 32]);
         {
             let c = Cache::new(Some(dir.path().to_path_buf()), 0);
@@ -269,7 +292,7 @@ mod tests {
         let (b1, b2) = (std::fs::read(&p1).unwrap(), std::fs::read(&p2).unwrap());
         std::fs::write(&p1, b2).unwrap();
         std::fs::write(&p2, b1).unwrap();
-        let c = Cache::new(Some(dir.path().to_path_buf()), 0);
+        let c = Cache::<Val>::new(Some(dir.path().to_path_buf()), 0);
         assert!(matches!(c.get(&k1), Lookup::Miss { corrupt: true }));
         assert!(matches!(c.get(&k2), Lookup::Miss { corrupt: true }));
         // Written again, they are found.

@@ -12,6 +12,7 @@ use std::path::Path;
 
 use super::error::{GraphError, GraphErrorKind};
 use super::format::{Graph, Tok, parse, tokenize};
+use super::node::NodeKind;
 
 /// One change to a node of a graph file; values and items are RON text.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,12 +41,12 @@ impl Edit {
 }
 
 /// The text of the graph `source` (read from `path`) with `edit` applied.
-pub fn apply(path: &Path, source: &str, edit: &Edit) -> Result<String, GraphError> {
-    apply_to(&parse(path, source)?, edit).map(|(new, _)| new)
+pub fn apply<N: NodeKind>(path: &Path, source: &str, edit: &Edit) -> Result<String, GraphError> {
+    apply_to(&parse::<N>(path, source)?, edit).map(|(new, _)| new)
 }
 
 /// `edit` applied to the parsed graph `g`: the new text, and its parse.
-fn apply_to(g: &Graph, edit: &Edit) -> Result<(String, Graph), GraphError> {
+fn apply_to<N: NodeKind>(g: &Graph<N>, edit: &Edit) -> Result<(String, Graph<N>), GraphError> {
     let (path, source) = (g.path.as_path(), &*g.source);
     let id = edit.node();
     let refuse = |span: Option<Range<usize>>, message: String| {
@@ -97,8 +98,8 @@ fn apply_to(g: &Graph, edit: &Edit) -> Result<(String, Graph), GraphError> {
 
 /// Applies `edit` to the graph file at `path` as it is on disk now, and
 /// writes the result atomically, once it parses and validates.
-pub fn apply_to_file(path: &Path, edit: &Edit) -> Result<(), GraphError> {
-    let g = super::format::load(path)?;
+pub fn apply_to_file<N: NodeKind>(path: &Path, edit: &Edit) -> Result<(), GraphError> {
+    let g = super::format::load::<N>(path)?;
     let (new, edited) = apply_to(&g, edit)?;
     super::validate::validate(&edited)?;
     crate::io::write_atomic(path, |w| {
@@ -178,6 +179,7 @@ fn add_item(source: &str, span: Range<usize>, item: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nodes::Node;
 
     const G: &str = r#"// a comment that stays
 Graph(
@@ -196,8 +198,8 @@ Graph(
 "#;
 
     fn strokes(src: &str, id: &str) -> usize {
-        match &parse(Path::new("g.ron"), src).unwrap().nodes[id] {
-            crate::nodes::Node::MaskBlend { strokes, .. } => strokes.len(),
+        match &parse::<Node>(Path::new("g.ron"), src).unwrap().nodes[id] {
+            Node::MaskBlend(m) => m.strokes.len(),
             _ => panic!("not a MaskBlend"),
         }
     }
@@ -210,15 +212,15 @@ Graph(
             field: "strokes".into(),
             item: item.into(),
         };
-        let once = apply(Path::new("g.ron"), G, &edit("m")).unwrap();
+        let once = apply::<Node>(Path::new("g.ron"), G, &edit("m")).unwrap();
         assert!(
             once.contains("            b: \"b\", // keep me\n            strokes: [Circle(x: 5.0")
         );
         assert!(once.starts_with("// a comment that stays\n"));
         assert_eq!(strokes(&once, "m"), 1);
-        let twice = apply(Path::new("g.ron"), &once, &edit("m")).unwrap();
+        let twice = apply::<Node>(Path::new("g.ron"), &once, &edit("m")).unwrap();
         assert_eq!(strokes(&twice, "m"), 2);
-        let inline = apply(Path::new("g.ron"), G, &edit("one")).unwrap();
+        let inline = apply::<Node>(Path::new("g.ron"), G, &edit("one")).unwrap();
         assert!(inline.contains("radius: 3.0), Circle(x: 5.0"), "{inline}");
         assert_eq!(strokes(&inline, "one"), 2);
         // Everything outside the node's span is byte for byte the same.
@@ -234,9 +236,9 @@ Graph(
             field: field.into(),
             value: value.into(),
         };
-        let s = apply(Path::new("g.ron"), G, &set("b", "cell_size", "270.0")).unwrap();
+        let s = apply::<Node>(Path::new("g.ron"), G, &set("b", "cell_size", "270.0")).unwrap();
         assert!(s.contains("Resample(input: \"a\", cell_size: 270.0)"));
-        let s = apply(Path::new("g.ron"), G, &set("m", "feather", "4")).unwrap();
+        let s = apply::<Node>(Path::new("g.ron"), G, &set("m", "feather", "4")).unwrap();
         assert!(
             s.contains("// keep me\n            feather: 4,\n        ),"),
             "{s}"
@@ -256,7 +258,10 @@ Graph(
                 item: "1".into(),
             },
         ] {
-            assert!(apply(Path::new("g.ron"), G, &bad).is_err(), "{bad:?}");
+            assert!(
+                apply::<Node>(Path::new("g.ron"), G, &bad).is_err(),
+                "{bad:?}"
+            );
         }
     }
 }

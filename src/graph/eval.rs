@@ -17,20 +17,19 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::artifacts::{Artifacts, Outcome};
 use super::cache::{Cache, Lookup};
 use super::error::{GraphError, GraphErrorKind};
 use super::format::{FORMAT_VERSION, Graph};
 use super::hash::hash_params;
+use super::node::{EngineValue, NodeKind, RunContext, Shard};
+use super::shards::{ShardProgress, Share, progress_name, shard_share};
 use super::validate::{check_export_paths, check_export_targets, validate};
-use super::value::{Digest, VALUE_FORMAT_VERSION, Value, hex};
-use crate::heightfield::Heightfield;
-use crate::nodes::export::{
-    Artifact, Outcome, options as export_options, write_engine_tiles, write_if_changed,
-};
-use crate::nodes::{Node, RunContext};
+use crate::digest::{Digest, hex};
 
-/// Bumped when the cache key's composition changes.
-pub const KEY_VERSION: u32 = 2;
+/// Bumped when the cache key's composition changes. 3: nodes serialise as
+/// newtype variants of their kinds' structs (one file per kind).
+pub const KEY_VERSION: u32 = 3;
 
 /// How to build.
 #[derive(Debug, Clone)]
@@ -44,6 +43,9 @@ pub struct BuildOptions {
     /// Write nothing; report outputs that would change.
     pub locked: bool,
     pub allow_outside_out: bool,
+    /// Build one shard's share of the patch-wise work into the cache, and
+    /// write no output (the final build without it does).
+    pub shard: Option<Shard>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -51,6 +53,12 @@ pub struct BuildOptions {
 pub enum Status {
     Computed,
     Cached,
+    /// A sharded build: the node did its share of patches, and others are
+    /// not in the cache yet.
+    Deferred,
+    /// A sharded build: the node is another shard's, or waits for an input
+    /// that is not in the cache yet.
+    Skipped,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -72,10 +80,20 @@ pub struct NodeReport {
 }
 
 /// Per-patch work of one node.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct PatchCounts {
     pub computed: usize,
     pub cached: usize,
+    /// A sharded build: patches of other shards not in the cache yet.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub deferred: usize,
+    /// A sharded build: of the cached patches, those that are this shard's.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub cached_own: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -98,7 +116,7 @@ pub struct OutputReport {
 }
 
 #[derive(Debug, Clone, Serialize)]
-pub struct BuildReport {
+pub struct BuildReport<V> {
     /// The report's format: 2 since the per-node `tiles` became `patches`.
     pub format: u32,
     pub tool: String,
@@ -108,13 +126,16 @@ pub struct BuildReport {
     pub outputs: Vec<OutputReport>,
     pub computed: usize,
     pub cached: usize,
+    /// The shard this build was, if sharded.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shard: Option<Shard>,
     pub ms: f64,
     /// Every node's value, by name, for viewers of the build (the live page).
     #[serde(skip)]
-    pub values: BTreeMap<String, Arc<Value>>,
+    pub values: BTreeMap<String, Arc<V>>,
 }
 
-impl BuildReport {
+impl<V> BuildReport<V> {
     /// Whether any output differs from what is on disk (`--locked`).
     pub fn would_change(&self) -> bool {
         self.outputs
@@ -137,7 +158,7 @@ struct NodeRecord {
 }
 
 /// The digest of the whole graph (format, models and nodes, canonically).
-pub fn graph_digest(g: &Graph) -> Digest {
+pub fn graph_digest<N: NodeKind>(g: &Graph<N>) -> Digest {
     let mut h = blake3::Hasher::new();
     h.update(b"styledem-graph");
     h.update(&FORMAT_VERSION.to_le_bytes());
@@ -146,7 +167,7 @@ pub fn graph_digest(g: &Graph) -> Digest {
     *h.finalize().as_bytes()
 }
 
-fn records_name(g: &Graph) -> String {
+fn records_name<N>(g: &Graph<N>) -> String {
     let abs = std::fs::canonicalize(&g.path).unwrap_or_else(|_| g.path.clone());
     format!(
         "explain-{}.json",
@@ -154,32 +175,39 @@ fn records_name(g: &Graph) -> String {
     )
 }
 
-struct Done {
+struct Done<V> {
     report: NodeReport,
-    value: Arc<Value>,
+    value: Arc<V>,
     digest: Digest,
     record: NodeRecord,
 }
 
+/// What running a node gave: its value, or (a sharded build) its share of
+/// patches, the rest left to other shards.
+enum Ran<V> {
+    Done(Done<V>),
+    Deferred(NodeReport),
+}
+
 /// Builds the graph.
-pub fn build(
-    g: &Graph,
-    cache: &Cache,
+pub fn build<N: NodeKind>(
+    g: &Graph<N>,
+    cache: &Cache<N::Value>,
     opts: &BuildOptions,
     on_node: &(dyn Fn(&NodeReport) + Sync),
-) -> Result<BuildReport, GraphError> {
+) -> Result<BuildReport<N::Value>, GraphError> {
     build_cancellable(g, cache, opts, on_node, None)
 }
 
 /// Builds the graph; when `cancel` becomes true the build stops between
 /// levels (before any export is written) with a `Superseded` error.
-pub fn build_cancellable(
-    g: &Graph,
-    cache: &Cache,
+pub fn build_cancellable<N: NodeKind>(
+    g: &Graph<N>,
+    cache: &Cache<N::Value>,
     opts: &BuildOptions,
     on_node: &(dyn Fn(&NodeReport) + Sync),
     cancel: Option<&std::sync::atomic::AtomicBool>,
-) -> Result<BuildReport, GraphError> {
+) -> Result<BuildReport<N::Value>, GraphError> {
     let t0 = Instant::now();
     let cancelled = || cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::SeqCst));
     let superseded = || {
@@ -193,8 +221,13 @@ pub fn build_cancellable(
     check_export_paths(g, opts.allow_outside_out)?;
     check_export_targets(g, &opts.out_dir, opts.allow_outside_out)?;
     // A build replaces all its outputs or none, even when killed
-    // (`io::commit`); beginning finishes what a killed build left.
-    let mut txn = crate::io::commit::Transaction::begin(&opts.out_dir);
+    // (`io::commit`); beginning finishes what a killed build left. A shard
+    // writes no output.
+    let mut txn = opts
+        .shard
+        .is_none()
+        .then(|| crate::io::commit::Transaction::begin(&opts.out_dir));
+    let share = opts.shard.map(|s| shard_share(g, &order, s));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.jobs.unwrap_or(0))
         .build()
@@ -223,7 +256,9 @@ pub fn build_cancellable(
         .and_then(|b| serde_json::from_slice(&b).ok())
         .unwrap_or_default();
 
-    let mut done: HashMap<String, Done> = HashMap::new();
+    let mut done: HashMap<String, Done<N::Value>> = HashMap::new();
+    // Reports of the nodes a sharded build did not finish.
+    let mut unfinished: HashMap<String, NodeReport> = HashMap::new();
     // Each file is read and hashed once per build, however many nodes use it
     // (every node of a model hashes the model's weights into its key).
     let file_digests = FileDigests::default();
@@ -231,123 +266,143 @@ pub fn build_cancellable(
         if cancelled() {
             return Err(superseded());
         }
-        let ids: Vec<&String> = order.iter().filter(|id| level[id.as_str()] == l).collect();
-        let results: Vec<Result<Done, GraphError>> = pool.install(|| {
-            ids.par_iter()
-                .map(|id| {
-                    let prev = previous.get(id.as_str());
-                    run_node(g, id, &done, cache, opts, prev, &file_digests)
+        let (ids, skipped): (Vec<&String>, Vec<&String>) = order
+            .iter()
+            .filter(|id| level[id.as_str()] == l)
+            .partition(|id| {
+                share.as_ref().is_none_or(|share| {
+                    share.run.contains(id.as_str())
+                        && g.nodes[id.as_str()]
+                            .inputs()
+                            .iter()
+                            .all(|i| done.contains_key(i.node))
                 })
+            });
+        for id in skipped {
+            let r = NodeReport {
+                id: id.clone(),
+                kind: g.nodes[id].kind().to_string(),
+                status: Status::Skipped,
+                ms: 0.0,
+                digest: String::new(),
+                reason: None,
+                patches: None,
+                warning: None,
+            };
+            on_node(&r);
+            unfinished.insert(id.clone(), r);
+        }
+        let run = Run {
+            g,
+            cache,
+            opts,
+            file_digests: &file_digests,
+            share: share.as_ref(),
+        };
+        let results: Vec<Result<Ran<N::Value>, GraphError>> = pool.install(|| {
+            ids.par_iter()
+                .map(|id| run_node(&run, id, &done, previous.get(id.as_str())))
                 .collect()
         });
         for r in results {
-            let d = r?;
-            on_node(&d.report);
-            done.insert(d.report.id.clone(), d);
+            match r? {
+                Ran::Done(d) => {
+                    on_node(&d.report);
+                    done.insert(d.report.id.clone(), d);
+                }
+                Ran::Deferred(r) => {
+                    on_node(&r);
+                    unfinished.insert(r.id.clone(), r);
+                }
+            }
         }
     }
 
     if cancelled() {
         return Err(superseded());
     }
-    // Exports, in name order, staged in one transaction.
+    // The files nodes write, in name order, staged in one transaction.
     let mut outputs = Vec::new();
     for (id, node) in &g.nodes {
-        let Node::Export {
-            path,
-            preview,
-            metrics,
-            sample_type,
-            compression,
-            tiles,
-            max_vertices,
-            cog,
-            ..
-        } = node
-        else {
+        let Some(txn) = txn.as_mut() else { break };
+        if node.outputs().is_empty() {
             continue;
-        };
-        let value = &done[id].value;
-        let wopts = export_options(*sample_type, *compression, *max_vertices, *cog);
-        let status = |o: Outcome| match o {
-            Outcome::Written => OutputStatus::Written,
-            Outcome::Unchanged => OutputStatus::Unchanged,
-            Outcome::WouldChange => OutputStatus::WouldChange,
-            Outcome::Removed => OutputStatus::Removed,
-        };
-        if let Some(spec) = tiles {
-            let dir = opts.out_dir.join(path);
-            let written =
-                write_engine_tiles(value, &dir, spec, &mut txn, opts.locked).map_err(|e| {
-                    g.error(
-                        node_kind(&e),
-                        g.field_span(id, "tiles"),
-                        format!("node {id:?} (Export): {e}"),
-                    )
-                })?;
-            for (target, outcome, digest) in written {
-                outputs.push(OutputReport {
-                    node: id.clone(),
-                    path: target.display().to_string(),
-                    digest: hex(&digest),
-                    status: status(outcome),
-                });
-            }
         }
-        let main = (tiles.is_none()).then_some((path, Artifact::Heightfield, "path"));
-        let files = main
-            .into_iter()
-            .chain(preview.iter().map(|p| (p, Artifact::Preview, "preview")))
-            .chain(metrics.iter().map(|p| (p, Artifact::Metrics, "metrics")));
-        for (p, artifact, field) in files {
-            let target = opts.out_dir.join(p);
-            let (outcome, digest) =
-                write_if_changed(value, &target, &wopts, artifact, &mut txn, opts.locked).map_err(
-                    |e| {
-                        g.error(
-                            node_kind(&e),
-                            g.field_span(id, field),
-                            format!("node {id:?} (Export): {e}"),
-                        )
-                    },
-                )?;
+        let mut out = Artifacts::new(&opts.out_dir, txn, opts.locked);
+        let r = node.write(&done[id].value, &mut out);
+        let field = out.field;
+        let written = std::mem::take(&mut out.written);
+        r.map_err(|e| {
+            g.error(
+                node_kind(&e),
+                g.field_span(id, field),
+                format!("node {id:?} ({}): {e}", node.kind()),
+            )
+        })?;
+        for w in written {
             outputs.push(OutputReport {
                 node: id.clone(),
-                path: target.display().to_string(),
-                digest: hex(&digest),
-                status: status(outcome),
+                path: w.path.display().to_string(),
+                digest: hex(&w.digest),
+                status: match w.outcome {
+                    Outcome::Written => OutputStatus::Written,
+                    Outcome::Unchanged => OutputStatus::Unchanged,
+                    Outcome::WouldChange => OutputStatus::WouldChange,
+                    Outcome::Removed => OutputStatus::Removed,
+                },
             });
         }
     }
 
-    txn.commit().map_err(|e| {
-        g.error(
-            GraphErrorKind::Io,
-            None,
-            format!("cannot replace the outputs: {e}"),
-        )
-    })?;
+    if let Some(txn) = txn {
+        txn.commit().map_err(|e| {
+            g.error(
+                GraphErrorKind::Io,
+                None,
+                format!("cannot replace the outputs: {e}"),
+            )
+        })?;
+    }
 
     let records: BTreeMap<&str, &NodeRecord> =
         done.iter().map(|(k, d)| (k.as_str(), &d.record)).collect();
+    // Shards leave the explain records to the final build (they would
+    // race to write them).
     if !opts.locked
+        && opts.shard.is_none()
         && let Ok(bytes) = serde_json::to_vec(&records)
     {
         let _ = cache.write_record(&records_name(g), &bytes);
     }
-    let mut nodes: Vec<NodeReport> = order.iter().map(|id| done[id].report.clone()).collect();
-    nodes.sort_by(|a, b| a.id.cmp(&b.id));
-    let computed = nodes
+    let mut nodes: Vec<NodeReport> = order
         .iter()
-        .filter(|n| n.status == Status::Computed)
-        .count();
+        .filter_map(|id| {
+            done.get(id)
+                .map(|d| d.report.clone())
+                .or_else(|| unfinished.get(id).cloned())
+        })
+        .collect();
+    nodes.sort_by(|a, b| a.id.cmp(&b.id));
+    let count = |s: Status| nodes.iter().filter(|n| n.status == s).count();
+    let (computed, cached) = (count(Status::Computed), count(Status::Cached));
+    if let Some(shard) = opts.shard {
+        let name = progress_name(g, shard);
+        let before = cache
+            .read_record(&name)
+            .and_then(|b| serde_json::from_slice(&b).ok());
+        let progress = ShardProgress::of(shard, &nodes, before);
+        if let Ok(bytes) = serde_json::to_vec(&progress) {
+            let _ = cache.write_record(&name, &bytes);
+        }
+    }
     Ok(BuildReport {
         format: REPORT_FORMAT,
         tool: concat!("styledem ", env!("CARGO_PKG_VERSION")).to_string(),
         graph: g.path.display().to_string(),
         graph_digest: hex(&graph_digest(g)),
-        cached: nodes.len() - computed,
+        cached,
         computed,
+        shard: opts.shard,
         nodes,
         outputs,
         ms: t0.elapsed().as_secs_f64() * 1e3,
@@ -372,78 +427,126 @@ impl FileDigests {
     }
 }
 
-/// The per-patch cache of one node's run: a patch's result is cached under a key
-/// of the node's kind, version and parameters and the digests of that patch's
-/// inputs alone.
-pub struct PatchMemo<'a> {
-    cache: &'a Cache,
+/// The per-patch cache of one node's run: a patch's result is cached under a
+/// key of the node's kind, version and parameters and the digests of that
+/// patch's inputs alone.
+pub struct PatchMemo<'a, V> {
+    cache: &'a Cache<V>,
     params_key: Digest,
+    /// A sharded build's shard, and where this node's patches start in the
+    /// round of shards (from its key, so that nodes with few patches do not
+    /// all give their first to shard 0).
+    shard: Option<(Shard, usize)>,
+    /// Whether the node should make its whole value from its patches: not
+    /// in a shard, unless later patch-wise work needs the value (the final
+    /// build assembles it otherwise, and the shards stay even).
+    assemble: bool,
     computed: std::sync::atomic::AtomicUsize,
     cached: std::sync::atomic::AtomicUsize,
+    cached_own: std::sync::atomic::AtomicUsize,
+    deferred: std::sync::atomic::AtomicUsize,
 }
 
-impl<'a> PatchMemo<'a> {
-    fn new(cache: &'a Cache, params_key: Digest) -> Self {
+impl<'a, V: EngineValue> PatchMemo<'a, V> {
+    fn new(cache: &'a Cache<V>, params_key: Digest, shard: Option<Shard>, assemble: bool) -> Self {
+        let offset = u64::from_le_bytes(params_key[..8].try_into().unwrap_or([0; 8]));
         PatchMemo {
             cache,
             params_key,
+            shard: shard.map(|s| (s, (offset % s.count as u64) as usize)),
+            assemble: shard.is_none() || assemble,
             computed: Default::default(),
             cached: Default::default(),
+            cached_own: Default::default(),
+            deferred: Default::default(),
         }
+    }
+
+    /// Whether the node should make its whole value once it has every
+    /// patch (else, in a shard, it makes its own patches and defers).
+    pub fn assemble(&self) -> bool {
+        self.assemble
     }
 
     fn counts(&self) -> Option<PatchCounts> {
         use std::sync::atomic::Ordering::Relaxed;
-        let (computed, cached) = (self.computed.load(Relaxed), self.cached.load(Relaxed));
-        (computed + cached > 0).then_some(PatchCounts { computed, cached })
+        let c = PatchCounts {
+            computed: self.computed.load(Relaxed),
+            cached: self.cached.load(Relaxed),
+            deferred: self.deferred.load(Relaxed),
+            cached_own: self.cached_own.load(Relaxed),
+        };
+        (c.computed + c.cached + c.deferred > 0).then_some(c)
     }
 
-    /// The cached result for a tile whose inputs are `parts` (plus the
-    /// digests `shared` of whole values every tile uses), or `f()`'s.
+    /// The cached result for patch `index` whose inputs have the digests
+    /// `parts` (plus the digests `shared` of whole values every patch uses),
+    /// or `f()`'s; `None` for another shard's patch that the cache does not
+    /// hold yet.
     pub fn get_or_compute(
         &self,
-        parts: &[&Heightfield],
+        index: usize,
+        parts: &[Digest],
         shared: &[Digest],
-        f: impl FnOnce() -> crate::error::Result<Heightfield>,
-    ) -> crate::error::Result<Heightfield> {
+        f: impl FnOnce() -> crate::error::Result<V>,
+    ) -> crate::error::Result<Option<Arc<V>>> {
         use std::sync::atomic::Ordering::Relaxed;
         let mut h = blake3::Hasher::new();
         h.update(b"styledem-tile-key");
         h.update(&self.params_key);
         for p in parts {
-            h.update(&crate::graph::value::heightfield_digest(p));
+            h.update(p);
         }
         for d in shared {
             h.update(d);
         }
         let key = *h.finalize().as_bytes();
-        if let Lookup::Hit(v, _) = self.cache.get(&key)
-            && let Value::Heightfield(hf) = v.as_ref()
-        {
+        let own = self.shard.is_none_or(|(s, offset)| s.owns(index + offset));
+        if let Lookup::Hit(v, _) = self.cache.get(&key) {
             self.cached.fetch_add(1, Relaxed);
-            return Ok(hf.clone());
+            if own {
+                self.cached_own.fetch_add(1, Relaxed);
+            }
+            return Ok(Some(v));
         }
-        let hf = f()?;
+        if !own {
+            self.deferred.fetch_add(1, Relaxed);
+            return Ok(None);
+        }
+        let v = Arc::new(f()?);
         self.computed.fetch_add(1, Relaxed);
-        // A tile that cannot be cached is still a correct result.
-        let _ = self
-            .cache
-            .put(&key, Arc::new(Value::Heightfield(hf.clone())));
-        Ok(hf)
+        // A patch that cannot be cached is still a correct result (but in a
+        // sharded build, one the final build must compute again).
+        let _ = self.cache.put(&key, v.clone());
+        Ok(Some(v))
     }
 }
 
-fn run_node(
-    g: &Graph,
+/// What every node of one build runs with.
+struct Run<'a, N: NodeKind> {
+    g: &'a Graph<N>,
+    cache: &'a Cache<N::Value>,
+    opts: &'a BuildOptions,
+    file_digests: &'a FileDigests,
+    share: Option<&'a Share>,
+}
+
+fn run_node<N: NodeKind>(
+    run: &Run<'_, N>,
     id: &str,
-    done: &HashMap<String, Done>,
-    cache: &Cache,
-    opts: &BuildOptions,
+    done: &HashMap<String, Done<N::Value>>,
     previous: Option<&NodeRecord>,
-    file_digests: &FileDigests,
-) -> Result<Done, GraphError> {
+) -> Result<Ran<N::Value>, GraphError> {
+    let Run {
+        g,
+        cache,
+        opts,
+        file_digests,
+        share,
+    } = *run;
     let t = Instant::now();
     let node = &g.nodes[id];
+    let assemble = share.is_none_or(|s| s.feeds.contains(id));
     let node_err = |field: &str, kind: GraphErrorKind, e: String| {
         g.error(
             kind,
@@ -454,7 +557,7 @@ fn run_node(
     let mut h = blake3::Hasher::new();
     h.update(b"styledem-node-key");
     h.update(&KEY_VERSION.to_le_bytes());
-    h.update(&VALUE_FORMAT_VERSION.to_le_bytes());
+    h.update(&<N::Value as EngineValue>::FORMAT.to_le_bytes());
     h.update(node.kind().as_bytes());
     h.update(&node.version().to_le_bytes());
     hash_params(node, &mut h);
@@ -492,19 +595,34 @@ fn run_node(
     let (value, digest, status, corrupt) = match cache.get(&key) {
         Lookup::Hit(v, d) => (v, d, Status::Cached, false),
         Lookup::Miss { corrupt } => {
-            let refs: Vec<&Value> = inputs.iter().map(|v| v.as_ref()).collect();
-            let memo = PatchMemo::new(cache, params_key);
+            let refs: Vec<&N::Value> = inputs.iter().map(|v| v.as_ref()).collect();
+            let memo = PatchMemo::new(cache, params_key, opts.shard, assemble);
             let ctx = RunContext {
                 graph_dir: &g.dir,
                 patches: Some(&memo),
             };
-            let v = Arc::new(node.run(&ctx, &refs).map_err(|e| {
-                let field = match &e {
-                    crate::error::Error::Input { field, .. } => field,
-                    _ => "input",
-                };
-                node_err(field, node_kind(&e), e.to_string())
-            })?);
+            let v = match node.run(&ctx, &refs) {
+                Ok(v) => Arc::new(v),
+                Err(crate::error::Error::Deferred) => {
+                    return Ok(Ran::Deferred(NodeReport {
+                        id: id.to_string(),
+                        kind: node.kind().to_string(),
+                        status: Status::Deferred,
+                        ms: t.elapsed().as_secs_f64() * 1e3,
+                        digest: String::new(),
+                        reason: None,
+                        patches: memo.counts(),
+                        warning: None,
+                    }));
+                }
+                Err(e) => {
+                    let field = match &e {
+                        crate::error::Error::Input { field, .. } => field,
+                        _ => "input",
+                    };
+                    return Err(node_err(field, node_kind(&e), e.to_string()));
+                }
+            };
             patch_counts = memo.counts();
             // A cache that cannot be written (read-only, full) costs the
             // next build this value, not this build.
@@ -522,7 +640,7 @@ fn run_node(
     };
     let reason =
         (opts.explain && status == Status::Computed).then(|| explain(&record, previous, corrupt));
-    Ok(Done {
+    Ok(Ran::Done(Done {
         report: NodeReport {
             id: id.to_string(),
             kind: node.kind().to_string(),
@@ -536,7 +654,7 @@ fn run_node(
         value,
         digest,
         record,
-    })
+    }))
 }
 
 /// Why a node was computed, from the previous build's record.

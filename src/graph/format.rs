@@ -25,7 +25,7 @@ use std::sync::Arc;
 use serde::Deserialize;
 
 use super::error::{GraphError, GraphErrorKind, did_you_mean, offset_of};
-use crate::nodes::{KINDS, Node};
+use super::node::NodeKind;
 
 /// The graph format version this build reads and writes.
 pub const FORMAT_VERSION: u32 = 1;
@@ -45,27 +45,28 @@ pub struct NodeLoc {
 
 /// A parsed graph file.
 #[derive(Debug, Clone)]
-pub struct Graph {
+pub struct Graph<N> {
     pub path: PathBuf,
     /// The directory `Load` paths are relative to.
     pub dir: PathBuf,
     pub source: Arc<str>,
     pub format: u32,
     pub models: BTreeMap<String, String>,
-    pub nodes: BTreeMap<String, Node>,
+    pub nodes: BTreeMap<String, N>,
     pub locations: HashMap<String, NodeLoc>,
 }
 
 #[derive(Deserialize)]
 #[serde(rename = "Graph", deny_unknown_fields)]
-struct File {
+#[serde(bound = "N: NodeKind")]
+struct File<N> {
     format: u32,
     #[serde(default)]
     models: BTreeMap<String, String>,
-    nodes: BTreeMap<String, Node>,
+    nodes: BTreeMap<String, N>,
 }
 
-impl Graph {
+impl<N> Graph<N> {
     /// An error at `span` of this graph's file.
     pub fn error(
         &self,
@@ -98,7 +99,7 @@ impl Graph {
 }
 
 /// Reads and parses a graph file.
-pub fn load(path: &Path) -> Result<Graph, GraphError> {
+pub fn load<N: NodeKind>(path: &Path) -> Result<Graph<N>, GraphError> {
     let source = std::fs::read_to_string(path).map_err(|e| GraphError {
         kind: GraphErrorKind::Io,
         file: path.to_path_buf(),
@@ -111,7 +112,7 @@ pub fn load(path: &Path) -> Result<Graph, GraphError> {
 }
 
 /// Parses graph text; `path` names it in errors and anchors relative paths.
-pub fn parse(path: &Path, source: &str) -> Result<Graph, GraphError> {
+pub fn parse<N: NodeKind>(path: &Path, source: &str) -> Result<Graph<N>, GraphError> {
     let text: Arc<str> = Arc::from(source);
     let err =
         |kind, span: Option<Range<usize>>, message: String, help: Option<String>| GraphError {
@@ -122,8 +123,12 @@ pub fn parse(path: &Path, source: &str) -> Result<Graph, GraphError> {
             message,
             help,
         };
-    let options =
-        ron::Options::default().with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME);
+    // A node kind is a newtype variant of its kind's struct, written
+    // `Kind(field: …)` (unwrapped) as if it were a struct variant.
+    let options = ron::Options::default().with_default_extension(
+        ron::extensions::Extensions::IMPLICIT_SOME
+            | ron::extensions::Extensions::UNWRAP_VARIANT_NEWTYPES,
+    );
     let scan = scan(source);
 
     // Syntax first, then the version, then the shape of every node.
@@ -172,7 +177,7 @@ pub fn parse(path: &Path, source: &str) -> Result<Graph, GraphError> {
             None,
         ));
     }
-    let file: File = options.from_str(source).map_err(|e| {
+    let file: File<N> = options.from_str(source).map_err(|e| {
         let at = offset_of(source, e.span.start.line, e.span.start.col);
         let end = offset_of(source, e.span.end.line, e.span.end.col).max(at + 1);
         let span = Some(at..end);
@@ -183,7 +188,7 @@ pub fn parse(path: &Path, source: &str) -> Result<Graph, GraphError> {
             } => {
                 let help = did_you_mean(found, expected)
                     .map(|s| format!("did you mean `{s}`?"))
-                    .or_else(|| Some(format!("node kinds are {}", KINDS.join(", "))));
+                    .or_else(|| Some(format!("node kinds are {}", N::kinds().join(", "))));
                 err(
                     GraphErrorKind::UnknownKind,
                     span,
@@ -449,7 +454,7 @@ Graph(
 
     #[test]
     fn parses_and_locates_nodes() {
-        let g = parse(Path::new("g.ron"), G).unwrap();
+        let g = parse::<crate::nodes::Node>(Path::new("g.ron"), G).unwrap();
         assert_eq!(g.nodes.len(), 3);
         let s = g.field_span("small", "input").unwrap();
         assert_eq!(&G[s], "\"dem\"");
@@ -461,28 +466,32 @@ Graph(
     #[test]
     fn errors_name_line_column_and_suggest() {
         let bad = G.replace("Resample(", "Resampel(");
-        let e = parse(Path::new("g.ron"), &bad).unwrap_err();
+        let e = parse::<crate::nodes::Node>(Path::new("g.ron"), &bad).unwrap_err();
         assert_eq!(e.kind, GraphErrorKind::UnknownKind);
         assert_eq!(e.line_col().map(|l| l.0), Some(6));
         assert!(e.to_string().contains("did you mean `Resample`"), "{e}");
         let bad = G.replace("cell_size:", "cell_sise:");
-        let e = parse(Path::new("g.ron"), &bad).unwrap_err();
+        let e = parse::<crate::nodes::Node>(Path::new("g.ron"), &bad).unwrap_err();
         assert_eq!(e.kind, GraphErrorKind::UnknownField);
         assert!(e.to_string().contains("did you mean `cell_size`"), "{e}");
         let bad = G.replace("format: 1", "format: 7");
-        let e = parse(Path::new("g.ron"), &bad).unwrap_err();
+        let e = parse::<crate::nodes::Node>(Path::new("g.ron"), &bad).unwrap_err();
         assert_eq!(e.kind, GraphErrorKind::Version);
         assert_eq!(e.line_col(), Some((3, 13)));
         let bad = G.replace("Load(path: \"in.tif\")", "Load()");
         assert_eq!(
-            parse(Path::new("g.ron"), &bad).unwrap_err().kind,
+            parse::<crate::nodes::Node>(Path::new("g.ron"), &bad)
+                .unwrap_err()
+                .kind,
             GraphErrorKind::MissingField
         );
         let bad = G
             .replace("),\n    },", ")\n    },")
             .replace("\"small\": Resample", "\"small\" Resample");
         assert_eq!(
-            parse(Path::new("g.ron"), &bad).unwrap_err().kind,
+            parse::<crate::nodes::Node>(Path::new("g.ron"), &bad)
+                .unwrap_err()
+                .kind,
             GraphErrorKind::Syntax
         );
     }

@@ -10,10 +10,10 @@ use petgraph::graph::{DiGraph, NodeIndex};
 
 use super::error::{GraphError, GraphErrorKind, did_you_mean};
 use super::format::Graph;
-use crate::nodes::{Node, Ty};
+use super::node::{EngineValue, NodeKind, Ty};
 
 /// Checks the graph; returns node names in a dependency order.
-pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
+pub fn validate<N: NodeKind>(g: &Graph<N>) -> Result<Vec<String>, GraphError> {
     let names: Vec<&str> = g.nodes.keys().map(|s| s.as_str()).collect();
     for (id, node) in &g.nodes {
         if let Err((field, why)) = node.check() {
@@ -74,7 +74,7 @@ pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
     let order: Vec<String> = order.into_iter().map(|i| dag[i].to_string()).collect();
     // Types, in dependency order: each input must be of a type it accepts,
     // and latents must stay within one model.
-    let mut types: HashMap<&str, Ty> = HashMap::new();
+    let mut types: HashMap<&str, Ty<<N::Value as EngineValue>::Type>> = HashMap::new();
     for id in &order {
         let node = &g.nodes[id];
         let mut input_types = Vec::new();
@@ -82,7 +82,7 @@ pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
             let src = &g.nodes[input.node];
             let ty = types[input.node].clone();
             if !input.accepts.contains(&ty.kind) {
-                let wants: Vec<&str> = input.accepts.iter().map(|t| t.name()).collect();
+                let wants: Vec<String> = input.accepts.iter().map(|t| t.to_string()).collect();
                 return Err(g.error(
                     GraphErrorKind::TypeMismatch,
                     g.field_span(id, input.field),
@@ -113,28 +113,14 @@ pub fn validate(g: &Graph) -> Result<Vec<String>, GraphError> {
     Ok(order)
 }
 
-/// An Export's file fields and their paths (none for other kinds).
-fn export_files(node: &Node) -> Vec<(&'static str, &String)> {
-    let Node::Export {
-        path,
-        preview,
-        metrics,
-        ..
-    } = node
-    else {
-        return Vec::new();
-    };
-    std::iter::once(("path", path))
-        .chain(preview.iter().map(|p| ("preview", p)))
-        .chain(metrics.iter().map(|p| ("metrics", p)))
-        .collect()
-}
-
 /// Refuses Export (and preview) paths that leave the output directory, unless allowed.
-pub fn check_export_paths(g: &Graph, allow_outside: bool) -> Result<(), GraphError> {
+pub fn check_export_paths<N: NodeKind>(
+    g: &Graph<N>,
+    allow_outside: bool,
+) -> Result<(), GraphError> {
     let mut seen: HashMap<String, &str> = HashMap::new();
     for (id, node) in &g.nodes {
-        for (field, p) in export_files(node) {
+        for super::node::Output { field, path: p } in node.outputs() {
             let escapes = Path::new(p).components().any(|c| {
                 matches!(
                     c,
@@ -145,7 +131,10 @@ pub fn check_export_paths(g: &Graph, allow_outside: bool) -> Result<(), GraphErr
                 let mut e = g.error(
                     GraphErrorKind::ExportPath,
                     g.field_span(id, field),
-                    format!("node {id:?} (Export): {p:?} is outside the output directory"),
+                    format!(
+                        "node {id:?} ({}): {p:?} is outside the output directory",
+                        node.kind()
+                    ),
                 );
                 e.help = Some(
                     "export paths are relative to --out; pass --allow-outside-out to permit this"
@@ -162,7 +151,10 @@ pub fn check_export_paths(g: &Graph, allow_outside: bool) -> Result<(), GraphErr
                 return Err(g.error(
                     GraphErrorKind::ExportPath,
                     g.field_span(id, field),
-                    format!("node {id:?} (Export) writes {p:?}, which node {other:?} writes too"),
+                    format!(
+                        "node {id:?} ({}) writes {p:?}, which node {other:?} writes too",
+                        node.kind()
+                    ),
                 ));
             }
         }
@@ -174,8 +166,8 @@ pub fn check_export_paths(g: &Graph, allow_outside: bool) -> Result<(), GraphErr
 /// overwrite the graph file or a file the graph reads (a Load input, an
 /// image, a model's weights), and, unless `allow_outside`, none may leave
 /// `out_dir` through a symbolic link inside it.
-pub fn check_export_targets(
-    g: &Graph,
+pub fn check_export_targets<N: NodeKind>(
+    g: &Graph<N>,
     out_dir: &Path,
     allow_outside: bool,
 ) -> Result<(), GraphError> {
@@ -186,7 +178,7 @@ pub fn check_export_targets(
     }
     let out = canonical(out_dir);
     for (id, node) in &g.nodes {
-        for (field, p) in export_files(node) {
+        for super::node::Output { field, path: p } in node.outputs() {
             let target = out_dir.join(p);
             if let Some(t) = canonical(&target)
                 && reads.contains(&t)
@@ -195,7 +187,8 @@ pub fn check_export_targets(
                     GraphErrorKind::ExportPath,
                     g.field_span(id, field),
                     format!(
-                        "node {id:?} (Export) would overwrite {}, which the graph reads",
+                        "node {id:?} ({}) would overwrite {}, which the graph reads",
+                        node.kind(),
                         target.display()
                     ),
                 ));
@@ -213,8 +206,9 @@ pub fn check_export_targets(
                             GraphErrorKind::ExportPath,
                             g.field_span(id, field),
                             format!(
-                                "node {id:?} (Export): {p:?} leads outside the output directory \
+                                "node {id:?} ({}): {p:?} leads outside the output directory \
                                  (through the link {})",
+                                node.kind(),
                                 d.display()
                             ),
                         );
@@ -234,7 +228,7 @@ pub fn check_export_targets(
 mod export_tests {
     use super::*;
 
-    fn graph(dir: &Path, nodes: &str) -> Graph {
+    fn graph(dir: &Path, nodes: &str) -> Graph<crate::nodes::Node> {
         let p = dir.join("g.ron");
         let text = format!("Graph(format: 1, nodes: {{ {nodes} }})");
         std::fs::write(&p, &text).unwrap();
@@ -249,7 +243,8 @@ mod export_tests {
             text += &format!(" \"n{i}\": FillVoids(input: \"n{}\"),", i - 1);
         }
         text += " })";
-        let g = super::super::format::parse(Path::new("chain.ron"), &text).unwrap();
+        let g: Graph<crate::nodes::Node> =
+            super::super::format::parse(Path::new("chain.ron"), &text).unwrap();
         let order = std::thread::Builder::new()
             .stack_size(1 << 20)
             .spawn(move || validate(&g).map(|o| o.len()))

@@ -23,11 +23,12 @@ use super::cache::Cache;
 use super::error::{GraphError, GraphErrorKind};
 use super::eval::{BuildOptions, BuildReport, build_cancellable};
 use super::format::{Graph, load};
+use super::node::NodeKind;
 
 /// What the watcher reports.
-pub enum WatchEvent<'a> {
+pub enum WatchEvent<'a, N: NodeKind> {
     /// A build of the graph finished.
-    Built(&'a BuildReport, &'a Graph, Duration),
+    Built(&'a BuildReport<N::Value>, &'a Graph<N>, Duration),
     /// The graph could not be parsed, validated or built; outputs were kept.
     Failed(&'a GraphError),
     /// A rebuild was cancelled by a newer change.
@@ -62,11 +63,11 @@ fn snapshot(files: &[PathBuf]) -> BTreeMap<PathBuf, Option<[u8; 32]>> {
 
 /// Watches `graph` and rebuilds on every change, forever (until the process
 /// ends). Errors only when the watcher itself cannot start.
-pub fn watch(
+pub fn watch<N: NodeKind>(
     graph: &Path,
-    cache: &Cache,
+    cache: &Cache<N::Value>,
     opts: &WatchOptions,
-    mut on_event: impl FnMut(WatchEvent<'_>),
+    mut on_event: impl FnMut(WatchEvent<'_, N>),
 ) -> Result<(), notify::Error> {
     let graph = absolute(graph);
     let watched: Arc<Mutex<HashSet<PathBuf>>> =
@@ -114,7 +115,7 @@ pub fn watch(
         dirty.store(false, Ordering::SeqCst);
         let t = Instant::now();
         let mut before = snapshot(&files);
-        match load(&graph) {
+        match load::<N>(&graph) {
             Ok(g) => {
                 files = std::iter::once(graph.clone())
                     .chain(

@@ -59,6 +59,21 @@ pub struct Transaction {
     finished: bool,
 }
 
+/// Refuses a target that is a directory: an output may replace a file,
+/// never a directory.
+pub fn refuse_directory(target: &Path) -> Result<()> {
+    if target.symlink_metadata().is_ok_and(|m| m.is_dir()) {
+        return Err(Error::io(
+            target,
+            std::io::Error::new(
+                std::io::ErrorKind::IsADirectory,
+                "is a directory, not a file this export may replace",
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl Transaction {
     /// Starts a transaction whose journal lives in `root` (the output
     /// directory), after recovering what dead processes left there.
@@ -86,15 +101,7 @@ impl Transaction {
     /// target that is a directory is refused here, before anything is
     /// written, rather than when the build commits.
     pub fn temp(&mut self, target: &Path) -> Result<PathBuf> {
-        if target.symlink_metadata().is_ok_and(|m| m.is_dir()) {
-            return Err(Error::io(
-                target,
-                std::io::Error::new(
-                    std::io::ErrorKind::IsADirectory,
-                    "is a directory, not a file this export may replace",
-                ),
-            ));
-        }
+        refuse_directory(target)?;
         let dir = match target.parent() {
             Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
             _ => PathBuf::from("."),

@@ -60,6 +60,26 @@ fn net_error(dir: &Path, what: &str, e: candle_core::Error) -> Error {
     Error::model(dir, format!("{what}: {e}"))
 }
 
+/// A model directory's card (`card.ron`), checked, without its networks.
+pub fn read_card(dir: &Path) -> Result<ModelCard> {
+    if !dir.is_dir() {
+        return Err(Error::model(dir, "model directory not found"));
+    }
+    let card_path = dir.join("card.ron");
+    let text = std::fs::read_to_string(&card_path).map_err(|e| Error::io(&card_path, e))?;
+    let card: ModelCard = ron::from_str(&text).map_err(|e| {
+        Error::model(
+            &card_path,
+            format!(
+                "line {}, column {}: {}",
+                e.span.start.line, e.span.start.col, e.code
+            ),
+        )
+    })?;
+    card.check().map_err(|e| Error::model(&card_path, e))?;
+    Ok(card)
+}
+
 impl Model {
     /// Loads and checks a model directory.
     pub fn load(dir: &Path) -> Result<Model> {
@@ -67,17 +87,7 @@ impl Model {
             return Err(Error::model(dir, "model directory not found"));
         }
         let card_path = dir.join("card.ron");
-        let text = std::fs::read_to_string(&card_path).map_err(|e| Error::io(&card_path, e))?;
-        let card: ModelCard = ron::from_str(&text).map_err(|e| {
-            Error::model(
-                &card_path,
-                format!(
-                    "line {}, column {}: {}",
-                    e.span.start.line, e.span.start.col, e.code
-                ),
-            )
-        })?;
-        card.check().map_err(|e| Error::model(&card_path, e))?;
+        let card = read_card(dir)?;
         let mut hasher = blake3::Hasher::new();
         for f in MODEL_FILES {
             let p = dir.join(f);

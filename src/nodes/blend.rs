@@ -1,17 +1,94 @@
 //! `Lerp(a, b, alpha)` on heightfields or on latents, and
 //! `MaskBlend(a, b, strokes)` on heightfields.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
+use serde::{Deserialize, Serialize};
+
+use super::{ANY, HF, Input, Kind, RunContext, Ty, Value, input, same};
 use crate::error::{Error, Result};
-use crate::graph::Value;
+use crate::graph::node::FieldError;
 use crate::heightfield::Heightfield;
 use crate::nets::Latent;
 use crate::terrain::blend::{self, Stroke};
 
-pub const VERSION: u32 = 2;
+const VERSION: u32 = 2;
 
-pub fn lerp(a: &Value, b: &Value, alpha: f32) -> Result<Value> {
+/// (1 − alpha)·a + alpha·b, of two heightfields or two latents of one model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Lerp {
+    pub a: String,
+    pub b: String,
+    pub alpha: f32,
+}
+
+impl Kind for Lerp {
+    const VERSION: u32 = VERSION;
+
+    fn inputs(&self) -> Vec<Input<'_>> {
+        vec![input("a", &self.a, ANY), input("b", &self.b, ANY)]
+    }
+
+    fn output_type(&self, _: &Path, inputs: &[Ty]) -> std::result::Result<Ty, FieldError> {
+        same("b", &inputs[0], &inputs[1], "a and b")
+    }
+
+    fn check(&self) -> std::result::Result<(), FieldError> {
+        if self.alpha.is_finite() {
+            Ok(())
+        } else {
+            Err(("alpha", "alpha must be a number".into()))
+        }
+    }
+
+    fn run(&self, _: &RunContext<'_>, inputs: &[&Value]) -> Result<Value> {
+        lerp(inputs[0], inputs[1], self.alpha)
+    }
+}
+
+/// `a` where the brush strokes paint nothing, `b` where they paint fully (the
+/// style brush); stroke coordinates are in cells of `a`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaskBlend {
+    pub a: String,
+    pub b: String,
+    #[serde(default)]
+    pub strokes: Vec<Stroke>,
+    /// A grayscale PNG alpha mask (black: `a`, white: `b`), relative to the
+    /// graph file; resampled to `a`'s size; strokes paint over it.
+    #[serde(default)]
+    pub mask: Option<String>,
+    /// Feathering: the mask is box-blurred over this many cells.
+    #[serde(default)]
+    pub feather: usize,
+}
+
+impl Kind for MaskBlend {
+    const VERSION: u32 = VERSION;
+
+    fn inputs(&self) -> Vec<Input<'_>> {
+        vec![input("a", &self.a, HF), input("b", &self.b, HF)]
+    }
+
+    fn files(&self, graph_dir: &Path) -> Vec<PathBuf> {
+        self.mask.iter().map(|m| graph_dir.join(m)).collect()
+    }
+
+    fn run(&self, ctx: &RunContext<'_>, inputs: &[&Value]) -> Result<Value> {
+        mask_blend(
+            ctx.graph_dir,
+            inputs[0],
+            inputs[1],
+            &self.strokes,
+            self.mask.as_deref(),
+            self.feather,
+        )
+    }
+}
+
+fn lerp(a: &Value, b: &Value, alpha: f32) -> Result<Value> {
     match (a, b) {
         (Value::Heightfield(a), Value::Heightfield(b)) => {
             blend::lerp(a, b, alpha).map(Value::Heightfield)
@@ -28,7 +105,7 @@ pub fn lerp(a: &Value, b: &Value, alpha: f32) -> Result<Value> {
 /// `a` blended towards `b` by a mask: the image `mask` (grayscale PNG,
 /// resampled to `a`'s size; black keeps `a`, white takes `b`) with the brush
 /// `strokes` painted over it, feathered over `feather` cells.
-pub fn mask_blend(
+fn mask_blend(
     graph_dir: &Path,
     a: &Value,
     b: &Value,

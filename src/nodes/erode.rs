@@ -17,14 +17,88 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use serde::{Deserialize, Serialize};
 
+use super::{HF, Input, Kind, RunContext, Value, input};
 use crate::error::{Error, Result};
-use crate::graph::Value;
+use crate::graph::node::FieldError;
 use crate::heightfield::Heightfield;
 use crate::terrain::erosion::{self, StreamPower};
 
-/// 2: `threshold_slope`; deposition's sweeps stop tree by tree (each tree
-/// of the flow graph until its own heights settle).
-pub const VERSION: u32 = 2;
+/// Landscape evolution (stream-power incision and hillslope diffusion) over
+/// `steps` steps of `dt` years.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Erode {
+    pub input: String,
+    /// Relative precipitation rates (a heightfield of the input's size).
+    #[serde(default)]
+    pub precipitation: Option<String>,
+    #[serde(default = "default_k")]
+    pub k: f64,
+    #[serde(default = "default_m")]
+    pub m: f64,
+    #[serde(default = "default_n")]
+    pub n: f64,
+    #[serde(default = "default_diffusion")]
+    pub diffusion: f64,
+    #[serde(default)]
+    pub uplift: f64,
+    #[serde(default = "default_dt")]
+    pub dt: f64,
+    #[serde(default = "default_steps")]
+    pub steps: usize,
+    /// Sediment deposition G (Yuan et al. 2019; 0: none).
+    #[serde(default)]
+    pub deposition: f64,
+    /// Threshold slope for thermal collapse, m/m (0: none).
+    #[serde(default)]
+    pub threshold_slope: f64,
+    #[serde(default)]
+    pub output: Layer,
+}
+
+impl Erode {
+    /// The solver's parameters.
+    fn params(&self) -> StreamPower {
+        StreamPower {
+            k: self.k,
+            m: self.m,
+            n: self.n,
+            diffusion: self.diffusion,
+            uplift: self.uplift,
+            dt: self.dt,
+            steps: self.steps,
+            deposition: self.deposition,
+            threshold_slope: self.threshold_slope,
+        }
+    }
+}
+
+impl Kind for Erode {
+    /// 2: `threshold_slope`; deposition's sweeps stop tree by tree (each
+    /// tree of the flow graph until its own heights settle).
+    const VERSION: u32 = 2;
+
+    fn inputs(&self) -> Vec<Input<'_>> {
+        let mut v = vec![input("input", &self.input, HF)];
+        if let Some(p) = &self.precipitation {
+            v.push(input("precipitation", p, HF));
+        }
+        v
+    }
+
+    fn check(&self) -> std::result::Result<(), FieldError> {
+        check(&self.params())
+    }
+
+    fn run(&self, _: &RunContext<'_>, inputs: &[&Value]) -> Result<Value> {
+        run(
+            inputs[0],
+            inputs.get(1).copied(),
+            &self.params(),
+            self.output,
+        )
+    }
+}
 
 /// Erodibility K, m^(1−2m)/yr: with m = 0.45, rivers draining 100 km² cut
 /// about 1 mm/yr on a 1 % slope.
@@ -84,7 +158,7 @@ pub enum Layer {
 }
 
 /// Refuses what the solver cannot use; returns the field at fault.
-pub fn check(p: &StreamPower) -> std::result::Result<(), (&'static str, String)> {
+pub fn check(p: &StreamPower) -> std::result::Result<(), FieldError> {
     let fields = [
         ("k", p.k),
         ("m", p.m),
@@ -153,7 +227,7 @@ pub fn check(p: &StreamPower) -> std::result::Result<(), (&'static str, String)>
 /// 1024² grid would run for days).
 pub const MAX_STEPS: usize = 100_000;
 
-pub fn run(
+fn run(
     input: &Value,
     precipitation: Option<&Value>,
     params: &StreamPower,

@@ -1,13 +1,27 @@
 //! `FillVoids(input)`: replaces void cells by multigrid membrane inpainting.
 
+use serde::{Deserialize, Serialize};
+
+use super::{HF, Input, Kind, RunContext, Value, input};
 use crate::error::Result;
-use crate::graph::Value;
 
-pub const VERSION: u32 = 1;
+/// Fills void cells by multigrid membrane inpainting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FillVoids {
+    pub input: String,
+}
 
-pub fn run(input: &Value) -> Result<Value> {
-    let hf = super::heightfield(input)?;
-    let mut hf = hf.clone();
-    crate::terrain::fill_voids(&mut hf)?;
-    Ok(Value::Heightfield(hf))
+impl Kind for FillVoids {
+    const VERSION: u32 = 1;
+
+    fn inputs(&self) -> Vec<Input<'_>> {
+        vec![input("input", &self.input, HF)]
+    }
+
+    fn run(&self, _: &RunContext<'_>, inputs: &[&Value]) -> Result<Value> {
+        let mut hf = super::heightfield(inputs[0])?.clone();
+        crate::terrain::fill_voids(&mut hf)?;
+        Ok(Value::Heightfield(hf))
+    }
 }

@@ -2,7 +2,7 @@
 //! (relative to the graph file); the store loads it once and reloads it when
 //! its files change (by digest), so watch-mode rebuilds keep networks warm.
 //! The engine hashes the same files into the cache keys of the nodes that
-//! use them ([`super::Node::files`]).
+//! use them (`Kind::files`).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -51,6 +51,16 @@ pub fn get(dir: &Path) -> Result<Arc<Model>> {
         .map_err(|_| Error::model(dir, "model store poisoned"))?
         .insert(key, (now, model.clone()));
     Ok(model)
+}
+
+/// The model in `dir` as the pipelines take it: its card now, its
+/// networks (from the store) when a patch first needs them.
+pub fn lazy(
+    dir: &Path,
+) -> Result<crate::pipeline::Lazy<impl Fn() -> Result<Arc<Model>> + Sync + Send + use<>>> {
+    let card = crate::nets::model::read_card(dir)?;
+    let dir = dir.to_path_buf();
+    Ok(crate::pipeline::Lazy::new(card, move || get(&dir)))
 }
 
 /// The files of `dir` whose bytes decide what a node using the model

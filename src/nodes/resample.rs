@@ -1,13 +1,44 @@
 //! `Resample(input, cell_size | width + height)`: bicubic when enlarging,
 //! area-averaging when shrinking, georeferencing kept consistent.
 
+use serde::{Deserialize, Serialize};
+
+use super::{HF, Input, Kind, RunContext, Value, input};
 use crate::error::Result;
-use crate::graph::Value;
+use crate::graph::node::FieldError;
 use crate::terrain::{resample_to_cell_size, resample_to_size};
 
-pub const VERSION: u32 = 1;
+/// Resamples to square cells of `cell_size` metres, or to `width`×`height`
+/// cells over the same extent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Resample {
+    pub input: String,
+    #[serde(default)]
+    pub cell_size: Option<f64>,
+    #[serde(default)]
+    pub width: Option<usize>,
+    #[serde(default)]
+    pub height: Option<usize>,
+}
 
-pub fn check(
+impl Kind for Resample {
+    const VERSION: u32 = 1;
+
+    fn inputs(&self) -> Vec<Input<'_>> {
+        vec![input("input", &self.input, HF)]
+    }
+
+    fn check(&self) -> std::result::Result<(), FieldError> {
+        check(self.cell_size, self.width, self.height)
+    }
+
+    fn run(&self, _: &RunContext<'_>, inputs: &[&Value]) -> Result<Value> {
+        run(inputs[0], self.cell_size, self.width, self.height)
+    }
+}
+
+fn check(
     cell_size: Option<f64>,
     width: Option<usize>,
     height: Option<usize>,
@@ -27,7 +58,7 @@ pub fn check(
     }
 }
 
-pub fn run(
+fn run(
     input: &Value,
     cell_size: Option<f64>,
     width: Option<usize>,

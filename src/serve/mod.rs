@@ -30,7 +30,7 @@ use serde_json::{Value as Json, json};
 
 use crate::graph::GraphError;
 use crate::graph::edit::{self, Edit};
-use crate::graph::watch::WatchEvent;
+use crate::nodes::WatchEvent;
 
 pub use views::{View, ViewSet};
 
@@ -430,7 +430,7 @@ fn change(s: &Shared, path: &str, body: &[u8]) -> Reply {
 /// Applies `edit` to the graph file as it is on disk now (the user may have
 /// saved it from an editor since the last build).
 fn write_edit(graph: &Path, edit: &Edit) -> Result<(), String> {
-    edit::apply_to_file(graph, edit).map_err(|e| match e.line_col() {
+    edit::apply_to_file::<crate::nodes::Node>(graph, edit).map_err(|e| match e.line_col() {
         Some((l, c)) => format!("{}:{l}:{c}: {}", e.file.display(), e.message),
         None => format!("{}: {}", e.file.display(), e.message),
     })

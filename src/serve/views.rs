@@ -8,10 +8,11 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 
 use serde_json::{Value as Json, json};
 
+use crate::graph::NodeKind;
 use crate::graph::edit::Edit;
-use crate::graph::{BuildReport, Graph, Value};
 use crate::heightfield::{Crs, Heightfield};
 use crate::nodes::Node;
+use crate::nodes::{BuildReport, Graph, Value};
 
 /// The longest side of a view sent to the page, in cells.
 pub const MAX_VIEW_SIDE: usize = 512;
@@ -142,7 +143,7 @@ impl ViewSet {
         };
         let mut set = ViewSet::default();
         for (id, node) in &graph.nodes {
-            if let Node::Export { input, .. } = node
+            if let Node::Export(crate::nodes::export::Export { input, .. }) = node
                 && let Some(h) = hf(input)
             {
                 let small = shrink(h);
@@ -189,12 +190,8 @@ impl ViewSet {
         };
         for (id, node) in &graph.nodes {
             let (kind, strokes) = match node {
-                Node::MaskBlend { strokes, .. } => (Kind::Brush, strokes.len()),
-                Node::Sketch {
-                    strokes,
-                    image: None,
-                    ..
-                } => (Kind::Sketch, strokes.len()),
+                Node::MaskBlend(m) => (Kind::Brush, m.strokes.len()),
+                Node::Sketch(s) if s.image.is_none() => (Kind::Sketch, s.strokes.len()),
                 _ => continue,
             };
             let Some(h) = hf(id) else { continue };

@@ -150,9 +150,9 @@ fn post(addr: &str, origin: Option<&str>, path: &str, body: &str) -> (u16, Vec<u
 }
 
 fn strokes_of(graph: &Path) -> usize {
-    let g = styledem::graph::load(graph).unwrap();
+    let g = styledem::nodes::load(graph).unwrap();
     match &g.nodes["edited"] {
-        styledem::nodes::Node::MaskBlend { strokes, .. } => strokes.len(),
+        styledem::nodes::Node::MaskBlend(m) => m.strokes.len(),
         _ => panic!("edited is not a MaskBlend"),
     }
 }
@@ -376,9 +376,9 @@ fn sketch_strokes_from_the_page_land_in_a_vector_sketch() {
         "{text}"
     );
     assert!(text.contains("// Drawn on the page."));
-    let g = styledem::graph::load(&graph).unwrap();
+    let g = styledem::nodes::load(&graph).unwrap();
     match &g.nodes["sketch"] {
-        styledem::nodes::Node::Sketch { strokes, .. } => assert_eq!(strokes.len(), 2),
+        styledem::nodes::Node::Sketch(s) => assert_eq!(s.strokes.len(), 2),
         _ => panic!("not a Sketch"),
     }
     // The rebuilt sketch rises to the peak (cell centres lie beside it).

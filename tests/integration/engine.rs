@@ -440,7 +440,7 @@ impl Rng {
 fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
     // Each kind with the value types of its inputs (h heightfield, l latent,
     // t tiling) and what it produces ('=' the type of its first input).
-    const KINDS: [(&str, &str, char); 21] = [
+    const KINDS: [(&str, &str, char); 22] = [
         ("Load", "", 'h'),
         ("Sketch", "", 'h'),
         ("Sample", "", 'l'),
@@ -461,6 +461,7 @@ fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
         ("Stitch", "t", 'h'),
         ("Erode", "h", 'h'),
         ("Maps", "h", 'h'),
+        ("Clamp", "h", 'h'),
         ("Export", "h", '='),
     ];
     let n = 2 + rng.below(6);
@@ -651,6 +652,15 @@ fn random_graph(rng: &mut Rng) -> (String, Vec<&'static str>) {
             }
             "FillVoids" | "Breach" | "FillDepressions" => {
                 f.push(format!("input: \"{}\"", input(0)))
+            }
+            "Clamp" => {
+                f.push(format!("input: \"{}\"", input(0)));
+                let (lo, hi) = (v!(&["0.0", "100.0"], FLOAT), v!(&["1000.0"], FLOAT));
+                match rng.below(3) {
+                    0 => f.push(format!("min: {lo}")),
+                    1 => f.push(format!("max: {hi}")),
+                    _ => f.push(format!("min: {lo}, max: {hi}")),
+                }
             }
             "Maps" => {
                 let band = format!(

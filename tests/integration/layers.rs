@@ -18,15 +18,17 @@ const LAYERS: &[&[&str]] = &[
     &["terrain"],
     &["io"],
     &["nets"],
+    &["pipeline"],
     &["graph"],
     &["nodes"],
     &["dataset", "realism", "serve"],
 ];
 
-/// Uses that break the layering today, each to be removed (issue 41: the
-/// engine generic over a node trait). The test fails when one is added and
-/// also when one listed here is gone, so that the list only shrinks.
-const KNOWN: &[(&str, &str)] = &[("graph", "nodes")];
+/// Uses that break the layering today, each to be removed (none since the
+/// engine became generic over a node trait). The test fails when one is
+/// added and also when one listed here is gone, so that the list only
+/// shrinks.
+const KNOWN: &[(&str, &str)] = &[];
 
 fn layer(module: &str) -> Option<usize> {
     LAYERS.iter().position(|l| l.contains(&module))
@@ -130,7 +132,7 @@ fn no_layer_uses_a_higher_one() {
             }
             let rel = p.strip_prefix(&src).unwrap();
             let from = module_of(rel);
-            if from == "lib" || from == "main" {
+            if from == "lib" || from == "main" || from == "cli" {
                 continue;
             }
             let from_layer = layer(&from).unwrap_or_else(|| {

@@ -124,7 +124,7 @@ fn graph_parser_survives_mutated_graphs() {
     let path = Path::new("mutated.ron");
     no_panics("graph", &text, 3000, |b| {
         let s = String::from_utf8_lossy(b);
-        match styledem::graph::parse(path, &s) {
+        match styledem::nodes::parse(path, &s) {
             Ok(g) => {
                 let _ = styledem::graph::validate::validate(&g);
                 let _ = styledem::graph::validate::check_export_paths(&g, false);

@@ -8,7 +8,7 @@ use crate::heightfield::{Crs, GeoKeyDirectory, GeoRef, Heightfield, check_size};
 use crate::nets::{Feature, Latent};
 use crate::terrain::tiling::{Layout, Tiling};
 
-pub use crate::digest::{Digest, hex};
+use crate::digest::Digest;
 
 /// Bumped whenever the serialisation (and so every digest) changes, so old
 /// cache entries can never be mistaken for new ones.
@@ -264,6 +264,24 @@ impl Value {
     /// The content digest: blake3 of the canonical serialisation.
     pub fn digest(&self) -> Digest {
         *blake3::hash(&self.to_bytes()).as_bytes()
+    }
+}
+
+impl crate::graph::EngineValue for Value {
+    type Type = ValueType;
+    const FORMAT: u32 = VALUE_FORMAT_VERSION;
+
+    fn value_type(&self) -> ValueType {
+        Value::value_type(self)
+    }
+    fn to_bytes(&self) -> Vec<u8> {
+        Value::to_bytes(self)
+    }
+    fn from_bytes(bytes: &[u8]) -> Result<Value> {
+        Value::from_bytes(bytes)
+    }
+    fn size_bytes(&self) -> usize {
+        Value::size_bytes(self)
     }
 }
 

@@ -16,6 +16,8 @@
 //!   after retargeting the reconstruction to the patch's histogram (as the
 //!   super-resolution pipeline does, and as the paper measures it), and before.
 
+mod tables;
+
 use std::path::PathBuf;
 
 use serde::Serialize;
@@ -24,6 +26,9 @@ use crate::dataset::{self, DatasetOptions};
 use crate::error::{Error, Result};
 use crate::heightfield::Heightfield;
 use crate::nets::{Model, Noise, Refine};
+use crate::pipeline::{
+    NoCache, Options, SeamProbe, back_project, drain, patch_noise_seed, stitched,
+};
 use crate::terrain::drainage::Drainage;
 use crate::terrain::metrics::{curvatures_per_km, metrics, slopes_deg};
 use crate::terrain::retarget::match_histogram;
@@ -405,7 +410,7 @@ impl Default for SrOptions {
             factor: 6,
             window: 384,
             noise_seed: None,
-            drainage: crate::nodes::super_resolve::DRAINAGE,
+            drainage: crate::pipeline::DRAINAGE,
             images: None,
             erode: None,
             progress: Default::default(),
@@ -590,11 +595,11 @@ pub fn evaluate_super_resolution(
     opts: &SrOptions,
 ) -> Result<SrReport> {
     let f = opts.factor.max(2);
-    let ctx = crate::nodes::RunContext {
-        graph_dir: std::path::Path::new("."),
-        patches: None,
+    let pipeline = Options {
+        noise: patch_noise_seed(opts.noise_seed),
+        drainage: opts.drainage,
+        ..Options::default()
     };
-    let noise = crate::nodes::super_resolve::patch_noise_seed(opts.noise_seed);
     evaluate_pipeline(
         model.card.name.clone(),
         "super_resolve",
@@ -603,9 +608,7 @@ pub fn evaluate_super_resolution(
         f,
         opts,
         |low| {
-            use crate::nodes::super_resolve::{back_project, drain, super_resolve_stitched};
-            let (sr, probe) =
-                super_resolve_stitched(&ctx, model, low, None, None, noise, &[], true)?;
+            let (sr, probe) = stitched(model, low, &pipeline, &NoCache, true)?;
             let undrained = back_project(sr, low)?;
             let drained = drain(undrained.clone(), low, opts.drainage)?;
             let seams = Seams::of(probe, undrained.clone(), low, opts.drainage)?;
@@ -625,7 +628,6 @@ pub fn evaluate_cascade(
     reference: &[PathBuf],
     opts: &SrOptions,
 ) -> Result<SrReport> {
-    use crate::nodes::super_resolve::{back_project, drain, super_resolve_stitched};
     let ratio = coarse.card.cell_size_m / fine.card.cell_size_m;
     let step = ratio.round() as usize;
     if step < 2 || (ratio - step as f64).abs() > 1e-6 || !opts.factor.is_multiple_of(step) {
@@ -635,11 +637,10 @@ pub fn evaluate_cascade(
             coarse.card.cell_size_m, fine.card.cell_size_m, opts.factor
         )));
     }
-    let ctx = crate::nodes::RunContext {
-        graph_dir: std::path::Path::new("."),
-        patches: None,
+    let pipeline = Options {
+        noise: patch_noise_seed(opts.noise_seed),
+        ..Options::default()
     };
-    let noise = crate::nodes::super_resolve::patch_noise_seed(opts.noise_seed);
     evaluate_pipeline(
         format!("{} + {}", coarse.card.name, fine.card.name),
         "cascade",
@@ -651,7 +652,7 @@ pub fn evaluate_cascade(
             // As the Cascade node: each stage with its drainage stage; and
             // both without it.
             let stage = |m: &Model, low: &Heightfield, drainage: f64, seams: bool| {
-                let (sr, s) = super_resolve_stitched(&ctx, m, low, None, None, noise, &[], seams)?;
+                let (sr, s) = stitched(m, low, &pipeline, &NoCache, seams)?;
                 let undrained = back_project(sr, low)?;
                 let drained = drain(undrained.clone(), low, drainage)?;
                 Ok::<_, Error>((drained, undrained, s))
@@ -681,12 +682,11 @@ struct Seams {
 
 impl Seams {
     fn of(
-        probe: Option<crate::nodes::super_resolve::SeamProbe>,
+        probe: Option<SeamProbe>,
         undrained: Heightfield,
         low: &Heightfield,
         drainage: f64,
     ) -> Result<Seams> {
-        use crate::nodes::super_resolve::{back_project, drain};
         let p = probe.ok_or_else(|| Error::parameter("the stitch recorded no seams"))?;
         let undrained_control = back_project(p.control, low)?;
         Ok(Seams {

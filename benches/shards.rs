@@ -1,0 +1,155 @@
+//! Sharded builds against one build of the same Cascade world, in the same
+//! run (`cargo bench --bench shards [-- TILE.tif [SHARDS]]`): CPU seconds of
+//! every shard of every round plus the merge over the single build's, the
+//! largest shard's CPU over the mean, and the bytes stored in the shared
+//! cache per patch (what a remote cache would move: each patch is written
+//! once and read once by the build that assembles it). Every build runs on
+//! one thread (`-j 1`), so that CPU seconds count work, not waiting. The
+//! world: a whole SRTM tile of `../shared/dem` (default N28E083, the
+//! Annapurna range) at 90 m, reduced to 3240 m and cascaded back through the
+//! shipped models; its outputs are checked identical.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// Runs `styledem ARGS` and returns its CPU seconds (user + system), from
+/// bash's `times` for its child.
+fn cpu(args: &[&str]) -> f64 {
+    let out = Command::new("bash")
+        .arg("-c")
+        .arg(r#""$@" >/dev/null 2>"$STYLEDEM_BENCH_ERR"; s=$?; times; exit $s"#)
+        .arg("_")
+        .arg(env!("CARGO_BIN_EXE_styledem"))
+        .args(args)
+        .env(
+            "STYLEDEM_BENCH_ERR",
+            std::env::temp_dir().join("shards-bench.err"),
+        )
+        .output()
+        .expect("bash runs");
+    assert!(
+        out.status.success(),
+        "styledem {args:?} failed: {}",
+        std::fs::read_to_string(std::env::temp_dir().join("shards-bench.err")).unwrap_or_default()
+    );
+    // `times`: the shell's own line, then its children's: "0m1.234s 0m0.056s".
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().last().unwrap_or("");
+    line.split_whitespace()
+        .map(|t| {
+            let (m, s) = t
+                .trim_end_matches('s')
+                .split_once('m')
+                .unwrap_or(("0", "0"));
+            m.parse::<f64>().unwrap_or(0.0) * 60.0 + s.parse::<f64>().unwrap_or(0.0)
+        })
+        .sum()
+}
+
+fn files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((
+                    p.strip_prefix(dir).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let tile = args
+        .first()
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join("../shared/dem/srtm3/N28E083.tif"));
+    let shards: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(4);
+    if !tile.exists() {
+        println!("shards: skipped ({} is missing)", tile.display());
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let graph = d.join("world.ron");
+    std::fs::write(
+        &graph,
+        format!(
+            r#"Graph(
+    format: 1,
+    models: {{ "coarse": {:?}, "fine": {:?} }},
+    nodes: {{
+        "tile":   Load(path: {:?}),
+        "filled": FillVoids(input: "tile"),
+        "real":   Resample(input: "filled", cell_size: 90.0),
+        "low":    Resample(input: "real", cell_size: 3240.0),
+        "world":  Cascade(input: "low", coarse: "coarse", fine: "fine"),
+        "out":    Export(input: "world", path: "world.tif", preview: "world.png"),
+    }},
+)"#,
+            root.join("models/srtm-540m"),
+            root.join("models/srtm-90m"),
+            std::path::absolute(&tile).unwrap()
+        ),
+    )
+    .unwrap();
+    let g = graph.to_str().unwrap();
+    let path = |p: &str| d.join(p).to_string_lossy().into_owned();
+    let (c1, o1, cn, on) = (path("c1"), path("o1"), path("cn"), path("on"));
+    let single = cpu(&["build", g, "--cache", &c1, "--out", &o1, "-j", "1"]);
+    let rounds = {
+        let g = styledem::nodes::load(&graph).unwrap();
+        styledem::graph::shards::shard_rounds(&g).unwrap()
+    };
+    let mut per_shard = vec![0.0; shards];
+    for _ in 0..rounds {
+        for (i, t) in per_shard.iter_mut().enumerate() {
+            let s = format!("{i}/{shards}");
+            *t += cpu(&[
+                "build", g, "--cache", &cn, "--out", &on, "-j", "1", "--shard", &s,
+            ]);
+        }
+    }
+    let merge = cpu(&["build", g, "--cache", &cn, "--out", &on, "-j", "1"]);
+    assert_eq!(
+        files(Path::new(&o1)),
+        files(Path::new(&on)),
+        "outputs differ"
+    );
+    let total: f64 = per_shard.iter().sum::<f64>() + merge;
+    let mean = per_shard.iter().sum::<f64>() / shards as f64;
+    let max = per_shard.iter().cloned().fold(0.0, f64::max);
+    // The patches' objects: those of a patch's size (the fine model's
+    // 128² and the coarse model's 64², f32 plus a header).
+    let objects = files(&Path::new(&cn).join("cas"));
+    let patch = |n: usize| (n * n * 4)..(n * n * 4 + 200);
+    let patch_objects: Vec<usize> = objects
+        .iter()
+        .map(|(_, b)| b.len())
+        .filter(|l| patch(128).contains(l) || patch(64).contains(l))
+        .collect();
+    let patch_bytes: usize = patch_objects.iter().sum();
+    println!(
+        "{}: {rounds} rounds × {shards} shards; single build {single:.1} CPU-s; shards + merge \
+         {total:.1} CPU-s (merge {merge:.1}): ratio {:.3} (goal ≤ 1.1); largest shard / mean \
+         {:.3} (goal ≤ 1.1; shards {per_shard:.1?}); {} patches, {:.1} KB stored per patch, \
+         written once and read once; outputs identical",
+        tile.display(),
+        total / single,
+        max / mean,
+        patch_objects.len(),
+        patch_bytes as f64 / patch_objects.len().max(1) as f64 / 1e3,
+    );
+}

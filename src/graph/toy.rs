@@ -1,0 +1,455 @@
+//! A toy vocabulary for the engine's own tests: lists of numbers and
+//! text, and a handful of kinds (constants, a patch-wise sum, rounding, a
+//! label, a sink that writes a file). No terrain, no corpus, no models.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::artifacts::Artifacts;
+use super::node::{EngineValue, FieldError, Input, NodeKind, Output, RunContext, Ty};
+use crate::error::{Error, Result};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum T {
+    Nums,
+    Text,
+}
+
+impl std::fmt::Display for T {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            T::Nums => "list of numbers",
+            T::Text => "text",
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Val {
+    Nums(Vec<f64>),
+    Text(String),
+}
+
+impl EngineValue for Val {
+    type Type = T;
+    const FORMAT: u32 = 1;
+
+    fn value_type(&self) -> T {
+        match self {
+            Val::Nums(_) => T::Nums,
+            Val::Text(_) => T::Text,
+        }
+    }
+
+    fn to_bytes(&self) -> Vec<u8> {
+        match self {
+            Val::Nums(v) => std::iter::once(b'n')
+                .chain(v.iter().flat_map(|x| x.to_le_bytes()))
+                .collect(),
+            Val::Text(s) => std::iter::once(b't').chain(s.bytes()).collect(),
+        }
+    }
+
+    fn from_bytes(b: &[u8]) -> Result<Val> {
+        let bad = || Error::parameter("corrupt toy value");
+        match b.split_first() {
+            Some((b'n', rest)) if rest.len() % 8 == 0 => Ok(Val::Nums(
+                rest.chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+                    .collect(),
+            )),
+            Some((b't', rest)) => String::from_utf8(rest.to_vec())
+                .map(Val::Text)
+                .map_err(|_| bad()),
+            _ => Err(bad()),
+        }
+    }
+
+    fn size_bytes(&self) -> usize {
+        self.to_bytes().len()
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Toy {
+    Const {
+        values: Vec<f64>,
+    },
+    /// Element by element, each element a patch of the per-patch cache.
+    Sum {
+        a: String,
+        b: String,
+    },
+    Round {
+        input: String,
+    },
+    Label {
+        input: String,
+    },
+    /// Writes its input, one number a line, to `path`.
+    Sink {
+        input: String,
+        path: String,
+    },
+}
+
+const NUMS: &[T] = &[T::Nums];
+
+impl NodeKind for Toy {
+    type Value = Val;
+
+    fn kinds() -> &'static [&'static str] {
+        &["Const", "Sum", "Round", "Label", "Sink"]
+    }
+
+    fn kind(&self) -> &'static str {
+        match self {
+            Toy::Const { .. } => "Const",
+            Toy::Sum { .. } => "Sum",
+            Toy::Round { .. } => "Round",
+            Toy::Label { .. } => "Label",
+            Toy::Sink { .. } => "Sink",
+        }
+    }
+
+    fn version(&self) -> u32 {
+        1
+    }
+
+    fn inputs(&self) -> Vec<Input<'_, T>> {
+        fn i<'a>(field: &'static str, node: &'a str) -> Input<'a, T> {
+            Input {
+                field,
+                node,
+                accepts: NUMS,
+            }
+        }
+        match self {
+            Toy::Const { .. } => vec![],
+            Toy::Sum { a, b } => vec![i("a", a), i("b", b)],
+            Toy::Round { input } | Toy::Label { input } | Toy::Sink { input, .. } => {
+                vec![i("input", input)]
+            }
+        }
+    }
+
+    fn output_type(&self, _: &Path, _: &[Ty<T>]) -> std::result::Result<Ty<T>, FieldError> {
+        Ok(Ty::plain(match self {
+            Toy::Label { .. } => T::Text,
+            _ => T::Nums,
+        }))
+    }
+
+    fn check(&self) -> std::result::Result<(), FieldError> {
+        match self {
+            Toy::Const { values } if values.iter().any(|v| !v.is_finite()) => {
+                Err(("values", "values must be numbers".into()))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    fn run(&self, ctx: &RunContext<'_, Val>, inputs: &[&Val]) -> Result<Val> {
+        let nums = |v: &Val| match v {
+            Val::Nums(n) => Ok(n.clone()),
+            Val::Text(_) => Err(Error::parameter("numbers expected")),
+        };
+        Ok(match self {
+            Toy::Const { values } => Val::Nums(values.clone()),
+            Toy::Sum { .. } => {
+                let (a, b) = (nums(inputs[0])?, nums(inputs[1])?);
+                if a.len() != b.len() {
+                    return Err(Error::input("b", "a and b differ in length"));
+                }
+                let mut out = Vec::new();
+                let mut whole = true;
+                for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+                    let parts = [Val::Nums(vec![*x]).digest(), Val::Nums(vec![*y]).digest()];
+                    match ctx.per_patch(k, &parts, &[], || Ok(Val::Nums(vec![x + y])))? {
+                        Some(v) => out.extend(nums(&v)?),
+                        None => whole = false,
+                    }
+                }
+                if !whole || !ctx.assemble() {
+                    return Err(Error::Deferred);
+                }
+                Val::Nums(out)
+            }
+            Toy::Round { .. } => Val::Nums(nums(inputs[0])?.iter().map(|v| v.round()).collect()),
+            Toy::Label { .. } => Val::Text(format!("{:?}", nums(inputs[0])?)),
+            Toy::Sink { .. } => inputs[0].clone(),
+        })
+    }
+
+    fn patch_stages(&self) -> usize {
+        matches!(self, Toy::Sum { .. }) as usize
+    }
+
+    fn outputs(&self) -> Vec<Output<'_>> {
+        match self {
+            Toy::Sink { path, .. } => vec![Output {
+                field: "path",
+                path,
+            }],
+            _ => vec![],
+        }
+    }
+
+    fn write(&self, value: &Val, out: &mut Artifacts<'_>) -> Result<()> {
+        let Toy::Sink { path, .. } = self else {
+            return Ok(());
+        };
+        let Val::Nums(n) = value else {
+            return Err(Error::parameter("numbers expected"));
+        };
+        let text: String = n.iter().map(|v| format!("{v}\n")).collect();
+        out.bytes("path", Path::new(path), text.as_bytes())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::eval::{BuildOptions, BuildReport, OutputStatus, Status, build};
+    use crate::graph::{Cache, GraphErrorKind, parse};
+
+    struct Bench {
+        dir: tempfile::TempDir,
+    }
+
+    impl Bench {
+        fn new() -> Bench {
+            Bench {
+                dir: tempfile::tempdir().unwrap(),
+            }
+        }
+
+        fn cache(&self) -> Cache<Val> {
+            Cache::new(Some(self.dir.path().join("cache")), 1 << 20)
+        }
+
+        fn opts(&self, locked: bool) -> BuildOptions {
+            BuildOptions {
+                out_dir: self.dir.path().join("out"),
+                jobs: Some(2),
+                explain: true,
+                locked,
+                allow_outside_out: false,
+                shard: None,
+            }
+        }
+
+        fn build(
+            &self,
+            nodes: &str,
+            cache: &Cache<Val>,
+            locked: bool,
+        ) -> std::result::Result<BuildReport<Val>, crate::graph::GraphError> {
+            let path = self.dir.path().join("g.ron");
+            let g = parse::<Toy>(&path, &format!("Graph(format: 1, nodes: {{ {nodes} }})"))?;
+            build(&g, cache, &self.opts(locked), &|_| {})
+        }
+    }
+
+    fn status(r: &BuildReport<Val>, id: &str) -> Status {
+        r.nodes.iter().find(|n| n.id == id).unwrap().status
+    }
+
+    const CHAIN: &str = r#""a": Const(values: [1.2, 2.0]), "r": Round(input: "a"),
+        "b": Const(values: [10.0, 20.0]), "s": Sum(a: "r", b: "b"),
+        "out": Sink(input: "s", path: "s.txt")"#;
+
+    #[test]
+    fn builds_writes_and_caches_everything() {
+        let t = Bench::new();
+        let cache = t.cache();
+        let r = t.build(CHAIN, &cache, false).unwrap();
+        assert_eq!(r.computed, 5);
+        assert_eq!(r.outputs[0].status, OutputStatus::Written);
+        let out = t.dir.path().join("out/s.txt");
+        assert_eq!(std::fs::read_to_string(&out).unwrap(), "11\n22\n");
+        // A second build, in a new process's memory: every node from disk.
+        let r = t.build(CHAIN, &t.cache(), false).unwrap();
+        assert_eq!((r.computed, r.cached), (0, 5));
+        assert_eq!(r.outputs[0].status, OutputStatus::Unchanged);
+    }
+
+    #[test]
+    fn an_upstream_change_to_the_same_value_stops_there() {
+        let t = Bench::new();
+        let cache = t.cache();
+        t.build(CHAIN, &cache, false).unwrap();
+        // 1.2 → 1.4 rounds to 1 all the same: Round recomputes, the rest not.
+        let r = t
+            .build(&CHAIN.replace("1.2", "1.4"), &cache, false)
+            .unwrap();
+        assert_eq!(status(&r, "a"), Status::Computed);
+        assert_eq!(status(&r, "r"), Status::Computed);
+        assert_eq!(status(&r, "s"), Status::Cached);
+        assert_eq!(status(&r, "out"), Status::Cached);
+        let why = r.nodes.iter().find(|n| n.id == "r").unwrap();
+        assert_eq!(why.reason.as_deref(), Some("input input changed"));
+    }
+
+    #[test]
+    fn a_changed_patch_recomputes_alone() {
+        let t = Bench::new();
+        let cache = t.cache();
+        let nodes = |b: &str| {
+            format!(
+                r#""a": Const(values: [1.0, 2.0, 3.0, 4.0]), "b": Const(values: {b}),
+                "s": Sum(a: "a", b: "b")"#
+            )
+        };
+        let r = t
+            .build(&nodes("[1.0, 1.0, 1.0, 1.0]"), &cache, false)
+            .unwrap();
+        let s = r.nodes.iter().find(|n| n.id == "s").unwrap();
+        assert_eq!(s.patches.map(|p| (p.computed, p.cached)), Some((4, 0)));
+        let r = t
+            .build(&nodes("[1.0, 1.0, 5.0, 1.0]"), &cache, false)
+            .unwrap();
+        let s = r.nodes.iter().find(|n| n.id == "s").unwrap();
+        assert_eq!(s.status, Status::Computed);
+        assert_eq!(s.patches.map(|p| (p.computed, p.cached)), Some((1, 3)));
+        assert_eq!(r.values["s"].as_ref(), &Val::Nums(vec![2.0, 3.0, 8.0, 5.0]));
+    }
+
+    #[test]
+    fn corrupt_entries_are_recomputed_not_trusted() {
+        let t = Bench::new();
+        let first = t.build(CHAIN, &t.cache(), false).unwrap();
+        // Flip a byte of every stored value.
+        let cas = t.dir.path().join("cache/cas");
+        for d in std::fs::read_dir(&cas).unwrap() {
+            for f in std::fs::read_dir(d.unwrap().path()).unwrap() {
+                let p = f.unwrap().path();
+                let mut b = std::fs::read(&p).unwrap();
+                b[0] ^= 0xff;
+                std::fs::write(&p, b).unwrap();
+            }
+        }
+        let r = t.build(CHAIN, &t.cache(), false).unwrap();
+        // The sink's value is the sum's, one stored object: once the sum
+        // is recomputed and stored again, the sink finds it intact.
+        for id in ["a", "r", "b", "s"] {
+            assert_eq!(status(&r, id), Status::Computed, "{id}");
+        }
+        let reason = r.nodes[0].reason.as_deref().unwrap();
+        assert!(reason.contains("corrupt"), "{reason}");
+        let digests = |r: &BuildReport<Val>| -> Vec<String> {
+            r.nodes.iter().map(|n| n.digest.clone()).collect()
+        };
+        assert_eq!(digests(&r), digests(&first));
+    }
+
+    #[test]
+    fn cycles_and_wrong_types_are_refused_at_their_node() {
+        let t = Bench::new();
+        let e = t
+            .build(
+                r#""a": Round(input: "b"), "b": Round(input: "a")"#,
+                &t.cache(),
+                false,
+            )
+            .unwrap_err();
+        assert_eq!(e.kind, GraphErrorKind::Cycle);
+        assert!(e.message.contains("a, b"), "{}", e.message);
+        let e = t
+            .build(
+                r#""a": Const(values: [1.0]), "l": Label(input: "a"), "r": Round(input: "l")"#,
+                &t.cache(),
+                false,
+            )
+            .unwrap_err();
+        assert_eq!(e.kind, GraphErrorKind::TypeMismatch);
+        assert!(
+            e.message
+                .contains("needs a list of numbers but \"l\" (Label) produces a text"),
+            "{}",
+            e.message
+        );
+        let e = t
+            .build(r#""a": Cnst(values: [1.0])"#, &t.cache(), false)
+            .unwrap_err();
+        assert_eq!(e.kind, GraphErrorKind::UnknownKind);
+        assert_eq!(e.help.as_deref(), Some("did you mean `Const`?"));
+    }
+
+    #[test]
+    fn locked_builds_write_nothing_and_report_changes() {
+        let t = Bench::new();
+        let cache = t.cache();
+        let r = t.build(CHAIN, &cache, true).unwrap();
+        assert!(r.would_change());
+        assert_eq!(r.outputs[0].status, OutputStatus::WouldChange);
+        assert!(!t.dir.path().join("out/s.txt").exists());
+        t.build(CHAIN, &cache, false).unwrap();
+        let r = t.build(CHAIN, &cache, true).unwrap();
+        assert!(!r.would_change());
+        let r = t
+            .build(&CHAIN.replace("10.0", "11.0"), &cache, true)
+            .unwrap();
+        assert!(r.would_change());
+        let out = std::fs::read_to_string(t.dir.path().join("out/s.txt")).unwrap();
+        assert_eq!(out, "11\n22\n");
+    }
+
+    #[test]
+    fn shards_share_the_patches_and_the_final_build_computes_none() {
+        use crate::graph::node::Shard;
+        let t = Bench::new();
+        let cache = t.cache();
+        let nodes = r#""a": Const(values: [1.0, 2.0, 3.0, 4.0, 5.0]),
+            "b": Const(values: [1.0, 1.0, 1.0, 1.0, 1.0]), "s": Sum(a: "a", b: "b"),
+            "r": Round(input: "s"), "out": Sink(input: "r", path: "s.txt")"#;
+        let path = t.dir.path().join("g.ron");
+        let g = parse::<Toy>(&path, &format!("Graph(format: 1, nodes: {{ {nodes} }})")).unwrap();
+        assert_eq!(crate::graph::shards::shard_rounds(&g).unwrap(), 1);
+        let mut computed = Vec::new();
+        for index in 0..2 {
+            let opts = BuildOptions {
+                shard: Some(Shard { index, count: 2 }),
+                ..t.opts(false)
+            };
+            let r = build(&g, &cache, &opts, &|_| {}).unwrap();
+            let s = r.nodes.iter().find(|n| n.id == "s").unwrap();
+            computed.push(s.patches.unwrap().computed);
+            // Each shard makes its own patches and leaves the sum to the
+            // final build (no later patch-wise work needs it).
+            assert_eq!(s.status, Status::Deferred);
+            assert_eq!(status(&r, "out"), Status::Skipped);
+            assert!(r.outputs.is_empty());
+            assert!(!t.dir.path().join("out/s.txt").exists());
+        }
+        computed.sort();
+        assert_eq!(computed, [2, 3]);
+        let r = t.build(nodes, &cache, false).unwrap();
+        let s = r.nodes.iter().find(|n| n.id == "s").unwrap();
+        assert_eq!(s.status, Status::Computed);
+        assert_eq!(s.patches.map(|p| (p.computed, p.cached)), Some((0, 5)));
+        assert_eq!(r.outputs[0].status, OutputStatus::Written);
+        let out = std::fs::read_to_string(t.dir.path().join("out/s.txt")).unwrap();
+        assert_eq!(out, "2\n3\n4\n5\n6\n");
+        let progress = crate::graph::shards::shard_progress(&g, &cache);
+        assert_eq!(progress.len(), 2);
+        assert_eq!(progress.iter().map(|p| p.done).sum::<usize>(), 5);
+    }
+
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let t = Bench::new();
+        let path = t.dir.path().join("g.ron");
+        let g = parse::<Toy>(&path, &format!("Graph(format: 1, nodes: {{ {CHAIN} }})")).unwrap();
+        let digests = |jobs| {
+            let opts = BuildOptions {
+                jobs: Some(jobs),
+                ..t.opts(true)
+            };
+            let r = build(&g, &Cache::new(None, 1 << 20), &opts, &|_| {}).unwrap();
+            r.nodes.iter().map(|n| n.digest.clone()).collect::<Vec<_>>()
+        };
+        assert_eq!(digests(1), digests(3));
+    }
+}
