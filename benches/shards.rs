@@ -1,21 +1,24 @@
 //! Sharded builds against one build of the same Cascade world, in the same
 //! run (`cargo bench --bench shards [-- TILE.tif [SHARDS]]`): CPU seconds of
 //! every shard of every round plus the merge over the single build's, the
-//! largest shard's CPU over the mean, and the bytes stored in the shared
-//! cache per patch (what a remote cache would move: each patch is written
-//! once and read once by the build that assembles it). Every build runs on
-//! one thread (`-j 1`), so that CPU seconds count work, not waiting. The
-//! world: a whole SRTM tile of `../shared/dem` (default N28E083, the
-//! Annapurna range) at 90 m, reduced to 3240 m and cascaded back through the
-//! shipped models; its outputs are checked identical.
+//! largest shard's CPU over the mean, and the bytes that went through the
+//! shared remote cache per patch, each shard and the merge reading it
+//! through a local tier of its own (as machines of their own would). The
+//! remote cache is the S3 server at `STYLEDEM_TEST_S3_ENDPOINT`
+//! (tests/tools/s3.sh) when that is set, otherwise a `file://` store. Every
+//! build runs on one thread (`-j 1`), so that CPU seconds count work, not
+//! waiting. The world: a whole SRTM tile of `../shared/dem` (default
+//! N28E083, the Annapurna range) at 90 m, reduced to 3240 m and cascaded
+//! back through the shipped models; its outputs are checked identical.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// Runs `styledem ARGS` and returns its CPU seconds (user + system), from
 /// bash's `times` for its child.
-fn cpu(args: &[&str]) -> f64 {
+fn cpu(args: &[&str], env: &[(&str, String)]) -> f64 {
     let out = Command::new("bash")
+        .envs(env.iter().map(|(k, v)| (k, v)))
         .arg("-c")
         .arg(r#""$@" >/dev/null 2>"$STYLEDEM_BENCH_ERR"; s=$?; times; exit $s"#)
         .arg("_")
@@ -107,22 +110,87 @@ fn main() {
     .unwrap();
     let g = graph.to_str().unwrap();
     let path = |p: &str| d.join(p).to_string_lossy().into_owned();
-    let (c1, o1, cn, on) = (path("c1"), path("o1"), path("cn"), path("on"));
-    let single = cpu(&["build", g, "--cache", &c1, "--out", &o1, "-j", "1"]);
+    let (c1, o1, on) = (path("c1"), path("o1"), path("on"));
+    // The remote cache and the environment that reaches it.
+    let (url, env, server) = match std::env::var("STYLEDEM_TEST_S3_ENDPOINT") {
+        Ok(endpoint) if !endpoint.is_empty() => {
+            let t = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_nanos();
+            let env = vec![
+                ("AWS_ACCESS_KEY_ID", "bench".to_string()),
+                ("AWS_SECRET_ACCESS_KEY", "bench".to_string()),
+                ("AWS_REGION", "us-east-1".to_string()),
+                ("AWS_ENDPOINT_URL", endpoint.clone()),
+                ("AWS_ALLOW_HTTP", "true".to_string()),
+            ];
+            (
+                format!("s3://styledem-test/bench-{t}"),
+                env,
+                format!("S3 at {endpoint}"),
+            )
+        }
+        _ => {
+            let u = url::Url::from_directory_path(d.join("remote")).unwrap();
+            (u.to_string(), Vec::new(), "a file:// store".to_string())
+        }
+    };
+    let single = cpu(&["build", g, "--cache", &c1, "--out", &o1, "-j", "1"], &env);
+    let report = |name: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(d.join(name)).unwrap()).unwrap()
+    };
     let rounds = {
         let g = styledem::nodes::load(&graph).unwrap();
         styledem::graph::shards::shard_rounds(&g).unwrap()
     };
     let mut per_shard = vec![0.0; shards];
-    for _ in 0..rounds {
+    let mut reports = Vec::new();
+    for r in 0..rounds {
         for (i, t) in per_shard.iter_mut().enumerate() {
             let s = format!("{i}/{shards}");
-            *t += cpu(&[
-                "build", g, "--cache", &cn, "--out", &on, "-j", "1", "--shard", &s,
-            ]);
+            let (tier, rep) = (path(&format!("tier-{i}")), format!("r{r}-{i}.json"));
+            *t += cpu(
+                &[
+                    "build",
+                    g,
+                    "--cache",
+                    &url,
+                    "--local-cache",
+                    &tier,
+                    "--out",
+                    &on,
+                    "-j",
+                    "1",
+                    "--shard",
+                    &s,
+                    "--report",
+                    &path(&rep),
+                ],
+                &env,
+            );
+            reports.push(report(&rep));
         }
     }
-    let merge = cpu(&["build", g, "--cache", &cn, "--out", &on, "-j", "1"]);
+    let merge = cpu(
+        &[
+            "build",
+            g,
+            "--cache",
+            &url,
+            "--local-cache",
+            &path("tier-merge"),
+            "--out",
+            &on,
+            "-j",
+            "1",
+            "--report",
+            &path("merge.json"),
+        ],
+        &env,
+    );
+    let merged = report("merge.json");
+    reports.push(merged.clone());
     assert_eq!(
         files(Path::new(&o1)),
         files(Path::new(&on)),
@@ -131,25 +199,35 @@ fn main() {
     let total: f64 = per_shard.iter().sum::<f64>() + merge;
     let mean = per_shard.iter().sum::<f64>() / shards as f64;
     let max = per_shard.iter().cloned().fold(0.0, f64::max);
-    // The patches' objects: those of a patch's size (the fine model's
-    // 128² and the coarse model's 64², f32 plus a header).
-    let objects = files(&Path::new(&cn).join("cas"));
-    let patch = |n: usize| (n * n * 4)..(n * n * 4 + 200);
-    let patch_objects: Vec<usize> = objects
-        .iter()
-        .map(|(_, b)| b.len())
-        .filter(|l| patch(128).contains(l) || patch(64).contains(l))
-        .collect();
-    let patch_bytes: usize = patch_objects.iter().sum();
+    let node = |id: &str| {
+        merged["nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|n| n["id"] == id)
+            .unwrap()
+            .clone()
+    };
+    let patches = node("world")["patches"]["cached"].as_u64().unwrap();
+    let traffic = |field: &str| -> u64 {
+        reports
+            .iter()
+            .map(|r| r["cache_traffic"][field].as_u64().unwrap_or(0))
+            .sum()
+    };
+    let (up, down) = (traffic("bytes_written"), traffic("bytes_read"));
     println!(
-        "{}: {rounds} rounds × {shards} shards; single build {single:.1} CPU-s; shards + merge \
-         {total:.1} CPU-s (merge {merge:.1}): ratio {:.3} (goal ≤ 1.1); largest shard / mean \
-         {:.3} (goal ≤ 1.1; shards {per_shard:.1?}); {} patches, {:.1} KB stored per patch, \
-         written once and read once; outputs identical",
+        "{}: {rounds} rounds × {shards} shards through {server}; single build {single:.1} CPU-s; \
+         shards + merge {total:.1} CPU-s (merge {merge:.1}): ratio {:.3} (goal ≤ 1.1); largest \
+         shard / mean {:.3} (goal ≤ 1.1; shards {per_shard:.1?}); {patches} patches; through the \
+         remote cache {:.1} MB written, {:.1} MB read, {} requests: {:.1} KB per patch; outputs \
+         identical",
         tile.display(),
         total / single,
         max / mean,
-        patch_objects.len(),
-        patch_bytes as f64 / patch_objects.len().max(1) as f64 / 1e3,
+        up as f64 / 1e6,
+        down as f64 / 1e6,
+        traffic("requests"),
+        (up + down) as f64 / patches.max(1) as f64 / 1e3,
     );
 }

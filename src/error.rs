@@ -84,6 +84,16 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+
+    /// A remote store of the cache (S3, a shared file system) could not be
+    /// opened or failed a request (`what`: the request and the object).
+    #[error("{}: {what}: {source}", excerpt(url))]
+    Store {
+        url: String,
+        what: String,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
 impl Error {

@@ -50,6 +50,7 @@ fuzz_target!(|data: &[u8]| {
         locked: false,
         allow_outside_out: false,
         shard: None,
+        values: false,
     };
     match styledem::graph::build(&g, &cache, &opts, &|_| {}) {
         Ok(report) => {

@@ -85,11 +85,24 @@ pub fn slurm(a: SlurmArgs) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&scripts)
         .with_context(|| format!("cannot create {}", scripts.display()))?;
     let exe = std::env::current_exe().context("cannot find the styledem executable")?;
+    // A remote cache is passed on as it is, read through a directory of
+    // the node the job runs on (the credentials reach the jobs in the
+    // environment sbatch exports); a local one is made absolute.
+    let cache = match a.run.cache_url() {
+        Some(url) => format!(
+            "{} --local-cache {}",
+            quote(url),
+            match a.run.local_cache() {
+                Some(d) => quote(&absolute(d)?.display().to_string()),
+                None => "\"${TMPDIR:-/tmp}/styledem-cache\"".to_string(),
+            }
+        ),
+        None => quote(&absolute(&a.run.cache_dir())?.display().to_string()),
+    };
     let common = format!(
-        "{} build {} --cache {} --out {}{}",
+        "{} build {} --cache {cache} --out {}{}",
         quote(&exe.display().to_string()),
         quote(&graph.display().to_string()),
-        quote(&absolute(&a.run.cache_dir())?.display().to_string()),
         quote(&absolute(&a.run.out_dir())?.display().to_string()),
         a.run.jobs.map_or(String::new(), |j| format!(" --jobs {j}"))
             + if a.run.allow_outside_out {
@@ -169,12 +182,12 @@ pub struct StatusArgs {
 pub fn status(a: StatusArgs) -> anyhow::Result<ExitCode> {
     let g = styledem::nodes::load(&a.run.graph)?;
     let rounds = styledem::graph::shards::shard_rounds(&g)?;
-    let cache = a.run.cache();
+    let cache = a.run.cache()?;
     let all = styledem::graph::shards::shard_progress(&g, &cache);
     println!(
         "{}: {rounds} round(s) of patch-wise work; cache {}",
         a.run.graph.display(),
-        a.run.cache_dir().display()
+        a.run.cache_shown()
     );
     if all.is_empty() {
         println!("no shard of this graph has reported to this cache");
@@ -229,10 +242,18 @@ pub struct K8sArgs {
     /// CPUs each shard requests (and uses: `-j`).
     #[arg(long, value_name = "N", default_value_t = 1)]
     cpus: usize,
+    /// With a remote --cache: the Secret whose keys (AWS_ACCESS_KEY_ID,
+    /// AWS_SECRET_ACCESS_KEY, AWS_ENDPOINT_URL …) become the containers'
+    /// environment, so that no credential is in the manifests.
+    #[arg(long, value_name = "NAME")]
+    env_secret: Option<String>,
     /// Where to write the manifests (default: k8s/ beside the graph).
     #[arg(long, value_name = "DIR")]
     manifests: Option<PathBuf>,
 }
+
+/// Where a pod keeps its copy of what it reads from a remote cache.
+const LOCAL_CACHE: &str = "/styledem-local-cache";
 
 /// A name Kubernetes takes (RFC 1123 label: lower case, digits, `-`).
 fn k8s_name(s: &str) -> String {
@@ -273,6 +294,19 @@ fn job(a: &K8sArgs, name: &str, shards: Option<usize>, args: Vec<String>) -> ser
             },
         },
     });
+    if a.run.cache_url().is_some() {
+        let pod = &mut spec["template"]["spec"];
+        if let Some(v) = pod["volumes"].as_array_mut() {
+            v.push(json!({ "name": "local-cache", "emptyDir": {} }));
+        }
+        let c = &mut pod["containers"][0];
+        if let Some(v) = c["volumeMounts"].as_array_mut() {
+            v.push(json!({ "name": "local-cache", "mountPath": LOCAL_CACHE }));
+        }
+        if let Some(secret) = &a.env_secret {
+            c["envFrom"] = json!([{ "secretRef": { "name": secret } }]);
+        }
+    }
     if let Some(n) = shards {
         spec["completionMode"] = json!("Indexed");
         spec["completions"] = json!(n);
@@ -306,7 +340,18 @@ pub fn k8s(a: K8sArgs) -> anyhow::Result<ExitCode> {
         Ok(Path::new(&a.mount).join(rel).display().to_string())
     };
     let graph = inside(&a.run.graph, "the graph")?;
-    let cache = inside(&a.run.cache_dir(), "the cache")?;
+    // A remote cache is read through a scratch volume of each pod.
+    let cache = match a.run.cache_url() {
+        Some(url) => vec![
+            url.to_string(),
+            "--local-cache".to_string(),
+            LOCAL_CACHE.to_string(),
+        ],
+        None => vec![inside(&a.run.cache_dir(), "the cache")?],
+    };
+    if a.env_secret.is_some() && a.run.cache_url().is_none() {
+        return Err(Usage("--env-secret is for a remote --cache (s3://…)".into()).into());
+    }
     let out = inside(&a.run.out_dir(), "the output directory")?;
     let stem = k8s_name(
         &a.run
@@ -321,10 +366,9 @@ pub fn k8s(a: K8sArgs) -> anyhow::Result<ExitCode> {
     )?;
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let common = |extra: &[&str]| -> Vec<String> {
-        let mut v: Vec<String> = ["build", &graph, "--cache", &cache, "--out", &out]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+        let mut v: Vec<String> = vec!["build".into(), graph.clone(), "--cache".into()];
+        v.extend(cache.iter().cloned());
+        v.extend(["--out".to_string(), out.clone()]);
         v.extend(["-j".to_string(), a.cpus.to_string()]);
         if a.run.allow_outside_out {
             v.push("--allow-outside-out".into());

@@ -19,9 +19,16 @@ pub struct RunArgs {
     /// Output directory for Export paths (default: the graph's directory).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
-    /// Cache directory (default: .styledem/cache beside the graph).
+    /// The cache: a directory (default: .styledem/cache beside the graph),
+    /// or a store that shards on other machines share, `s3://BUCKET/PREFIX`
+    /// (credentials and endpoint from the AWS_* environment variables) or
+    /// `file:///PATH` (a shared file system), read through --local-cache.
+    #[arg(long, value_name = "DIR|URL")]
+    cache: Option<String>,
+    /// With a remote --cache: the local directory that keeps a copy of what
+    /// is read from it (default: .styledem/cache beside the graph).
     #[arg(long, value_name = "DIR")]
-    cache: Option<PathBuf>,
+    local_cache: Option<PathBuf>,
     /// Worker threads (default: one per core).
     #[arg(short = 'j', long, value_name = "N")]
     pub jobs: Option<usize>,
@@ -50,21 +57,52 @@ impl RunArgs {
             .to_path_buf()
     }
 
-    pub fn cache(&self) -> Cache {
-        Cache::new(
-            Some(self.cache_dir()),
-            styledem::graph::cache::DEFAULT_MEMORY_BYTES,
-        )
+    /// The cache that --cache names, opened (a remote store is only
+    /// configured: nothing is requested yet).
+    pub fn cache(&self) -> anyhow::Result<Cache> {
+        let memory = styledem::graph::cache::DEFAULT_MEMORY_BYTES;
+        Ok(match self.cache_url() {
+            Some(url) => {
+                let remote = styledem::io::store::RemoteStore::open(url)?;
+                Cache::with_remote(Some(self.cache_dir()), Box::new(remote), memory)
+            }
+            None => Cache::new(Some(self.cache_dir()), memory),
+        })
+    }
+
+    /// The remote store's URL, when --cache names one.
+    pub fn cache_url(&self) -> Option<&str> {
+        self.cache
+            .as_deref()
+            .filter(|c| styledem::io::store::is_url(c))
+    }
+
+    /// The local cache directory: --cache, or with a remote --cache the
+    /// read-through tier (--local-cache).
+    pub fn cache_dir(&self) -> PathBuf {
+        let default = || self.graph_dir().join(".styledem").join("cache");
+        match (&self.cache, self.cache_url()) {
+            (_, Some(_)) => self.local_cache.clone().unwrap_or_else(default),
+            (Some(dir), None) => PathBuf::from(dir),
+            (None, None) => default(),
+        }
+    }
+
+    /// --local-cache, when given.
+    pub fn local_cache(&self) -> Option<&std::path::Path> {
+        self.local_cache.as_deref()
+    }
+
+    /// Where the cache is, as messages name it.
+    pub fn cache_shown(&self) -> String {
+        match self.cache_url() {
+            Some(url) => format!("{url} (read through {})", self.cache_dir().display()),
+            None => self.cache_dir().display().to_string(),
+        }
     }
 
     pub fn out_dir(&self) -> PathBuf {
         self.out.clone().unwrap_or_else(|| self.graph_dir())
-    }
-
-    pub fn cache_dir(&self) -> PathBuf {
-        self.cache
-            .clone()
-            .unwrap_or_else(|| self.graph_dir().join(".styledem").join("cache"))
     }
 
     fn options(&self, explain: bool, locked: bool) -> BuildOptions {
@@ -75,6 +113,7 @@ impl RunArgs {
             locked,
             allow_outside_out: self.allow_outside_out,
             shard: None,
+            values: false,
         }
     }
 }
@@ -157,7 +196,7 @@ pub fn build(a: BuildArgs) -> anyhow::Result<ExitCode> {
         e
     };
     let g = styledem::nodes::load(graph).map_err(|e| failed(e.into()))?;
-    let cache = a.run.cache();
+    let cache = a.run.cache().map_err(failed)?;
     let opts = BuildOptions {
         shard: a.shard,
         ..a.run.options(a.explain, a.locked)
@@ -281,6 +320,16 @@ pub fn build(a: BuildArgs) -> anyhow::Result<ExitCode> {
             );
         }
     }
+    if let (Some(t), Some(url)) = (&r.cache_traffic, a.run.cache_url()) {
+        info!(
+            "cache {url}: {} objects read ({:.1} MB), {} written ({:.1} MB), {} requests",
+            t.objects_read,
+            t.bytes_read as f64 / 1e6,
+            t.objects_written,
+            t.bytes_written as f64 / 1e6,
+            t.requests
+        );
+    }
     if let Some(p) = &a.report {
         super::write_json(p, &r)?;
     }
@@ -298,9 +347,13 @@ pub fn watch(a: WatchArgs) -> anyhow::Result<ExitCode> {
         debounce_ms,
         serve,
     } = a;
-    let cache = run.cache();
+    let cache = run.cache()?;
     let opts = styledem::graph::watch::WatchOptions {
-        build: run.options(false, false),
+        // The live page shows every node's value.
+        build: BuildOptions {
+            values: true,
+            ..run.options(false, false)
+        },
         poll,
         debounce: std::time::Duration::from_millis(debounce_ms),
     };

@@ -1,21 +1,31 @@
-//! The two-tier cache of node values, keyed by cache key.
+//! The cache of node values, keyed by cache key, in up to three tiers.
 //!
 //! - Memory: recently used values, bounded in bytes (least recently used out).
-//! - Disk: a content-addressed store under the cache directory: `ac/KEY`
-//!   holds the key itself and the digest of the value computed for it (an
-//!   entry moved or copied under another key's name is refused: it is bound
-//!   to its key), `cas/DI/DIGEST` the value's canonical bytes. Every file is written to a temporary and
-//!   renamed, so concurrent builds sharing a directory never see half an
-//!   entry; a value read back is checked against its digest, and a corrupt or
-//!   truncated entry is deleted and reported as a miss, never trusted.
+//! - Local: a content-addressed store in the cache directory
+//!   ([`DirStore`]): `ac/KEY` holds the key itself and the digest of the
+//!   value computed for it (an entry moved or copied under another key's
+//!   name is refused: it is bound to its key), `cas/DI/DIGEST` the value's
+//!   canonical bytes.
+//! - Remote (optional): the same objects in a store the shards of a build
+//!   share ([`RemoteStore`]: S3 or a shared file system), written once
+//!   (put-if-absent) and read through the local tier, which keeps a copy
+//!   of each object read.
+//!
+//! Objects are written whole (a temporary renamed or linked into place, one
+//! request on S3), values before the entries that name them, so concurrent
+//! builds never see half an entry. A value read back from any tier is
+//! checked against its digest; a corrupt or truncated object is deleted
+//! from its tier and reported as a miss, never trusted.
+//!
+//! [`RemoteStore`]: crate::io::store::RemoteStore
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use super::node::EngineValue;
 use crate::digest::{Digest, hex};
+use crate::io::store::{DirStore, Store, Traffic};
 
 /// Default bound of the memory tier.
 pub const DEFAULT_MEMORY_BYTES: usize = 2 << 30;
@@ -52,80 +62,164 @@ pub enum Lookup<V> {
     },
 }
 
+/// Result of [`Cache::entry`].
+pub enum Entry<V> {
+    /// The value's digest, and the value when the memory tier has it.
+    Found(Digest, Option<Arc<V>>),
+    Missing {
+        corrupt: bool,
+    },
+}
+
+/// What one store tier holds for a key.
+enum Tier<V> {
+    /// The value, its digest, its entry and its bytes (to copy them into
+    /// the local tier).
+    Hit(V, Digest, String, Vec<u8>),
+    Miss,
+    Corrupt,
+}
+
 /// The cache of one engine's values.
 pub struct Cache<V> {
-    dir: Option<PathBuf>,
+    local: Option<DirStore>,
+    remote: Option<Box<dyn Store>>,
     mem: Mutex<Mem<V>>,
     limit: usize,
 }
 
-static TMP: AtomicU64 = AtomicU64::new(0);
+fn ac_name(key: &Digest) -> String {
+    format!("ac/{}", hex(key))
+}
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir)?;
-    let tmp = dir.join(format!(
-        ".{}{}.{}",
-        crate::io::TEMP_MARK,
-        std::process::id(),
-        TMP.fetch_add(1, Ordering::Relaxed)
-    ));
-    // A temporary left by a failed write (a full disk) is removed, so it
-    // does not hold the space that later builds need.
-    std::fs::write(&tmp, bytes)
-        .and_then(|()| std::fs::rename(&tmp, path))
-        .inspect_err(|_| {
-            let _ = std::fs::remove_file(&tmp);
-        })
+fn cas_name(digest: &Digest) -> String {
+    let h = hex(digest);
+    format!("cas/{}/{h}", &h[..2])
+}
+
+fn record_name(name: &str) -> String {
+    format!("records/{name}")
 }
 
 impl<V: EngineValue> Cache<V> {
-    /// A cache with a disk tier in `dir` (none when `None`) and a memory tier
-    /// of at most `memory_bytes`.
+    /// A cache with a local tier in `dir` (none when `None`) and a memory
+    /// tier of at most `memory_bytes`.
     pub fn new(dir: Option<PathBuf>, memory_bytes: usize) -> Cache<V> {
-        // Temporaries of writes that a kill interrupted, swept at most once
-        // an hour (the sweep lists every entry; a failed write removes its
-        // own temporary at once).
-        if let Some(d) = &dir {
-            let marker = d.join(".swept");
-            let due = std::fs::metadata(&marker)
-                .and_then(|m| m.modified())
-                .ok()
-                .and_then(|t| t.elapsed().ok())
-                .is_none_or(|age| age >= std::time::Duration::from_secs(3600));
-            if due {
-                crate::io::remove_stale_temps(&d.join("ac"));
-                if let Ok(entries) = std::fs::read_dir(d.join("cas")) {
-                    for e in entries.flatten() {
-                        crate::io::remove_stale_temps(&e.path());
-                    }
-                }
-                let _ = std::fs::write(&marker, b"");
-            }
-        }
         Cache {
-            dir,
+            local: dir.map(DirStore::open),
+            remote: None,
             mem: Mutex::new(Mem::default()),
             limit: memory_bytes,
         }
     }
 
+    /// A cache whose values are shared through `remote`, read through the
+    /// local tier in `dir` (none when `None`).
+    pub fn with_remote(
+        dir: Option<PathBuf>,
+        remote: Box<dyn Store>,
+        memory_bytes: usize,
+    ) -> Cache<V> {
+        Cache {
+            remote: Some(remote),
+            ..Cache::new(dir, memory_bytes)
+        }
+    }
+
+    /// The local tier's directory.
     pub fn dir(&self) -> Option<&Path> {
-        self.dir.as_deref()
+        self.local.as_ref().map(DirStore::root)
     }
 
-    fn ac_path(&self, key: &Digest) -> Option<PathBuf> {
-        self.dir.as_ref().map(|d| d.join("ac").join(hex(key)))
+    /// What has moved to and from the remote tier (none without one).
+    pub fn traffic(&self) -> Option<Traffic> {
+        self.remote.as_ref().map(|r| r.traffic())
     }
 
-    fn cas_path(&self, digest: &Digest) -> Option<PathBuf> {
-        let h = hex(digest);
-        self.dir
-            .as_ref()
-            .map(|d| d.join("cas").join(&h[..2]).join(h))
+    /// What `store` holds for `key`, verified; a bad object is removed.
+    fn read_tier(store: &dyn Store, key: &Digest) -> Tier<V> {
+        let ac = ac_name(key);
+        // A store that cannot be read is a miss: the value is computed.
+        let Ok(Some(text)) = store.get(&ac) else {
+            return Tier::Miss;
+        };
+        // "KEY DIGEST"; anything else (another key's entry, an entry of an
+        // older format, garbage) is dropped.
+        let text = String::from_utf8_lossy(&text).trim().to_string();
+        let digest = match text.split_once(' ') {
+            Some((k, d)) if parse_hex(k) == Some(*key) => parse_hex(d),
+            _ => None,
+        };
+        let Some(digest) = digest else {
+            let _ = store.remove(&ac);
+            return Tier::Corrupt;
+        };
+        let cas = cas_name(&digest);
+        let bytes = match store.get(&cas) {
+            Ok(Some(b)) => b,
+            // An entry whose value is gone is dropped too, so that a value
+            // computed again can be entered (entries are written once).
+            Ok(None) => {
+                let _ = store.remove(&ac);
+                return Tier::Corrupt;
+            }
+            Err(_) => return Tier::Miss,
+        };
+        if *blake3::hash(&bytes).as_bytes() != digest {
+            let _ = store.remove(&cas);
+            return Tier::Corrupt;
+        }
+        match V::from_bytes(&bytes) {
+            Ok(v) => Tier::Hit(v, digest, text, bytes),
+            Err(_) => {
+                let _ = store.remove(&cas);
+                Tier::Corrupt
+            }
+        }
     }
 
-    /// Looks a cache key up, memory first, then disk.
+    /// The digest of the value stored under `key`, from its entry, with no
+    /// value read (unless the memory tier has it): memory, then the local
+    /// tier, then the remote one; an entry counts where its value's object
+    /// exists. The value itself is checked when it is read ([`Cache::get`]).
+    pub fn entry(&self, key: &Digest) -> Entry<V> {
+        if let Ok(m) = self.mem.lock()
+            && let Some(e) = m.map.get(key)
+        {
+            return Entry::Found(e.digest, Some(e.value.clone()));
+        }
+        let mut corrupt = false;
+        let tiers = self
+            .local
+            .iter()
+            .map(|l| l as &dyn Store)
+            .chain(self.remote.as_deref());
+        for store in tiers {
+            let ac = ac_name(key);
+            let Ok(Some(text)) = store.get(&ac) else {
+                continue;
+            };
+            let text = String::from_utf8_lossy(&text);
+            let digest = match text.trim().split_once(' ') {
+                Some((k, d)) if parse_hex(k) == Some(*key) => parse_hex(d),
+                _ => None,
+            };
+            match digest {
+                Some(d) if store.exists(&cas_name(&d)).unwrap_or(false) => {
+                    return Entry::Found(d, None);
+                }
+                // An entry of another key or format, or whose value is gone.
+                _ => {
+                    let _ = store.remove(&ac);
+                    corrupt = true;
+                }
+            }
+        }
+        Entry::Missing { corrupt }
+    }
+
+    /// Looks a cache key up: memory, then the local tier, then the remote
+    /// one (whose objects are then copied into the local tier).
     pub fn get(&self, key: &Digest) -> Lookup<V> {
         if let Ok(mut m) = self.mem.lock() {
             m.tick += 1;
@@ -135,43 +229,35 @@ impl<V: EngineValue> Cache<V> {
                 return Lookup::Hit(e.value.clone(), e.digest);
             }
         }
-        let Some(ac) = self.ac_path(key) else {
-            return Lookup::Miss { corrupt: false };
-        };
-        let Ok(text) = std::fs::read_to_string(&ac) else {
-            return Lookup::Miss { corrupt: false };
-        };
-        // "KEY DIGEST"; anything else (another key's entry, an entry of an
-        // older format, garbage) is dropped.
-        let digest = match text.trim().split_once(' ') {
-            Some((k, d)) if parse_hex(k) == Some(*key) => parse_hex(d),
-            _ => None,
-        };
-        let Some(digest) = digest else {
-            let _ = std::fs::remove_file(&ac);
-            return Lookup::Miss { corrupt: true };
-        };
-        let Some(cas) = self.cas_path(&digest) else {
-            return Lookup::Miss { corrupt: false };
-        };
-        let Ok(bytes) = std::fs::read(&cas) else {
-            return Lookup::Miss { corrupt: true };
-        };
-        if *blake3::hash(&bytes).as_bytes() != digest {
-            let _ = std::fs::remove_file(&cas);
-            return Lookup::Miss { corrupt: true };
-        }
-        match V::from_bytes(&bytes) {
-            Ok(v) => {
-                let v = Arc::new(v);
-                self.put_mem(*key, v.clone(), digest);
-                Lookup::Hit(v, digest)
-            }
-            Err(_) => {
-                let _ = std::fs::remove_file(&cas);
-                Lookup::Miss { corrupt: true }
+        let mut corrupt = false;
+        if let Some(local) = &self.local {
+            match Self::read_tier(local, key) {
+                Tier::Hit(v, digest, _, _) => {
+                    let v = Arc::new(v);
+                    self.put_mem(*key, v.clone(), digest);
+                    return Lookup::Hit(v, digest);
+                }
+                Tier::Corrupt => corrupt = true,
+                Tier::Miss => {}
             }
         }
+        if let Some(remote) = &self.remote {
+            match Self::read_tier(remote.as_ref(), key) {
+                Tier::Hit(v, digest, entry, bytes) => {
+                    if let Some(local) = &self.local {
+                        let _ = local
+                            .put_new(&cas_name(&digest), &bytes)
+                            .and_then(|_| local.put(&ac_name(key), entry.as_bytes()));
+                    }
+                    let v = Arc::new(v);
+                    self.put_mem(*key, v.clone(), digest);
+                    return Lookup::Hit(v, digest);
+                }
+                Tier::Corrupt => corrupt = true,
+                Tier::Miss => {}
+            }
+        }
+        Lookup::Miss { corrupt }
     }
 
     fn put_mem(&self, key: Digest, value: Arc<V>, digest: Digest) {
@@ -204,18 +290,27 @@ impl<V: EngineValue> Cache<V> {
         }
     }
 
-    /// Stores a computed value under its cache key in both tiers; returns its digest.
-    pub fn put(&self, key: &Digest, value: Arc<V>) -> std::io::Result<Digest> {
+    /// Stores a computed value under its cache key in every tier; returns
+    /// its digest. In the remote tier the value is written only where it is
+    /// missing and the entry only where none is (a racing writer's equal
+    /// entry stands).
+    pub fn put(&self, key: &Digest, value: Arc<V>) -> crate::error::Result<Digest> {
         let bytes = value.to_bytes();
         let digest = *blake3::hash(&bytes).as_bytes();
-        if let (Some(cas), Some(ac)) = (self.cas_path(&digest), self.ac_path(key)) {
-            if !cas.exists() {
-                write_atomic(&cas, &bytes)?;
+        let (ac, cas) = (ac_name(key), cas_name(&digest));
+        let entry = format!("{} {}", hex(key), hex(&digest));
+        let remote = self.remote.as_ref().map_or(Ok(()), |r| {
+            if !r.exists(&cas)? {
+                r.put_new(&cas, &bytes)?;
             }
-            write_atomic(&ac, format!("{} {}", hex(key), hex(&digest)).as_bytes())?;
-        }
+            r.put_new(&ac, entry.as_bytes()).map(|_| ())
+        });
+        let local = self.local.as_ref().map_or(Ok(()), |l| {
+            l.put_new(&cas, &bytes)?;
+            l.put(&ac, entry.as_bytes())
+        });
         self.put_mem(*key, value, digest);
-        Ok(digest)
+        remote.and(local).map(|()| digest)
     }
 
     /// Keeps a value in the memory tier only (when the disk tier cannot be
@@ -231,32 +326,39 @@ impl<V: EngineValue> Cache<V> {
         self.mem.lock().map(|m| m.bytes).unwrap_or(0)
     }
 
-    /// Writes an auxiliary record (e.g. the explain records) atomically.
-    pub fn write_record(&self, name: &str, bytes: &[u8]) -> std::io::Result<()> {
-        match &self.dir {
-            Some(d) => write_atomic(&d.join("records").join(name), bytes),
+    /// The tier that holds the auxiliary records: the remote one, which
+    /// every shard reads, when there is one.
+    fn records_tier(&self) -> Option<&dyn Store> {
+        match &self.remote {
+            Some(r) => Some(r.as_ref()),
+            None => self.local.as_ref().map(|l| l as &dyn Store),
+        }
+    }
+
+    /// Writes an auxiliary record (the explain records, a shard's
+    /// progress), replacing the one of that name.
+    pub fn write_record(&self, name: &str, bytes: &[u8]) -> crate::error::Result<()> {
+        match self.records_tier() {
+            Some(s) => s.put(&record_name(name), bytes),
             None => Ok(()),
         }
     }
 
     pub fn read_record(&self, name: &str) -> Option<Vec<u8>> {
-        std::fs::read(self.dir.as_ref()?.join("records").join(name)).ok()
+        self.records_tier()?.get(&record_name(name)).ok().flatten()
     }
 
     /// The auxiliary records whose names start with `prefix`, in name order.
     pub fn records(&self, prefix: &str) -> Vec<Vec<u8>> {
-        let Some(dir) = &self.dir else {
+        let Some(s) = self.records_tier() else {
             return Vec::new();
         };
-        let mut names: Vec<String> = std::fs::read_dir(dir.join("records"))
-            .into_iter()
-            .flatten()
-            .flatten()
-            .filter_map(|e| e.file_name().into_string().ok())
-            .filter(|n| n.starts_with(prefix) && n.ends_with(".json"))
-            .collect();
-        names.sort();
-        names.iter().filter_map(|n| self.read_record(n)).collect()
+        s.list("records", prefix)
+            .unwrap_or_default()
+            .iter()
+            .filter(|n| n.ends_with(".json"))
+            .filter_map(|n| self.read_record(n))
+            .collect()
     }
 }
 
@@ -298,5 +400,41 @@ mod tests {
         // Written again, they are found.
         c.put(&k1, value(4)).unwrap();
         assert!(matches!(c.get(&k1), Lookup::Hit(..)));
+    }
+
+    #[test]
+    fn a_remote_tier_shares_values_is_read_through_and_drops_corrupt_objects() {
+        let dir = tempfile::tempdir().unwrap();
+        let remote_dir = dir.path().join("remote");
+        let url = url::Url::from_directory_path(&remote_dir).unwrap();
+        let remote = || Box::new(crate::io::store::RemoteStore::open(url.as_str()).unwrap());
+        let value = Arc::new(Val::Nums(vec![2.0; 16]));
+        let key = [7u8; 32];
+        let a = Cache::with_remote(Some(dir.path().join("a")), remote(), 0);
+        let digest = a.put(&key, value.clone()).unwrap();
+        // A second machine: its own local tier, the same remote.
+        let b = Cache::<Val>::with_remote(Some(dir.path().join("b")), remote(), 0);
+        assert!(matches!(b.get(&key), Lookup::Hit(_, d) if d == digest));
+        let t = b.traffic().unwrap();
+        assert_eq!((t.objects_read, t.objects_written), (2, 0));
+        // Read through: the second lookup is local, no request.
+        assert!(dir.path().join("b").join(ac_name(&key)).is_file());
+        assert!(matches!(b.get(&key), Lookup::Hit(..)));
+        assert_eq!(b.traffic().unwrap().requests, t.requests);
+        // A corrupted remote object is found out, removed, and written
+        // again by the next put.
+        let object = remote_dir.join(cas_name(&digest));
+        let mut bytes = std::fs::read(&object).unwrap();
+        bytes[3] ^= 1;
+        std::fs::write(&object, bytes).unwrap();
+        let c = Cache::<Val>::with_remote(Some(dir.path().join("c")), remote(), 0);
+        assert!(matches!(c.get(&key), Lookup::Miss { corrupt: true }));
+        assert!(!object.exists());
+        c.put(&key, value).unwrap();
+        let d = Cache::<Val>::with_remote(None, remote(), 0);
+        assert!(matches!(d.get(&key), Lookup::Hit(_, x) if x == digest));
+        // Records live in the remote tier, for every shard to read.
+        a.write_record("progress-1.json", b"{}").unwrap();
+        assert_eq!(d.records("progress-"), vec![b"{}".to_vec()]);
     }
 }

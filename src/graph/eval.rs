@@ -18,7 +18,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::artifacts::{Artifacts, Outcome};
-use super::cache::{Cache, Lookup};
+use super::cache::{Cache, Entry, Lookup};
 use super::error::{GraphError, GraphErrorKind};
 use super::format::{FORMAT_VERSION, Graph};
 use super::hash::hash_params;
@@ -46,6 +46,10 @@ pub struct BuildOptions {
     /// Build one shard's share of the patch-wise work into the cache, and
     /// write no output (the final build without it does).
     pub shard: Option<Shard>,
+    /// Keep every node's value in the report (`BuildReport::values`, for
+    /// viewers such as the live page); otherwise it holds the values the
+    /// build needed, and a cached value no node needs is not read.
+    pub values: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -129,6 +133,9 @@ pub struct BuildReport<V> {
     /// The shard this build was, if sharded.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub shard: Option<Shard>,
+    /// What this build moved to and from the cache's remote tier.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cache_traffic: Option<crate::io::store::Traffic>,
     pub ms: f64,
     /// Every node's value, by name, for viewers of the build (the live page).
     #[serde(skip)]
@@ -177,15 +184,22 @@ fn records_name<N>(g: &Graph<N>) -> String {
 
 struct Done<V> {
     report: NodeReport,
-    value: Arc<V>,
+    /// The value, once something needed it: a node found in the cache is
+    /// known by its entry's digest, and its value is read only when a node
+    /// that runs, an output or `BuildOptions::values` needs it.
+    value: std::sync::OnceLock<Arc<V>>,
     digest: Digest,
+    key: Digest,
+    params_key: Digest,
+    /// Computed again when its stored value was found bad after its entry.
+    recomputed: std::sync::atomic::AtomicBool,
     record: NodeRecord,
 }
 
 /// What running a node gave: its value, or (a sharded build) its share of
 /// patches, the rest left to other shards.
 enum Ran<V> {
-    Done(Done<V>),
+    Done(Box<Done<V>>),
     Deferred(NodeReport),
 }
 
@@ -209,6 +223,7 @@ pub fn build_cancellable<N: NodeKind>(
     cancel: Option<&std::sync::atomic::AtomicBool>,
 ) -> Result<BuildReport<N::Value>, GraphError> {
     let t0 = Instant::now();
+    let traffic0 = cache.traffic();
     let cancelled = || cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::SeqCst));
     let superseded = || {
         g.error(
@@ -262,6 +277,13 @@ pub fn build_cancellable<N: NodeKind>(
     // Each file is read and hashed once per build, however many nodes use it
     // (every node of a model hashes the model's weights into its key).
     let file_digests = FileDigests::default();
+    let run = Run {
+        g,
+        cache,
+        opts,
+        file_digests: &file_digests,
+        share: share.as_ref(),
+    };
     for l in 0..depth {
         if cancelled() {
             return Err(superseded());
@@ -292,13 +314,6 @@ pub fn build_cancellable<N: NodeKind>(
             on_node(&r);
             unfinished.insert(id.clone(), r);
         }
-        let run = Run {
-            g,
-            cache,
-            opts,
-            file_digests: &file_digests,
-            share: share.as_ref(),
-        };
         let results: Vec<Result<Ran<N::Value>, GraphError>> = pool.install(|| {
             ids.par_iter()
                 .map(|id| run_node(&run, id, &done, previous.get(id.as_str())))
@@ -308,7 +323,7 @@ pub fn build_cancellable<N: NodeKind>(
             match r? {
                 Ran::Done(d) => {
                     on_node(&d.report);
-                    done.insert(d.report.id.clone(), d);
+                    done.insert(d.report.id.clone(), *d);
                 }
                 Ran::Deferred(r) => {
                     on_node(&r);
@@ -329,7 +344,8 @@ pub fn build_cancellable<N: NodeKind>(
             continue;
         }
         let mut out = Artifacts::new(&opts.out_dir, txn, opts.locked);
-        let r = node.write(&done[id].value, &mut out);
+        let value = run.value(id, &done)?;
+        let r = node.write(&value, &mut out);
         let field = out.field;
         let written = std::mem::take(&mut out.written);
         r.map_err(|e| {
@@ -364,6 +380,17 @@ pub fn build_cancellable<N: NodeKind>(
         })?;
     }
 
+    let values: BTreeMap<String, Arc<N::Value>> = if opts.values {
+        let mut v = BTreeMap::new();
+        for id in done.keys() {
+            v.insert(id.clone(), run.value(id, &done)?);
+        }
+        v
+    } else {
+        done.iter()
+            .filter_map(|(k, d)| Some((k.clone(), d.value.get()?.clone())))
+            .collect()
+    };
     let records: BTreeMap<&str, &NodeRecord> =
         done.iter().map(|(k, d)| (k.as_str(), &d.record)).collect();
     // Shards leave the explain records to the final build (they would
@@ -378,7 +405,14 @@ pub fn build_cancellable<N: NodeKind>(
         .iter()
         .filter_map(|id| {
             done.get(id)
-                .map(|d| d.report.clone())
+                .map(|d| {
+                    let mut r = d.report.clone();
+                    if d.recomputed.load(std::sync::atomic::Ordering::Relaxed) {
+                        r.status = Status::Computed;
+                        r.reason = Some("its cached value was corrupt and was discarded".into());
+                    }
+                    r
+                })
                 .or_else(|| unfinished.get(id).cloned())
         })
         .collect();
@@ -403,10 +437,11 @@ pub fn build_cancellable<N: NodeKind>(
         cached,
         computed,
         shard: opts.shard,
+        cache_traffic: cache.traffic().zip(traffic0).map(|(a, b)| a.since(&b)),
         nodes,
         outputs,
         ms: t0.elapsed().as_secs_f64() * 1e3,
-        values: done.into_iter().map(|(k, d)| (k, d.value)).collect(),
+        values,
     })
 }
 
@@ -542,11 +577,10 @@ fn run_node<N: NodeKind>(
         cache,
         opts,
         file_digests,
-        share,
+        ..
     } = *run;
     let t = Instant::now();
     let node = &g.nodes[id];
-    let assemble = share.is_none_or(|s| s.feeds.contains(id));
     let node_err = |field: &str, kind: GraphErrorKind, e: String| {
         g.error(
             kind,
@@ -574,12 +608,10 @@ fn run_node<N: NodeKind>(
     // weights), but only the tile's own inputs (so one changed tile
     // recomputes alone).
     let params_key = *h.clone().finalize().as_bytes();
-    let mut inputs = Vec::new();
     let mut input_digests = BTreeMap::new();
     for input in node.inputs() {
         let d = &done[input.node];
         h.update(&d.digest);
-        inputs.push(d.value.clone());
         input_digests.insert(input.field.to_string(), hex(&d.digest));
     }
     let key = *h.finalize().as_bytes();
@@ -592,18 +624,23 @@ fn run_node<N: NodeKind>(
     };
     let mut patch_counts = None;
     let mut warning = None;
-    let (value, digest, status, corrupt) = match cache.get(&key) {
-        Lookup::Hit(v, d) => (v, d, Status::Cached, false),
-        Lookup::Miss { corrupt } => {
-            let refs: Vec<&N::Value> = inputs.iter().map(|v| v.as_ref()).collect();
-            let memo = PatchMemo::new(cache, params_key, opts.shard, assemble);
-            let ctx = RunContext {
-                graph_dir: &g.dir,
-                patches: Some(&memo),
-            };
-            let v = match node.run(&ctx, &refs) {
-                Ok(v) => Arc::new(v),
-                Err(crate::error::Error::Deferred) => {
+    // A node found in the cache is known by its entry: its value is read
+    // only if something needs it (`Run::value`).
+    let (value, digest, status, corrupt) = match cache.entry(&key) {
+        Entry::Found(d, v) => (v, d, Status::Cached, false),
+        Entry::Missing { corrupt } => {
+            let inputs = node
+                .inputs()
+                .iter()
+                .map(|i| run.value(i.node, done))
+                .collect::<Result<Vec<_>, _>>()?;
+            match run.compute(id, &inputs, &key, &params_key)? {
+                Computed::Value(v, d, counts, w) => {
+                    patch_counts = counts;
+                    warning = w;
+                    (Some(v), d, Status::Computed, corrupt)
+                }
+                Computed::Deferred(counts) => {
                     return Ok(Ran::Deferred(NodeReport {
                         id: id.to_string(),
                         kind: node.kind().to_string(),
@@ -611,36 +648,16 @@ fn run_node<N: NodeKind>(
                         ms: t.elapsed().as_secs_f64() * 1e3,
                         digest: String::new(),
                         reason: None,
-                        patches: memo.counts(),
+                        patches: counts,
                         warning: None,
                     }));
                 }
-                Err(e) => {
-                    let field = match &e {
-                        crate::error::Error::Input { field, .. } => field,
-                        _ => "input",
-                    };
-                    return Err(node_err(field, node_kind(&e), e.to_string()));
-                }
-            };
-            patch_counts = memo.counts();
-            // A cache that cannot be written (read-only, full) costs the
-            // next build this value, not this build.
-            let d = match cache.put(&key, v.clone()) {
-                Ok(d) => d,
-                Err(e) => {
-                    warning = Some(format!(
-                        "cannot write the cache ({e}); the value is kept in memory only"
-                    ));
-                    cache.put_memory_only(&key, v.clone())
-                }
-            };
-            (v, d, Status::Computed, corrupt)
+            }
         }
     };
     let reason =
         (opts.explain && status == Status::Computed).then(|| explain(&record, previous, corrupt));
-    Ok(Ran::Done(Done {
+    Ok(Ran::Done(Box::new(Done {
         report: NodeReport {
             id: id.to_string(),
             kind: node.kind().to_string(),
@@ -651,10 +668,113 @@ fn run_node<N: NodeKind>(
             patches: patch_counts,
             warning,
         },
-        value,
+        value: value.map_or_else(std::sync::OnceLock::new, std::sync::OnceLock::from),
         digest,
+        key,
+        params_key,
+        recomputed: Default::default(),
         record,
-    }))
+    })))
+}
+
+/// What computing a node gave.
+enum Computed<V> {
+    /// The value, its digest, its patch counts and a warning.
+    Value(Arc<V>, Digest, Option<PatchCounts>, Option<String>),
+    /// A sharded build's share of its patches, the rest left to others.
+    Deferred(Option<PatchCounts>),
+}
+
+impl<N: NodeKind> Run<'_, N> {
+    /// Runs node `id` on `inputs` and stores its value under `key`.
+    fn compute(
+        &self,
+        id: &str,
+        inputs: &[Arc<N::Value>],
+        key: &Digest,
+        params_key: &Digest,
+    ) -> Result<Computed<N::Value>, GraphError> {
+        let (g, cache) = (self.g, self.cache);
+        let node = &g.nodes[id];
+        let assemble = self.share.is_none_or(|s| s.feeds.contains(id));
+        let refs: Vec<&N::Value> = inputs.iter().map(|v| v.as_ref()).collect();
+        let memo = PatchMemo::new(cache, *params_key, self.opts.shard, assemble);
+        let ctx = RunContext {
+            graph_dir: &g.dir,
+            patches: Some(&memo),
+        };
+        let v = match node.run(&ctx, &refs) {
+            Ok(v) => Arc::new(v),
+            Err(crate::error::Error::Deferred) => return Ok(Computed::Deferred(memo.counts())),
+            Err(e) => {
+                let field = match &e {
+                    crate::error::Error::Input { field, .. } => field,
+                    _ => "input",
+                };
+                return Err(g.error(
+                    node_kind(&e),
+                    g.field_span(id, field),
+                    format!("node {id:?} ({}): {e}", node.kind()),
+                ));
+            }
+        };
+        // A cache that cannot be written (read-only, full) costs the next
+        // build this value, not this build.
+        let (d, warning) = match cache.put(key, v.clone()) {
+            Ok(d) => (d, None),
+            Err(e) => (
+                cache.put_memory_only(key, v.clone()),
+                Some(format!(
+                    "cannot write the cache ({e}); the value is kept in memory only"
+                )),
+            ),
+        };
+        Ok(Computed::Value(v, d, memo.counts(), warning))
+    }
+
+    /// The value of the finished node `id`: read from the cache the first
+    /// time it is needed; if its stored value has gone bad since its entry
+    /// was read, computed again (from its inputs' values, read or computed
+    /// the same way).
+    fn value(
+        &self,
+        id: &str,
+        done: &HashMap<String, Done<N::Value>>,
+    ) -> Result<Arc<N::Value>, GraphError> {
+        let d = &done[id];
+        if let Some(v) = d.value.get() {
+            return Ok(v.clone());
+        }
+        let v = match self.cache.get(&d.key) {
+            Lookup::Hit(v, digest) if digest == d.digest => v,
+            _ => {
+                let node = &self.g.nodes[id];
+                let inputs = node
+                    .inputs()
+                    .iter()
+                    .map(|i| self.value(i.node, done))
+                    .collect::<Result<Vec<_>, _>>()?;
+                match self.compute(id, &inputs, &d.key, &d.params_key)? {
+                    Computed::Value(v, ..) => {
+                        d.recomputed
+                            .store(true, std::sync::atomic::Ordering::Relaxed);
+                        v
+                    }
+                    Computed::Deferred(_) => {
+                        return Err(self.g.error(
+                            GraphErrorKind::Io,
+                            self.g.node_span(id),
+                            format!(
+                                "node {id:?}: its cached value was corrupt, and some of the \
+                                 patches it needs are another shard's; run the shards again"
+                            ),
+                        ));
+                    }
+                }
+            }
+        };
+        Ok(d.value.get_or_init(|| v).clone())
+    }
 }
 
 /// Why a node was computed, from the previous build's record.

@@ -237,6 +237,7 @@ mod tests {
                 locked,
                 allow_outside_out: false,
                 shard: None,
+                values: false,
             }
         }
 
@@ -342,6 +343,34 @@ mod tests {
             r.nodes.iter().map(|n| n.digest.clone()).collect()
         };
         assert_eq!(digests(&r), digests(&first));
+    }
+
+    #[test]
+    fn a_cached_value_that_no_node_needs_is_not_read() {
+        let t = Bench::new();
+        let first = t.build(CHAIN, &t.cache(), false).unwrap();
+        // The first constant's stored value made unreadable.
+        let digest = &first.nodes.iter().find(|n| n.id == "a").unwrap().digest;
+        let object = t
+            .dir
+            .path()
+            .join("cache/cas")
+            .join(&digest[..2])
+            .join(digest);
+        std::fs::write(&object, b"garbage").unwrap();
+        // Every node is cached, and only the sink's value (the sum's) is
+        // read, to compare the output: the constant's is never opened.
+        let r = t.build(CHAIN, &t.cache(), false).unwrap();
+        assert_eq!((r.computed, r.cached), (0, 5));
+        assert_eq!(std::fs::read(&object).unwrap(), b"garbage");
+        assert!(!r.values.contains_key("a") && r.values.contains_key("out"));
+        // A node that must run reads its inputs: the bad one is found out
+        // and computed again.
+        let changed = CHAIN.replace(r#""r": Round(input: "a")"#, r#""r": Sum(a: "a", b: "a")"#);
+        let r = t.build(&changed, &t.cache(), false).unwrap();
+        assert_eq!(status(&r, "a"), Status::Computed);
+        assert_eq!(status(&r, "r"), Status::Computed);
+        assert_ne!(std::fs::read(&object).unwrap(), b"garbage");
     }
 
     #[test]

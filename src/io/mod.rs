@@ -22,6 +22,7 @@ pub mod png16;
 pub mod preview;
 pub mod raw16;
 pub mod sidecar;
+pub mod store;
 pub mod tiff_encode;
 
 use std::fs::File;

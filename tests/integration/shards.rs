@@ -4,12 +4,15 @@
 //! shards and a corrupted cache object all end in the same outputs; and
 //! `styledem slurm --submit` builds the example Cascade world the same on a
 //! real one-node Slurm cluster (Debian's slurmctld, slurmd and munged,
-//! started by tests/tools/slurm.sh).
+//! started by tests/tools/slurm.sh), the shards sharing a cache on a real
+//! S3-compatible server (moto's, started by tests/tools/s3.sh), where the
+//! same faults end the same too.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use styledem::heightfield::{Crs, GeoRef, Heightfield};
+use styledem::io::store::{Put, RemoteStore, Store};
 use styledem::io::{self, WriteOptions};
 
 use crate::common;
@@ -19,6 +22,8 @@ use crate::common;
 struct World {
     _dir: tempfile::TempDir,
     root: PathBuf,
+    /// The environment of every command (the S3 server's settings).
+    env: Vec<(&'static str, String)>,
 }
 
 const GRAPH: &str = r#"Graph(
@@ -56,7 +61,21 @@ impl World {
             }));
         io::write(&low, &root.join("in.tif"), &WriteOptions::default()).unwrap();
         std::fs::write(root.join("g.ron"), GRAPH).unwrap();
-        World { _dir: dir, root }
+        World {
+            _dir: dir,
+            root,
+            env: Vec::new(),
+        }
+    }
+
+    /// `styledem build GRAPH` with the world's environment.
+    fn command(&self) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_styledem"));
+        c.arg("build")
+            .arg(self.graph())
+            .current_dir(&self.root)
+            .envs(self.env.iter().map(|(k, v)| (k, v)));
+        c
     }
 
     fn graph(&self) -> PathBuf {
@@ -67,13 +86,11 @@ impl World {
     /// (under the world's directory); its report.
     fn build(&self, cache: &str, out: &str, args: &[&str]) -> serde_json::Value {
         let report = self.root.join(format!("report-{}.json", rand_name()));
-        let o = Command::new(env!("CARGO_BIN_EXE_styledem"))
-            .arg("build")
-            .arg(self.graph())
+        let o = self
+            .command()
             .args(["--cache", cache, "--out", out, "--report"])
             .arg(&report)
             .args(args)
-            .current_dir(&self.root)
             .output()
             .unwrap();
         assert!(
@@ -206,23 +223,50 @@ fn sharded_rounds_then_the_final_build_give_one_builds_outputs() {
 
 #[test]
 fn a_killed_shard_racing_shards_and_a_corrupted_object_end_the_same() {
-    let w = World::new();
+    faults(&World::new(), "cache-2", None);
+}
+
+#[test]
+fn the_same_faults_with_the_cache_on_a_real_s3_server() {
+    let Some(endpoint) = s3_endpoint() else {
+        return;
+    };
+    let mut w = World::new();
+    w.env = s3_env(&endpoint);
+    let url = s3_url("faults");
+    faults(&w, &url, Some(&s3_store(&endpoint, &url)));
+}
+
+/// Shard 1 of 2 killed part way through each round and run again alone to
+/// its end, while shard 0 runs twice at once (two processes racing on the
+/// same keys), then one object corrupted: the final build finds it out,
+/// computes it again and writes one build's outputs. `cache` is a directory
+/// or (with `remote`, the store it names) a remote cache, which each
+/// process reads through a local tier of its own.
+fn faults(w: &World, cache: &str, remote: Option<&RemoteStore>) {
     w.build("cache-1", "out-1", &[]);
-    // Shard 1 of 2 killed part way through round 1, and again in round 2;
-    // each time run again alone to its end, while shard 0 runs twice at
-    // once (two processes racing on the same keys).
+    let tier = |name: &str| -> Vec<String> {
+        match remote {
+            Some(_) => vec!["--local-cache".into(), name.into()],
+            None => Vec::new(),
+        }
+    };
+    let killed_tier = match remote {
+        Some(_) => w.root.join("lc-killed"),
+        None => w.root.join(cache),
+    };
     let kill_then_finish = |args: &[&str]| {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_styledem"))
-            .arg("build")
-            .arg(w.graph())
-            .args(["--cache", "cache-2", "--out", "shard-out", "-q"])
-            .args(args)
-            .current_dir(&w.root)
+        let mut args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        args.extend(tier("lc-killed"));
+        let mut child = w
+            .command()
+            .args(["--cache", cache, "--out", "shard-out", "-q"])
+            .args(&args)
             .spawn()
             .unwrap();
         // Killed once it has stored a few objects of its own: mid-run.
         let objects = || {
-            std::fs::read_dir(w.root.join("cache-2/cas"))
+            std::fs::read_dir(killed_tier.join("cas"))
                 .map(|d| {
                     d.flatten()
                         .map(|e| std::fs::read_dir(e.path()).map_or(0, |f| f.count()))
@@ -240,31 +284,32 @@ fn a_killed_shard_racing_shards_and_a_corrupted_object_end_the_same() {
         }
         let _ = child.kill();
         let killed = !child.wait().unwrap().success();
-        w.build("cache-2", "shard-out", args);
-        killed
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        (killed, w.build(cache, "shard-out", &args))
     };
     let mut kills = 0;
+    let mut report = serde_json::Value::Null;
     for _round in 0..2 {
         let racers: Vec<_> = (0..2)
-            .map(|_| {
-                Command::new(env!("CARGO_BIN_EXE_styledem"))
-                    .arg("build")
-                    .arg(w.graph())
+            .map(|i| {
+                w.command()
                     .args([
                         "--cache",
-                        "cache-2",
+                        cache,
                         "--out",
                         "shard-out",
                         "-q",
                         "--shard",
                         "0/2",
                     ])
-                    .current_dir(&w.root)
+                    .args(tier(&format!("lc-race-{i}")))
                     .spawn()
                     .unwrap()
             })
             .collect();
-        kills += kill_then_finish(&["--shard", "1/2"]) as usize;
+        let (killed, r) = kill_then_finish(&["--shard", "1/2"]);
+        kills += killed as usize;
+        report = r;
         for mut r in racers {
             assert!(r.wait().unwrap().success());
         }
@@ -273,31 +318,123 @@ fn a_killed_shard_racing_shards_and_a_corrupted_object_end_the_same() {
         kills > 0,
         "no shard was killed part way (they ran too fast)"
     );
-    // Every stored object is whole: its name is the digest of its bytes.
-    let cas = w.root.join("cache-2/cas");
-    let mut objects = Vec::new();
+    // Every object is whole: its name is the digest of its bytes (in the
+    // remote store: those the killed shard wrote or read).
+    let read = |name: &str| -> Vec<u8> {
+        match remote {
+            Some(r) => r.get(name).unwrap().unwrap(),
+            None => std::fs::read(w.root.join(cache).join(name)).unwrap(),
+        }
+    };
+    let cas = killed_tier.join("cas");
+    let mut objects = 0;
     for d in std::fs::read_dir(&cas).unwrap().flatten() {
         for f in std::fs::read_dir(d.path()).unwrap().flatten() {
             let name = f.file_name().to_string_lossy().into_owned();
             if name.starts_with('.') {
                 continue;
             }
-            let bytes = std::fs::read(f.path()).unwrap();
-            assert_eq!(blake3::hash(&bytes).to_hex().as_str(), name);
-            objects.push(f.path());
+            let object = format!("cas/{}/{name}", d.file_name().to_string_lossy());
+            assert_eq!(blake3::hash(&read(&object)).to_hex().as_str(), name);
+            objects += 1;
         }
     }
-    // One object corrupted: the final build finds it out, computes what it
-    // held again, and ends with the same outputs.
-    objects.sort();
-    let victim = &objects[objects.len() / 2];
-    let mut bytes = std::fs::read(victim).unwrap();
+    assert!(objects > 10, "{objects} objects");
+    // The input's value, which every shard reads, corrupted where the
+    // cache keeps it.
+    let digest = common::report_node(&report, "low")["digest"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let victim = format!("cas/{}/{digest}", &digest[..2]);
+    let mut bytes = read(&victim);
     let mid = bytes.len() / 2;
     bytes[mid] ^= 0x55;
-    std::fs::write(victim, bytes).unwrap();
-    let merged = w.build("cache-2", "out-2", &[]);
-    assert!(merged["computed"].as_u64().unwrap() >= 1);
+    match remote {
+        Some(r) => r.put(&victim, &bytes).unwrap(),
+        None => std::fs::write(w.root.join(cache).join(&victim), &bytes).unwrap(),
+    }
+    let tier = tier("lc-final");
+    let args: Vec<&str> = tier.iter().map(String::as_str).collect();
+    let merged = w.build(cache, "out-2", &args);
+    assert_eq!(common::report_node(&merged, "low")["status"], "computed");
     assert_eq!(w.outputs("out-1"), w.outputs("out-2"));
+    // Written again, whole.
+    assert_eq!(blake3::hash(&read(&victim)).to_hex().as_str(), digest);
+}
+
+/// The test S3 server's endpoint (tests/tools/s3.sh, started by .ci/test),
+/// or `None` with a note where none runs; CI must have one.
+fn s3_endpoint() -> Option<String> {
+    match std::env::var("STYLEDEM_TEST_S3_ENDPOINT") {
+        Ok(e) if !e.is_empty() => Some(e),
+        _ => {
+            assert!(
+                !common::in_ci(),
+                "CI must run the S3 tests (STYLEDEM_TEST_S3_ENDPOINT)"
+            );
+            eprintln!("skipping: no S3 server (tests/tools/s3.sh start DIR)");
+            None
+        }
+    }
+}
+
+/// What points styledem at the test server: the credentials and endpoint
+/// in the environment, as the AWS tools read them.
+fn s3_env(endpoint: &str) -> Vec<(&'static str, String)> {
+    vec![
+        ("AWS_ACCESS_KEY_ID", "test".into()),
+        ("AWS_SECRET_ACCESS_KEY", "test-secret".into()),
+        ("AWS_REGION", "us-east-1".into()),
+        ("AWS_ENDPOINT_URL", endpoint.into()),
+        ("AWS_ALLOW_HTTP", "true".into()),
+    ]
+}
+
+/// The test server's store at `url`, opened here.
+fn s3_store(endpoint: &str, url: &str) -> RemoteStore {
+    RemoteStore::open_with(
+        url,
+        &[
+            ("aws_endpoint", endpoint),
+            ("aws_access_key_id", "test"),
+            ("aws_secret_access_key", "test-secret"),
+            ("aws_region", "us-east-1"),
+            ("aws_allow_http", "true"),
+        ],
+    )
+    .unwrap()
+}
+
+/// A prefix of the test bucket that no other test or run uses.
+fn s3_url(what: &str) -> String {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    format!("s3://styledem-test/{what}-{}-{t}", std::process::id())
+}
+
+#[test]
+fn racing_writers_on_s3_leave_one_whole_object() {
+    let Some(endpoint) = s3_endpoint() else {
+        return;
+    };
+    let store = s3_store(&endpoint, &s3_url("race"));
+    // Sixteen writers at once, each with bytes of its own, on one name:
+    // one write is taken (the server's If-None-Match), the others find it.
+    let written: Vec<bool> = std::thread::scope(|scope| {
+        let hs: Vec<_> = (0..16u8)
+            .map(|i| {
+                let store = &store;
+                scope.spawn(move || store.put_new("ac/race", &[i; 10_000]).unwrap() == Put::Written)
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert_eq!(written.iter().filter(|&&w| w).count(), 1, "{written:?}");
+    let winner = written.iter().position(|&w| w).unwrap() as u8;
+    assert_eq!(store.get("ac/race").unwrap().unwrap(), vec![winner; 10_000]);
 }
 
 /// Every file under `dir`, by path relative to it, with its bytes.
@@ -331,13 +468,25 @@ fn slurm_job_arrays_build_the_example_cascade_on_a_real_cluster() {
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path();
     let scripts = t.join("slurm");
+    // The shards share a cache on the test S3 server (credentials in the
+    // environment, which sbatch passes on to the jobs), each job reading
+    // it through a local tier; a directory where no server runs.
+    let endpoint = s3_endpoint();
+    let cache = match &endpoint {
+        Some(_) => s3_url("slurm"),
+        None => t.join("cache-s").display().to_string(),
+    };
     let slurm = |extra: &[&str], conf: Option<&str>| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_styledem"));
         c.arg("slurm")
             .arg(&graph)
-            .args(["--shards", "4", "--cache"])
-            .arg(t.join("cache-s"))
-            .arg("--out")
+            .args(["--shards", "4", "--cache", &cache]);
+        if let Some(e) = &endpoint {
+            c.arg("--local-cache")
+                .arg(t.join("local-tier"))
+                .envs(s3_env(e));
+        }
+        c.arg("--out")
             .arg(t.join("out-s"))
             .arg("--scripts")
             .arg(&scripts)
@@ -436,6 +585,41 @@ fn slurm_job_arrays_build_the_example_cascade_on_a_real_cluster() {
         a.iter().map(|f| &f.0).collect::<Vec<_>>()
     );
     assert!(a == b, "the merged outputs differ from the local build's");
+    if let Some(e) = &endpoint {
+        // No credential in the scripts: they reached the jobs in the
+        // environment.
+        let round = std::fs::read_to_string(scripts.join("round-1.sbatch")).unwrap();
+        assert!(!round.contains("test-secret"), "{round}");
+        // The jobs shared one node and so one local tier; a build on a
+        // machine of its own (a local tier of its own) finds every value in
+        // S3, computes nothing and writes the same outputs.
+        let again = t.join("again.json");
+        common::run_ok(
+            Command::new(env!("CARGO_BIN_EXE_styledem"))
+                .arg("build")
+                .arg(&graph)
+                .args(["--cache", &cache, "--local-cache"])
+                .arg(t.join("other-machine"))
+                .arg("--out")
+                .arg(t.join("out-again"))
+                .arg("--report")
+                .arg(&again)
+                .envs(s3_env(e)),
+        );
+        let again: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&again).unwrap()).unwrap();
+        for n in again["nodes"].as_array().unwrap() {
+            assert!(n["kind"] == "Export" || n["status"] == "cached", "{n}");
+        }
+        assert!(
+            tree(&t.join("out-again")) == a,
+            "the outputs through S3 differ"
+        );
+        assert!(
+            again["cache_traffic"]["bytes_read"].as_u64().unwrap() > 0,
+            "{again}"
+        );
+    }
 }
 
 /// The test cluster's configuration, when one runs.
@@ -516,6 +700,43 @@ fn k8s_manifests_are_indexed_jobs_that_validate_against_the_schemas() {
     assert_eq!(o.status.code(), Some(64));
     assert!(String::from_utf8_lossy(&o.stderr).contains("not inside --workdir"));
 
+    // With the cache on S3: the URL passed on, a scratch volume for the
+    // local tier, the credentials from a Secret, none in the manifests.
+    let s3 = w.root.join("k8s-s3");
+    common::run_ok(
+        Command::new(env!("CARGO_BIN_EXE_styledem"))
+            .arg("k8s")
+            .arg(w.graph())
+            .args([
+                "--shards",
+                "4",
+                "--image",
+                "styledem:test",
+                "--claim",
+                "terrain",
+            ])
+            .args([
+                "--cache",
+                "s3://terrain-cache/g",
+                "--env-secret",
+                "s3-creds",
+            ])
+            .arg("--manifests")
+            .arg(&s3)
+            .current_dir(&w.root),
+    );
+    let r1: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(s3.join("round-1.json")).unwrap()).unwrap();
+    let pod = &r1["spec"]["template"]["spec"];
+    let c = &pod["containers"][0];
+    assert_eq!(c["envFrom"][0]["secretRef"]["name"], "s3-creds");
+    let args = c["args"].to_string();
+    assert!(
+        args.contains(r#""--cache","s3://terrain-cache/g","--local-cache""#),
+        "{args}"
+    );
+    assert!(pod["volumes"].to_string().contains("emptyDir"), "{pod}");
+
     // Kubernetes' own JSON schemas (kubernetes-validate, from PyPI, installed
     // by .ci/test), strictly: no property Kubernetes does not know.
     let v = Command::new("kubernetes-validate")
@@ -523,6 +744,8 @@ fn k8s_manifests_are_indexed_jobs_that_validate_against_the_schemas() {
         .arg(dir.join("round-1.json"))
         .arg(dir.join("round-2.json"))
         .arg(dir.join("merge.json"))
+        .arg(s3.join("round-1.json"))
+        .arg(s3.join("merge.json"))
         .output();
     match v {
         Ok(v) => assert!(
