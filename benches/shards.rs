@@ -1,5 +1,5 @@
 //! Sharded builds against one build of the same Cascade world, in the same
-//! run (`cargo bench --bench shards [-- TILE.tif [SHARDS]]`): CPU seconds of
+//! run (`cargo bench --bench shards [-- TILE.tif... [SHARDS]]`): CPU seconds of
 //! every shard of every round plus the merge over the single build's, the
 //! largest shard's CPU over the mean, and the bytes that went through the
 //! shared remote cache per patch, each shard and the merge reading it
@@ -7,9 +7,10 @@
 //! remote cache is the S3 server at `STYLEDEM_TEST_S3_ENDPOINT`
 //! (tests/tools/s3.sh) when that is set, otherwise a `file://` store. Every
 //! build runs on one thread (`-j 1`), so that CPU seconds count work, not
-//! waiting. The world: a whole SRTM tile of `../shared/dem` (default
-//! N28E083, the Annapurna range) at 90 m, reduced to 3240 m and cascaded
-//! back through the shipped models; its outputs are checked identical.
+//! waiting. The world: whole SRTM tiles of `../shared/dem` (default
+//! N28E083, the Annapurna range; several make several worlds in one graph)
+//! at 90 m, each reduced to 3240 m and cascaded back through the shipped
+//! models; the outputs are checked identical.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -75,36 +76,48 @@ fn main() {
         .filter(|a| a != "--bench")
         .collect();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let tile = args
-        .first()
+    // The tiles (each a world of its own in the one graph, as a studio
+    // reviews several) and the shard count.
+    let mut tiles: Vec<PathBuf> = args
+        .iter()
+        .filter(|a| a.parse::<usize>().is_err())
         .map(PathBuf::from)
-        .unwrap_or_else(|| root.join("../shared/dem/srtm3/N28E083.tif"));
-    let shards: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(4);
-    if !tile.exists() {
-        println!("shards: skipped ({} is missing)", tile.display());
+        .collect();
+    if tiles.is_empty() {
+        tiles.push(root.join("../shared/dem/srtm3/N28E083.tif"));
+    }
+    let shards: usize = args.iter().find_map(|a| a.parse().ok()).unwrap_or(4);
+    if let Some(t) = tiles.iter().find(|t| !t.exists()) {
+        println!("shards: skipped ({} is missing)", t.display());
         return;
     }
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let graph = d.join("world.ron");
+    let mut nodes = String::new();
+    for (k, tile) in tiles.iter().enumerate() {
+        nodes += &format!(
+            r#"
+        "tile{k}":   Load(path: {:?}),
+        "filled{k}": FillVoids(input: "tile{k}"),
+        "real{k}":   Resample(input: "filled{k}", cell_size: 90.0),
+        "low{k}":    Resample(input: "real{k}", cell_size: 3240.0),
+        "world{k}":  Cascade(input: "low{k}", coarse: "coarse", fine: "fine"),
+        "out{k}":    Export(input: "world{k}", path: "world{k}.tif", preview: "world{k}.png"),"#,
+            std::path::absolute(tile).unwrap()
+        );
+    }
     std::fs::write(
         &graph,
         format!(
             r#"Graph(
     format: 1,
     models: {{ "coarse": {:?}, "fine": {:?} }},
-    nodes: {{
-        "tile":   Load(path: {:?}),
-        "filled": FillVoids(input: "tile"),
-        "real":   Resample(input: "filled", cell_size: 90.0),
-        "low":    Resample(input: "real", cell_size: 3240.0),
-        "world":  Cascade(input: "low", coarse: "coarse", fine: "fine"),
-        "out":    Export(input: "world", path: "world.tif", preview: "world.png"),
+    nodes: {{{nodes}
     }},
 )"#,
             root.join("models/srtm-540m"),
             root.join("models/srtm-90m"),
-            std::path::absolute(&tile).unwrap()
         ),
     )
     .unwrap();
@@ -208,7 +221,13 @@ fn main() {
             .unwrap()
             .clone()
     };
-    let patches = node("world")["patches"]["cached"].as_u64().unwrap();
+    let patches: u64 = (0..tiles.len())
+        .map(|k| {
+            node(&format!("world{k}"))["patches"]["cached"]
+                .as_u64()
+                .unwrap()
+        })
+        .sum();
     let traffic = |field: &str| -> u64 {
         reports
             .iter()
@@ -222,7 +241,11 @@ fn main() {
          shard / mean {:.3} (goal ≤ 1.1; shards {per_shard:.1?}); {patches} patches; through the \
          remote cache {:.1} MB written, {:.1} MB read, {} requests: {:.1} KB per patch; outputs \
          identical",
-        tile.display(),
+        tiles
+            .iter()
+            .map(|t| t.file_name().unwrap_or_default().to_string_lossy())
+            .collect::<Vec<_>>()
+            .join(" + "),
         total / single,
         max / mean,
         up as f64 / 1e6,

@@ -323,10 +323,13 @@ pub fn tiles(hf: &Heightfield, spec: &TileSpec) -> Result<(Vec<TileFile>, World)
     let range = hi - lo;
     let location_z_cm = lo * 100.0 + 32768.0 * unreal_scale_z(range) / 128.0;
     let extent = step as f64 * cell;
-    let mut files = Vec::with_capacity(nx * ny);
-    let mut placed = Vec::with_capacity(nx * ny);
-    for ty in 0..ny {
-        for tx in 0..nx {
+    // Each tile on a thread of its own (encoding dominates), collected in
+    // tile order: the same files whatever the thread count.
+    use rayon::prelude::*;
+    let made: Vec<Result<(TileFile, TilePlacement)>> = (0..nx * ny)
+        .into_par_iter()
+        .map(|i| {
+            let (tx, ty) = (i % nx, i / nx);
             let mut codes = Vec::with_capacity(t * t);
             for y in 0..t {
                 // Unity's RAW heightmaps start at the tile's south edge.
@@ -373,12 +376,24 @@ pub fn tiles(hf: &Heightfield, spec: &TileSpec) -> Result<(Vec<TileFile>, World)
                 (_, _, 8) => png8(&codes, t, &name)?,
                 _ => png16(&codes, t, &name)?,
             };
-            placed.push(TilePlacement {
-                file: name.clone(),
-                ..place
-            });
-            files.push(TileFile { name, bytes });
-        }
+            Ok((
+                TileFile {
+                    name: name.clone(),
+                    bytes,
+                },
+                TilePlacement {
+                    file: name,
+                    ..place
+                },
+            ))
+        })
+        .collect();
+    let mut files = Vec::with_capacity(nx * ny);
+    let mut placed = Vec::with_capacity(nx * ny);
+    for m in made {
+        let (f, p) = m?;
+        files.push(f);
+        placed.push(p);
     }
     let world = World {
         format: "styledem-engine-tiles",

@@ -175,18 +175,26 @@ impl Model {
     /// encoders). Weights that load, with the right names, shapes and finite
     /// values, can still be wrong (a flipped byte, a file of another run);
     /// they then compute something else, and are refused. Costs one forward
-    /// pass of a batch of 4 through each network.
+    /// pass of the golden batch's first item through each network (a
+    /// damaged or foreign weight changes every item; `tests/integration/nets.rs`
+    /// checks whole batches), which every process that loads the model pays.
     fn verify_golden(&self) -> Result<()> {
         let path = self.dir.join(GOLDEN_FILE);
         if !path.exists() {
             return Ok(());
         }
         let golden = Weights::load(&path)?;
+        // A tensor's first item along its batch axis, as a batch of one.
         let all = |name: &str| -> Result<Option<(Vec<f32>, Vec<usize>)>> {
             match golden.shape_of(name) {
-                Some(shape) => {
+                Some(mut shape) => {
                     let t = golden.get(name, &shape)?;
-                    Ok(Some((golden.flat(&t)?, shape)))
+                    let mut v = golden.flat(&t)?;
+                    if let Some(n) = shape.first_mut().filter(|n| **n > 1) {
+                        v.truncate(v.len() / *n);
+                        *n = 1;
+                    }
+                    Ok(Some((v, shape)))
                 }
                 None => Ok(None),
             }
