@@ -517,12 +517,15 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
     /// The cached result for patch `index` whose inputs have the digests
     /// `parts` (plus the digests `shared` of whole values every patch uses),
     /// or `f()`'s; `None` for another shard's patch that the cache does not
-    /// hold yet.
+    /// hold yet. Unless the caller needs `whole` (every patch's value), a
+    /// shard reads no patch: another shard's is not looked up (it is
+    /// deferred), and one of its own found in the cache is only counted.
     pub fn get_or_compute(
         &self,
         index: usize,
         parts: &[Digest],
         shared: &[Digest],
+        whole: bool,
         f: impl FnOnce() -> crate::error::Result<V>,
     ) -> crate::error::Result<Option<Arc<V>>> {
         use std::sync::atomic::Ordering::Relaxed;
@@ -537,6 +540,17 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
         }
         let key = *h.finalize().as_bytes();
         let own = self.shard.is_none_or(|(s, offset)| s.owns(index + offset));
+        if self.shard.is_some() && !whole {
+            if !own {
+                self.deferred.fetch_add(1, Relaxed);
+                return Ok(None);
+            }
+            if let Entry::Found(..) = self.cache.entry(&key) {
+                self.cached.fetch_add(1, Relaxed);
+                self.cached_own.fetch_add(1, Relaxed);
+                return Ok(None);
+            }
+        }
         if let Lookup::Hit(v, _) = self.cache.get(&key) {
             self.cached.fetch_add(1, Relaxed);
             if own {

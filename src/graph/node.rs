@@ -214,16 +214,19 @@ impl<V: EngineValue> RunContext<'_, V> {
     /// per-patch cache when its inputs (the digests `parts`, and the digests
     /// `shared` of whole values every patch uses) were seen with the same
     /// parameters and files, otherwise `f()`'s; in a sharded build, `None`
-    /// for a patch of another shard that the cache does not hold yet.
+    /// for a patch of another shard that the cache does not hold yet, or
+    /// (unless `whole`: the caller needs every patch) that it does not look
+    /// up.
     pub fn per_patch(
         &self,
         index: usize,
         parts: &[Digest],
         shared: &[Digest],
+        whole: bool,
         f: impl FnOnce() -> Result<V>,
     ) -> Result<Option<std::sync::Arc<V>>> {
         match self.patches {
-            Some(m) => m.get_or_compute(index, parts, shared, f),
+            Some(m) => m.get_or_compute(index, parts, shared, whole, f),
             None => f().map(|v| Some(std::sync::Arc::new(v))),
         }
     }

@@ -166,7 +166,9 @@ impl NodeKind for Toy {
                 let mut whole = true;
                 for (k, (x, y)) in a.iter().zip(&b).enumerate() {
                     let parts = [Val::Nums(vec![*x]).digest(), Val::Nums(vec![*y]).digest()];
-                    match ctx.per_patch(k, &parts, &[], || Ok(Val::Nums(vec![x + y])))? {
+                    match ctx.per_patch(k, &parts, &[], ctx.assemble(), || {
+                        Ok(Val::Nums(vec![x + y]))
+                    })? {
                         Some(v) => out.extend(nums(&v)?),
                         None => whole = false,
                     }

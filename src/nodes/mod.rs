@@ -316,10 +316,14 @@ pub fn per_patch(
     index: usize,
     parts: &[&Heightfield],
     shared: &[Digest],
+    whole: bool,
     f: impl FnOnce() -> Result<Heightfield>,
 ) -> Result<Option<Heightfield>> {
     let digests: Vec<Digest> = parts.iter().map(|p| heightfield_digest(p)).collect();
-    let Some(v) = ctx.per_patch(index, &digests, shared, || f().map(Value::Heightfield))? else {
+    let Some(v) = ctx.per_patch(index, &digests, shared, whole, || {
+        f().map(Value::Heightfield)
+    })?
+    else {
         return Ok(None);
     };
     match std::sync::Arc::try_unwrap(v).unwrap_or_else(|v| (*v).clone()) {

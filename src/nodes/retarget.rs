@@ -73,7 +73,11 @@ fn run(ctx: &RunContext<'_>, input: &Value, reference: &Value, mean_range: bool)
                 .par_iter()
                 .zip(&r.patches)
                 .enumerate()
-                .map(|(k, (p, q))| per_patch(ctx, k, &[p, q], &[], || one(p, q, mean_range)))
+                .map(|(k, (p, q))| {
+                    per_patch(ctx, k, &[p, q], &[], ctx.assemble(), || {
+                        one(p, q, mean_range)
+                    })
+                })
                 .collect::<Result<Vec<_>>>()?;
             // A shard's share: the other shards' patches are not here yet.
             let patches: Option<Vec<_>> = patches.into_iter().collect();

@@ -135,8 +135,9 @@ impl PatchCache for Patches<'_, '_> {
         index: usize,
         parts: &[&Heightfield],
         key: &[Digest],
+        whole: bool,
         make: &dyn Fn() -> Result<Heightfield>,
     ) -> Result<Option<Heightfield>> {
-        super::per_patch(self.0, index, parts, key, make)
+        super::per_patch(self.0, index, parts, key, whole, make)
     }
 }

@@ -78,11 +78,14 @@ impl<F: Fn() -> Result<std::sync::Arc<Model>> + Sync + Send> Networks for Lazy<F
 /// that is another shard's work and not in the cache yet (the pipeline then
 /// makes its other patches and ends with [`crate::Error::Deferred`]).
 pub trait PatchCache: Sync {
+    /// `whole`: the caller needs every patch's value (it stitches them);
+    /// otherwise `None` may stand for any patch this process does not make.
     fn patch(
         &self,
         index: usize,
         parts: &[&Heightfield],
         key: &[Digest],
+        whole: bool,
         make: &dyn Fn() -> Result<Heightfield>,
     ) -> Result<Option<Heightfield>>;
 }
@@ -96,6 +99,7 @@ impl PatchCache for NoCache {
         _: usize,
         _: &[&Heightfield],
         _: &[Digest],
+        _: bool,
         make: &dyn Fn() -> Result<Heightfield>,
     ) -> Result<Option<Heightfield>> {
         make().map(Some)

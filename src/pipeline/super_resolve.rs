@@ -351,25 +351,31 @@ pub fn stitched(
                 let (noise, place) = patch_noise(noise, i, j);
                 let mut shared = shared.clone();
                 shared.extend(place);
-                cache.patch(j * layout.nx + i, &[&patch], &shared, &|| {
-                    let m = m.model()?;
-                    let mut lat = m
-                        .encode_w_plus(&[&patch], crate::nets::Refine::NONE)?
-                        .remove(0);
-                    if let Some(s) = style {
-                        lat = Latent::style_mix(&lat, s, level)?;
-                        // Nor the style's correction: it would place the
-                        // style terrain's large-scale shape in every patch.
-                        lat.feature = None;
-                    }
-                    let generated = m.generate(&[&lat], noise)?.remove(0);
-                    let mut out = match_histogram(&generated, &patch)?;
-                    if let Some(r) = shape_radius {
-                        keep_shape(&mut out, &patch, r);
-                    }
-                    out.set_georef(patch.georef().cloned());
-                    Ok(out)
-                })
+                cache.patch(
+                    j * layout.nx + i,
+                    &[&patch],
+                    &shared,
+                    opts.assemble,
+                    &|| {
+                        let m = m.model()?;
+                        let mut lat = m
+                            .encode_w_plus(&[&patch], crate::nets::Refine::NONE)?
+                            .remove(0);
+                        if let Some(s) = style {
+                            lat = Latent::style_mix(&lat, s, level)?;
+                            // Nor the style's correction: it would place the
+                            // style terrain's large-scale shape in every patch.
+                            lat.feature = None;
+                        }
+                        let generated = m.generate(&[&lat], noise)?.remove(0);
+                        let mut out = match_histogram(&generated, &patch)?;
+                        if let Some(r) = shape_radius {
+                            keep_shape(&mut out, &patch, r);
+                        }
+                        out.set_georef(patch.georef().cloned());
+                        Ok(out)
+                    },
+                )
             })
             .collect::<Result<Vec<_>>>()?;
         whole &= row.iter().all(Option::is_some);
