@@ -291,18 +291,18 @@ impl<V: EngineValue> Cache<V> {
     }
 
     /// Stores a computed value under its cache key in every tier; returns
-    /// its digest. In the remote tier the value is written only where it is
-    /// missing and the entry only where none is (a racing writer's equal
-    /// entry stands).
+    /// its digest. In the remote tier the value and the entry are written only
+    /// where none of that name is (a racing writer's equal one stands).
     pub fn put(&self, key: &Digest, value: Arc<V>) -> crate::error::Result<Digest> {
         let bytes = value.to_bytes();
         let digest = *blake3::hash(&bytes).as_bytes();
         let (ac, cas) = (ac_name(key), cas_name(&digest));
         let entry = format!("{} {}", hex(key), hex(&digest));
+        // A conditional write, with no look-up first: most values are new
+        // (each patch is made once), and a racing writer's equal value is
+        // refused by the store.
         let remote = self.remote.as_ref().map_or(Ok(()), |r| {
-            if !r.exists(&cas)? {
-                r.put_new(&cas, &bytes)?;
-            }
+            r.put_new(&cas, &bytes)?;
             r.put_new(&ac, entry.as_bytes()).map(|_| ())
         });
         let local = self.local.as_ref().map_or(Ok(()), |l| {
