@@ -24,7 +24,7 @@ use super::format::{FORMAT_VERSION, Graph};
 use super::hash::hash_params;
 use super::node::{EngineValue, NodeKind, RunContext, Shard};
 use super::shards::{ShardProgress, Share, progress_name, shard_share};
-use super::validate::{check_export_paths, check_export_targets, validate};
+use super::validate::{check_export_paths, check_export_targets, validate_typed};
 use crate::digest::{Digest, hex};
 
 /// Bumped when the cache key's composition changes. 3: nodes serialise as
@@ -232,7 +232,7 @@ pub fn build_cancellable<N: NodeKind>(
             "superseded by a newer change",
         )
     };
-    let order = validate(g)?;
+    let (order, types) = validate_typed(g)?;
     check_export_paths(g, opts.allow_outside_out)?;
     check_export_targets(g, &opts.out_dir, opts.allow_outside_out)?;
     // A build replaces all its outputs or none, even when killed
@@ -242,7 +242,7 @@ pub fn build_cancellable<N: NodeKind>(
         .shard
         .is_none()
         .then(|| crate::io::commit::Transaction::begin(&opts.out_dir));
-    let share = opts.shard.map(|s| shard_share(g, &order, s));
+    let share = opts.shard.map(|s| shard_share(g, &order, &types, s));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.jobs.unwrap_or(0))
         .build()

@@ -143,8 +143,10 @@ pub trait NodeKind: Serialize + DeserializeOwned + Debug + Clone + PartialEq + S
     /// How many rounds of patch-wise work the node does one after the other
     /// (0: none; a pipeline whose second stage's patches need the first
     /// stage stitched: 2). A sharded build shares out the patches of each
-    /// round; the node's whole value needs all of them.
-    fn patch_stages(&self) -> usize {
+    /// round; the node's whole value needs all of them. `inputs`: the
+    /// inputs' types, as for [`Self::output_type`] (a node may work patch
+    /// by patch on some types only).
+    fn patch_stages(&self, _inputs: &[Ty<<Self::Value as EngineValue>::Type>]) -> usize {
         0
     }
 }

@@ -12,7 +12,7 @@ use super::error::GraphError;
 use super::eval::{NodeReport, Status, graph_digest};
 use super::format::Graph;
 use super::node::{NodeKind, Shard};
-use super::validate::validate;
+use super::validate::{InputTypes, validate_typed};
 use crate::digest::hex;
 
 /// What one shard runs: every patch-wise node (for its share of the
@@ -25,11 +25,17 @@ pub(super) struct Share {
     pub(super) feeds: HashSet<String>,
 }
 
-pub(super) fn shard_share<N: NodeKind>(g: &Graph<N>, order: &[String], shard: Shard) -> Share {
+pub(super) fn shard_share<N: NodeKind>(
+    g: &Graph<N>,
+    order: &[String],
+    types: &InputTypes<N>,
+    shard: Shard,
+) -> Share {
+    let stages = |id: &str| g.nodes[id].patch_stages(&types[id]);
     let mut feeds: HashSet<String> = Default::default();
     for id in order.iter().rev() {
         let n = &g.nodes[id];
-        if n.patch_stages() > 0 || feeds.contains(id.as_str()) {
+        if stages(id) > 0 || feeds.contains(id.as_str()) {
             feeds.extend(n.inputs().iter().map(|i| i.node.to_string()));
         }
     }
@@ -42,7 +48,7 @@ pub(super) fn shard_share<N: NodeKind>(g: &Graph<N>, order: &[String], shard: Sh
                     .try_into()
                     .unwrap_or([0; 8]),
             );
-            n.patch_stages() > 0
+            stages(id) > 0
                 || feeds.contains(id.as_str())
                 || (n.outputs().is_empty() && shard.owns((owner % shard.count as u64) as usize))
         })
@@ -56,11 +62,12 @@ pub(super) fn shard_share<N: NodeKind>(g: &Graph<N>, order: &[String], shard: Sh
 /// node's patches only once the node's inputs are whole). 0 for a graph
 /// without patch-wise work.
 pub fn shard_rounds<N: NodeKind>(g: &Graph<N>) -> Result<usize, GraphError> {
-    let order = validate(g)?;
+    let (order, types) = validate_typed(g)?;
     let mut depth: HashMap<&str, usize> = HashMap::new();
     for id in &order {
         let n = &g.nodes[id];
-        let d = n.inputs().iter().map(|i| depth[i.node]).max().unwrap_or(0) + n.patch_stages();
+        let d = n.inputs().iter().map(|i| depth[i.node]).max().unwrap_or(0)
+            + n.patch_stages(&types[id]);
         depth.insert(id, d);
     }
     Ok(depth.values().copied().max().unwrap_or(0))

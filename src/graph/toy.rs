@@ -184,7 +184,7 @@ impl NodeKind for Toy {
         })
     }
 
-    fn patch_stages(&self) -> usize {
+    fn patch_stages(&self, _: &[Ty<<Self::Value as EngineValue>::Type>]) -> usize {
         matches!(self, Toy::Sum { .. }) as usize
     }
 

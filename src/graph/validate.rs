@@ -14,6 +14,16 @@ use super::node::{EngineValue, NodeKind, Ty};
 
 /// Checks the graph; returns node names in a dependency order.
 pub fn validate<N: NodeKind>(g: &Graph<N>) -> Result<Vec<String>, GraphError> {
+    validate_typed(g).map(|(order, _)| order)
+}
+
+/// The inputs' types of every node, by name (from [`validate_typed`]).
+pub type InputTypes<N> = HashMap<String, Vec<Ty<<<N as NodeKind>::Value as EngineValue>::Type>>>;
+
+/// [`validate`], with every node's inputs' types.
+pub fn validate_typed<N: NodeKind>(
+    g: &Graph<N>,
+) -> Result<(Vec<String>, InputTypes<N>), GraphError> {
     let names: Vec<&str> = g.nodes.keys().map(|s| s.as_str()).collect();
     for (id, node) in &g.nodes {
         if let Err((field, why)) = node.check() {
@@ -75,6 +85,7 @@ pub fn validate<N: NodeKind>(g: &Graph<N>) -> Result<Vec<String>, GraphError> {
     // Types, in dependency order: each input must be of a type it accepts,
     // and latents must stay within one model.
     let mut types: HashMap<&str, Ty<<N::Value as EngineValue>::Type>> = HashMap::new();
+    let mut inputs_of: InputTypes<N> = HashMap::new();
     for id in &order {
         let node = &g.nodes[id];
         let mut input_types = Vec::new();
@@ -109,8 +120,9 @@ pub fn validate<N: NodeKind>(g: &Graph<N>) -> Result<Vec<String>, GraphError> {
                 )
             })?;
         types.insert(id.as_str(), ty);
+        inputs_of.insert(id.clone(), input_types);
     }
-    Ok(order)
+    Ok((order, inputs_of))
 }
 
 /// Refuses Export (and preview) paths that leave the output directory, unless allowed.

@@ -96,8 +96,14 @@ impl Kind for Cascade {
     }
 
     /// The coarse stage's patches, then (on the coarse stage stitched and drained) the fine stage's.
-    fn patch_stages(&self) -> usize {
-        2
+    /// Of a heightfield: the coarse patches, then the fine ones (on the
+    /// coarse stage stitched); of a latent, the coarse stage is generated
+    /// whole.
+    fn patch_stages(&self, inputs: &[Ty]) -> usize {
+        match inputs.first().map(|t| t.kind) {
+            Some(super::ValueType::Latent) => 1,
+            _ => 2,
+        }
     }
 
     fn models_mut(&mut self) -> Vec<&mut String> {

@@ -118,7 +118,7 @@ pub trait Kind {
     }
 
     /// Its rounds of patch-wise work ([`NodeKind::patch_stages`]).
-    fn patch_stages(&self) -> usize {
+    fn patch_stages(&self, _inputs: &[Ty]) -> usize {
         0
     }
 }
@@ -197,9 +197,9 @@ macro_rules! registry {
                     $(Node::$name(n) => n.write(value, out),)*
                 }
             }
-            fn patch_stages(&self) -> usize {
+            fn patch_stages(&self, inputs: &[Ty]) -> usize {
                 match self {
-                    $(Node::$name(n) => n.patch_stages(),)*
+                    $(Node::$name(n) => n.patch_stages(inputs),)*
                 }
             }
         }

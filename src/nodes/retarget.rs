@@ -46,9 +46,11 @@ impl Kind for Retarget {
         run(ctx, inputs[0], inputs[1], self.mean_range)
     }
 
-    /// Of two tilings, patch by patch.
-    fn patch_stages(&self) -> usize {
-        1
+    /// Of two tilings, patch by patch; of heightfields, whole.
+    fn patch_stages(&self, inputs: &[Ty]) -> usize {
+        inputs
+            .first()
+            .is_some_and(|t| t.kind == super::ValueType::Tiling) as usize
     }
 }
 

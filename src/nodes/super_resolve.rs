@@ -85,7 +85,7 @@ impl Kind for SuperResolve {
     }
 
     /// One round of patches.
-    fn patch_stages(&self) -> usize {
+    fn patch_stages(&self, _: &[Ty]) -> usize {
         1
     }
 

@@ -222,6 +222,26 @@ fn sharded_rounds_then_the_final_build_give_one_builds_outputs() {
 }
 
 #[test]
+fn rounds_count_the_patch_wise_work_the_input_types_make() {
+    let w = World::new();
+    let rounds_of = |nodes: &str| {
+        let path = w.root.join("r.ron");
+        std::fs::write(&path, format!("Graph(format: 1, nodes: {{ {nodes} }})")).unwrap();
+        rounds(&path)
+    };
+    // Retarget is patch-wise on tilings only.
+    let hf = r#""a": Load(path: "in.tif"), "b": Load(path: "in.tif"),
+        "m": Retarget(input: "a", reference: "b")"#;
+    assert_eq!(rounds_of(hf), 0);
+    let tiles = r#""a": Load(path: "in.tif"), "ta": Tile(input: "a", size: 4),
+        "tb": Tile(input: "a", size: 4), "m": Retarget(input: "ta", reference: "tb"),
+        "s": Stitch(tiles: "m")"#;
+    assert_eq!(rounds_of(tiles), 1);
+    // The world's graph: the cascade's two stages.
+    assert_eq!(rounds(&w.graph()), 2);
+}
+
+#[test]
 fn a_killed_shard_racing_shards_and_a_corrupted_object_end_the_same() {
     faults(&World::new(), "cache-2", None);
 }
