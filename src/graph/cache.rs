@@ -143,14 +143,8 @@ impl<V: EngineValue> Cache<V> {
         let Ok(Some(text)) = store.get(&ac) else {
             return Tier::Miss;
         };
-        // "KEY DIGEST"; anything else (another key's entry, an entry of an
-        // older format, garbage) is dropped.
         let text = String::from_utf8_lossy(&text).trim().to_string();
-        let digest = match text.split_once(' ') {
-            Some((k, d)) if parse_hex(k) == Some(*key) => parse_hex(d),
-            _ => None,
-        };
-        let Some(digest) = digest else {
+        let Some(digest) = entry_digest(key, &text) else {
             let _ = store.remove(&ac);
             return Tier::Corrupt;
         };
@@ -199,12 +193,7 @@ impl<V: EngineValue> Cache<V> {
             let Ok(Some(text)) = store.get(&ac) else {
                 continue;
             };
-            let text = String::from_utf8_lossy(&text);
-            let digest = match text.trim().split_once(' ') {
-                Some((k, d)) if parse_hex(k) == Some(*key) => parse_hex(d),
-                _ => None,
-            };
-            match digest {
+            match entry_digest(key, &String::from_utf8_lossy(&text)) {
                 Some(d) if store.exists(&cas_name(&d)).unwrap_or(false) => {
                     return Entry::Found(d, None);
                 }
@@ -359,6 +348,15 @@ impl<V: EngineValue> Cache<V> {
             .filter(|n| n.ends_with(".json"))
             .filter_map(|n| self.read_record(n))
             .collect()
+    }
+}
+
+/// The digest an entry (`"KEY DIGEST"`) names, if it is `key`'s; anything
+/// else (another key's entry, an entry of an older format, garbage) is none.
+fn entry_digest(key: &Digest, text: &str) -> Option<Digest> {
+    match text.trim().split_once(' ') {
+        Some((k, d)) if parse_hex(k) == Some(*key) => parse_hex(d),
+        _ => None,
     }
 }
 

@@ -342,14 +342,14 @@ impl RemoteStore {
             ..Default::default()
         };
         let payload = PutPayload::from(bytes.to_vec());
-        self.count(0, 1);
+        self.count(REQUESTS, 1);
         let r = self
             .runtime
             .block_on(self.store.put_opts(&location, payload, opts));
         match r {
             Ok(_) => {
-                self.count(3, 1);
-                self.count(4, bytes.len() as u64);
+                self.count(OBJECTS_WRITTEN, 1);
+                self.count(BYTES_WRITTEN, bytes.len() as u64);
                 Ok(Put::Written)
             }
             Err(object_store::Error::AlreadyExists { .. }) => Ok(Put::Exists),
@@ -361,15 +361,15 @@ impl RemoteStore {
 impl Store for RemoteStore {
     fn get(&self, name: &str) -> Result<Option<Vec<u8>>> {
         let location = self.location(name);
-        self.count(0, 1);
+        self.count(REQUESTS, 1);
         let r = self.runtime.block_on(async {
             let got = self.store.get(&location).await?;
             got.bytes().await
         });
         match r {
             Ok(b) => {
-                self.count(1, 1);
-                self.count(2, b.len() as u64);
+                self.count(OBJECTS_READ, 1);
+                self.count(BYTES_READ, b.len() as u64);
                 Ok(Some(b.to_vec()))
             }
             Err(object_store::Error::NotFound { .. }) => Ok(None),
@@ -379,7 +379,7 @@ impl Store for RemoteStore {
 
     fn exists(&self, name: &str) -> Result<bool> {
         let location = self.location(name);
-        self.count(0, 1);
+        self.count(REQUESTS, 1);
         match self.runtime.block_on(self.store.head(&location)) {
             Ok(_) => Ok(true),
             Err(object_store::Error::NotFound { .. }) => Ok(false),
@@ -397,7 +397,7 @@ impl Store for RemoteStore {
 
     fn remove(&self, name: &str) -> Result<()> {
         let location = self.location(name);
-        self.count(0, 1);
+        self.count(REQUESTS, 1);
         match self.runtime.block_on(self.store.delete(&location)) {
             Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
             Err(e) => Err(self.fail("cannot remove", name, e)),
@@ -406,7 +406,7 @@ impl Store for RemoteStore {
 
     fn list(&self, dir: &str, prefix: &str) -> Result<Vec<String>> {
         let location = self.location(dir);
-        self.count(0, 1);
+        self.count(REQUESTS, 1);
         let listed = self
             .runtime
             .block_on(self.store.list_with_delimiter(Some(&location)))
@@ -424,14 +424,21 @@ impl Store for RemoteStore {
     fn traffic(&self) -> Traffic {
         let t = |i: usize| self.traffic[i].load(Ordering::Relaxed);
         Traffic {
-            requests: t(0),
-            objects_read: t(1),
-            bytes_read: t(2),
-            objects_written: t(3),
-            bytes_written: t(4),
+            requests: t(REQUESTS),
+            objects_read: t(OBJECTS_READ),
+            bytes_read: t(BYTES_READ),
+            objects_written: t(OBJECTS_WRITTEN),
+            bytes_written: t(BYTES_WRITTEN),
         }
     }
 }
+
+// The counters of `RemoteStore::traffic`, by [`Traffic`]'s fields.
+const REQUESTS: usize = 0;
+const OBJECTS_READ: usize = 1;
+const BYTES_READ: usize = 2;
+const OBJECTS_WRITTEN: usize = 3;
+const BYTES_WRITTEN: usize = 4;
 
 /// Whether `cache` names a remote store (a URL such as `s3://…` or
 /// `file://…`) rather than a local directory.
