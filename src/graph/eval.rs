@@ -476,10 +476,22 @@ pub struct PatchMemo<'a, V> {
     /// in a shard, unless later patch-wise work needs the value (the final
     /// build assembles it otherwise, and the shards stay even).
     assemble: bool,
-    computed: std::sync::atomic::AtomicUsize,
-    cached: std::sync::atomic::AtomicUsize,
-    cached_own: std::sync::atomic::AtomicUsize,
-    deferred: std::sync::atomic::AtomicUsize,
+    /// What became of each patch (by its key), so that a patch a pipeline
+    /// asks for twice (a shard's own patches, then every patch to stitch)
+    /// counts once, as the most that was done for it.
+    outcomes: std::sync::Mutex<HashMap<Digest, PatchOutcome>>,
+}
+
+/// What became of one patch in one run, least first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum PatchOutcome {
+    /// Another shard's, not in the cache yet.
+    Deferred,
+    /// Found in the cache (`own`: this shard's).
+    Cached {
+        own: bool,
+    },
+    Computed,
 }
 
 impl<'a, V: EngineValue> PatchMemo<'a, V> {
@@ -490,11 +502,20 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
             params_key,
             shard: shard.map(|s| (s, (offset % s.count as u64) as usize)),
             assemble: shard.is_none() || assemble,
-            computed: Default::default(),
-            cached: Default::default(),
-            cached_own: Default::default(),
-            deferred: Default::default(),
+            outcomes: Default::default(),
         }
+    }
+
+    /// Whether this is a shard's run, whose cache may lack other shards'
+    /// patches.
+    pub fn sharded(&self) -> bool {
+        self.shard.is_some()
+    }
+
+    fn note(&self, key: Digest, o: PatchOutcome) {
+        let mut m = self.outcomes.lock().unwrap_or_else(|e| e.into_inner());
+        let e = m.entry(key).or_insert(o);
+        *e = (*e).max(o);
     }
 
     /// Whether the node should make its whole value once it has every
@@ -504,14 +525,19 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
     }
 
     fn counts(&self) -> Option<PatchCounts> {
-        use std::sync::atomic::Ordering::Relaxed;
-        let c = PatchCounts {
-            computed: self.computed.load(Relaxed),
-            cached: self.cached.load(Relaxed),
-            deferred: self.deferred.load(Relaxed),
-            cached_own: self.cached_own.load(Relaxed),
-        };
-        (c.computed + c.cached + c.deferred > 0).then_some(c)
+        let m = self.outcomes.lock().unwrap_or_else(|e| e.into_inner());
+        let mut c = PatchCounts::default();
+        for o in m.values() {
+            match o {
+                PatchOutcome::Deferred => c.deferred += 1,
+                PatchOutcome::Cached { own } => {
+                    c.cached += 1;
+                    c.cached_own += usize::from(*own);
+                }
+                PatchOutcome::Computed => c.computed += 1,
+            }
+        }
+        (!m.is_empty()).then_some(c)
     }
 
     /// The cached result for patch `index` whose inputs have the digests
@@ -528,47 +554,77 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
         whole: bool,
         f: impl FnOnce() -> crate::error::Result<V>,
     ) -> crate::error::Result<Option<Arc<V>>> {
-        use std::sync::atomic::Ordering::Relaxed;
-        let mut h = blake3::Hasher::new();
-        h.update(b"styledem-tile-key");
-        h.update(&self.params_key);
-        for p in parts {
-            h.update(p);
-        }
-        for d in shared {
-            h.update(d);
-        }
-        let key = *h.finalize().as_bytes();
+        let key = self.key(b"styledem-tile-key", parts, shared);
         let own = self.shard.is_none_or(|(s, offset)| s.owns(index + offset));
         if self.shard.is_some() && !whole {
             if !own {
-                self.deferred.fetch_add(1, Relaxed);
+                self.note(key, PatchOutcome::Deferred);
                 return Ok(None);
             }
             if let Entry::Found(..) = self.cache.entry(&key) {
-                self.cached.fetch_add(1, Relaxed);
-                self.cached_own.fetch_add(1, Relaxed);
+                self.note(key, PatchOutcome::Cached { own });
                 return Ok(None);
             }
         }
         if let Lookup::Hit(v, _) = self.cache.get(&key) {
-            self.cached.fetch_add(1, Relaxed);
-            if own {
-                self.cached_own.fetch_add(1, Relaxed);
-            }
+            self.note(key, PatchOutcome::Cached { own });
             return Ok(Some(v));
         }
         if !own {
-            self.deferred.fetch_add(1, Relaxed);
+            self.note(key, PatchOutcome::Deferred);
             return Ok(None);
         }
         let v = Arc::new(f()?);
-        self.computed.fetch_add(1, Relaxed);
+        self.note(key, PatchOutcome::Computed);
         // A patch that cannot be cached is still a correct result (but in a
         // sharded build, one the final build must compute again).
         let _ = self.cache.put(&key, v.clone());
         Ok(Some(v))
     }
+
+    /// The whole value of one stage of the node's work (a cascade's coarse
+    /// stage, stitched and drained) from the inputs with the digests
+    /// `parts` and `shared`: from the cache, or `f()`'s, then stored, so
+    /// that the shards of a later round and the final build take it whole
+    /// instead of reading and stitching its patches again. Found, it counts
+    /// as its `patches()` patches found (so that reports and shard progress
+    /// count the same patches whichever way a stage came). `f`'s errors (a
+    /// shard's [`crate::Error::Deferred`]) pass through.
+    pub fn stage(
+        &self,
+        parts: &[Digest],
+        shared: &[Digest],
+        patches: &dyn Fn() -> crate::error::Result<usize>,
+        f: impl FnOnce() -> crate::error::Result<V>,
+    ) -> crate::error::Result<Arc<V>> {
+        let key = self.key(b"styledem-stage-key", parts, shared);
+        if let Lookup::Hit(v, _) = self.cache.get(&key) {
+            for i in 0..patches()? {
+                let own = self.shard.is_none_or(|(s, offset)| s.owns(i + offset));
+                let id = self.key(b"styledem-stage-patch", &[key], &[blake3_index(i)]);
+                self.note(id, PatchOutcome::Cached { own });
+            }
+            return Ok(v);
+        }
+        let v = Arc::new(f()?);
+        let _ = self.cache.put(&key, v.clone());
+        Ok(v)
+    }
+
+    fn key(&self, domain: &[u8], parts: &[Digest], shared: &[Digest]) -> Digest {
+        let mut h = blake3::Hasher::new();
+        h.update(domain);
+        h.update(&self.params_key);
+        for p in parts.iter().chain(shared) {
+            h.update(p);
+        }
+        *h.finalize().as_bytes()
+    }
+}
+
+/// A patch's index as a digest, to name it in [`PatchMemo`]'s counts.
+fn blake3_index(i: usize) -> Digest {
+    *blake3::hash(&(i as u64).to_le_bytes()).as_bytes()
 }
 
 /// What every node of one build runs with.

@@ -212,6 +212,29 @@ impl<V: EngineValue> RunContext<'_, V> {
         self.patches.is_none_or(|m| m.assemble())
     }
 
+    /// Whether this is a shard's run (its cache may lack other shards'
+    /// patches: a pipeline then makes its own patches before it looks for
+    /// the rest).
+    pub fn sharded(&self) -> bool {
+        self.patches.is_some_and(|m| m.sharded())
+    }
+
+    /// The whole value of one stage of the node's work, from the inputs
+    /// with the digests `parts` and `shared` (see [`PatchMemo::stage`]):
+    /// cached (its `patches()` patches then count as found), or `f()`'s.
+    pub fn stage(
+        &self,
+        parts: &[Digest],
+        shared: &[Digest],
+        patches: &dyn Fn() -> Result<usize>,
+        f: impl FnOnce() -> Result<V>,
+    ) -> Result<std::sync::Arc<V>> {
+        match self.patches {
+            Some(m) => m.stage(parts, shared, patches, f),
+            None => f().map(std::sync::Arc::new),
+        }
+    }
+
     /// Patch `index`'s result (patches counted in a fixed order): from the
     /// per-patch cache when its inputs (the digests `parts`, and the digests
     /// `shared` of whole values every patch uses) were seen with the same

@@ -1,6 +1,6 @@
 //! A toy vocabulary for the engine's own tests: lists of numbers and
-//! text, and a handful of kinds (constants, a patch-wise sum, rounding, a
-//! label, a sink that writes a file). No terrain, no corpus, no models.
+//! text, and a handful of kinds (constants, a patch-wise sum, a two-stage
+//! patch-wise ring sum, rounding, a label, a sink that writes a file). No terrain, no corpus, no models.
 
 use std::path::Path;
 
@@ -81,6 +81,14 @@ pub enum Toy {
         a: String,
         b: String,
     },
+    /// Two patch-wise stages: `s = a + b` element by element (kept whole,
+    /// as a cascade's coarse stage), then `s[k] + s[k + 1]` (the last
+    /// element's neighbour the first), so that the second stage's patches
+    /// need the whole first stage.
+    Ring {
+        a: String,
+        b: String,
+    },
     Round {
         input: String,
     },
@@ -100,13 +108,14 @@ impl NodeKind for Toy {
     type Value = Val;
 
     fn kinds() -> &'static [&'static str] {
-        &["Const", "Sum", "Round", "Label", "Sink"]
+        &["Const", "Sum", "Ring", "Round", "Label", "Sink"]
     }
 
     fn kind(&self) -> &'static str {
         match self {
             Toy::Const { .. } => "Const",
             Toy::Sum { .. } => "Sum",
+            Toy::Ring { .. } => "Ring",
             Toy::Round { .. } => "Round",
             Toy::Label { .. } => "Label",
             Toy::Sink { .. } => "Sink",
@@ -127,7 +136,7 @@ impl NodeKind for Toy {
         }
         match self {
             Toy::Const { .. } => vec![],
-            Toy::Sum { a, b } => vec![i("a", a), i("b", b)],
+            Toy::Sum { a, b } | Toy::Ring { a, b } => vec![i("a", a), i("b", b)],
             Toy::Round { input } | Toy::Label { input } | Toy::Sink { input, .. } => {
                 vec![i("input", input)]
             }
@@ -162,21 +171,45 @@ impl NodeKind for Toy {
                 if a.len() != b.len() {
                     return Err(Error::input("b", "a and b differ in length"));
                 }
-                let mut out = Vec::new();
-                let mut whole = true;
-                for (k, (x, y)) in a.iter().zip(&b).enumerate() {
-                    let parts = [Val::Nums(vec![*x]).digest(), Val::Nums(vec![*y]).digest()];
-                    match ctx.per_patch(k, &parts, &[], ctx.assemble(), || {
-                        Ok(Val::Nums(vec![x + y]))
-                    })? {
-                        Some(v) => out.extend(nums(&v)?),
-                        None => whole = false,
-                    }
+                let sum = |k: usize| a[k] + b[k];
+                let parts = |k: usize| [a[k], b[k]];
+                match patches(ctx, a.len(), &[], ctx.assemble(), &parts, &sum)? {
+                    Some(out) if ctx.assemble() => Val::Nums(out),
+                    _ => return Err(Error::Deferred),
                 }
-                if !whole || !ctx.assemble() {
-                    return Err(Error::Deferred);
+            }
+            Toy::Ring { .. } => {
+                let (a, b) = (nums(inputs[0])?, nums(inputs[1])?);
+                if a.len() != b.len() || a.is_empty() {
+                    return Err(Error::input("b", "a and b differ in length"));
                 }
-                Val::Nums(out)
+                let n = a.len();
+                let first = Val::Text("first".into()).digest();
+                let s = ctx.stage(
+                    &[inputs[0].digest(), inputs[1].digest()],
+                    &[first],
+                    &|| Ok(n),
+                    || {
+                        // A shard makes its own patches first, then looks
+                        // for all (as the cascade's coarse stage does).
+                        let sum = |k: usize| a[k] + b[k];
+                        let parts = |k: usize| [a[k], b[k]];
+                        if ctx.sharded() {
+                            patches(ctx, n, &[first], false, &parts, &sum)?;
+                        }
+                        patches(ctx, n, &[first], true, &parts, &sum)?
+                            .map(Val::Nums)
+                            .ok_or(Error::Deferred)
+                    },
+                )?;
+                let s = nums(&s)?;
+                let ring = |k: usize| s[k] + s[(k + 1) % n];
+                let parts = |k: usize| [s[k], s[(k + 1) % n]];
+                let second = Val::Text("second".into()).digest();
+                match patches(ctx, n, &[second], ctx.assemble(), &parts, &ring)? {
+                    Some(out) if ctx.assemble() => Val::Nums(out),
+                    _ => return Err(Error::Deferred),
+                }
             }
             Toy::Round { .. } => Val::Nums(nums(inputs[0])?.iter().map(|v| v.round()).collect()),
             Toy::Label { .. } => Val::Text(format!("{:?}", nums(inputs[0])?)),
@@ -185,7 +218,11 @@ impl NodeKind for Toy {
     }
 
     fn patch_stages(&self, _: &[Ty<<Self::Value as EngineValue>::Type>]) -> usize {
-        matches!(self, Toy::Sum { .. }) as usize
+        match self {
+            Toy::Sum { .. } => 1,
+            Toy::Ring { .. } => 2,
+            _ => 0,
+        }
     }
 
     fn outputs(&self) -> Vec<Output<'_>> {
@@ -208,6 +245,33 @@ impl NodeKind for Toy {
         let text: String = n.iter().map(|v| format!("{v}\n")).collect();
         out.bytes("path", Path::new(path), text.as_bytes())
     }
+}
+
+/// `n` patches, patch `k` the number `f(k)` made from the two numbers
+/// `parts(k)` (and the digests `shared`), through the per-patch cache; `None`
+/// where another shard's is not there yet (or, not `whole`, not looked up).
+fn patches(
+    ctx: &RunContext<'_, Val>,
+    n: usize,
+    shared: &[crate::digest::Digest],
+    whole: bool,
+    parts: &dyn Fn(usize) -> [f64; 2],
+    f: &dyn Fn(usize) -> f64,
+) -> Result<Option<Vec<f64>>> {
+    let mut out = Vec::with_capacity(n);
+    let mut complete = true;
+    for k in 0..n {
+        let [x, y] = parts(k);
+        let parts = [Val::Nums(vec![x]).digest(), Val::Nums(vec![y]).digest()];
+        match ctx.per_patch(k, &parts, shared, whole, || Ok(Val::Nums(vec![f(k)])))? {
+            Some(v) => match v.as_ref() {
+                Val::Nums(v) => out.extend(v),
+                Val::Text(_) => return Err(Error::parameter("numbers expected")),
+            },
+            None => complete = false,
+        }
+    }
+    Ok(complete.then_some(out))
 }
 
 #[cfg(test)]
@@ -466,6 +530,93 @@ mod tests {
         let progress = crate::graph::shards::shard_progress(&g, &cache);
         assert_eq!(progress.len(), 2);
         assert_eq!(progress.iter().map(|p| p.done).sum::<usize>(), 5);
+    }
+
+    /// A shared store that counts the values (not entries) read from it.
+    struct Counting(
+        crate::io::store::DirStore,
+        std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    );
+
+    impl crate::io::store::Store for Counting {
+        fn get(&self, name: &str) -> Result<Option<Vec<u8>>> {
+            let got = self.0.get(name)?;
+            if got.is_some() && name.starts_with("cas/") {
+                self.1.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+            Ok(got)
+        }
+        fn exists(&self, name: &str) -> Result<bool> {
+            self.0.exists(name)
+        }
+        fn put_new(&self, name: &str, bytes: &[u8]) -> Result<crate::io::store::Put> {
+            self.0.put_new(name, bytes)
+        }
+        fn put(&self, name: &str, bytes: &[u8]) -> Result<()> {
+            self.0.put(name, bytes)
+        }
+        fn remove(&self, name: &str) -> Result<()> {
+            self.0.remove(name)
+        }
+        fn list(&self, dir: &str, prefix: &str) -> Result<Vec<String>> {
+            self.0.list(dir, prefix)
+        }
+    }
+
+    #[test]
+    fn a_stage_is_kept_whole_and_later_rounds_read_none_of_its_patches() {
+        use crate::graph::node::Shard;
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let t = Bench::new();
+        // Each build a process of its own, with no local tier: every value
+        // it reads comes from the shared store, and is counted.
+        let cache = |reads: &std::sync::Arc<AtomicUsize>| {
+            let shared = crate::io::store::DirStore::open(t.dir.path().join("shared"));
+            Cache::<Val>::with_remote(None, Box::new(Counting(shared, reads.clone())), 1 << 20)
+        };
+        let nodes = r#""a": Const(values: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]),
+            "b": Const(values: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]),
+            "r": Ring(a: "a", b: "b"), "out": Sink(input: "r", path: "r.txt")"#;
+        let path = t.dir.path().join("g.ron");
+        let g = parse::<Toy>(&path, &format!("Graph(format: 1, nodes: {{ {nodes} }})")).unwrap();
+        assert_eq!(crate::graph::shards::shard_rounds(&g).unwrap(), 2);
+        let mut computed = [0; 2];
+        for round in 0..2 {
+            for index in 0..2 {
+                let opts = BuildOptions {
+                    shard: Some(Shard { index, count: 2 }),
+                    ..t.opts(false)
+                };
+                let reads = std::sync::Arc::new(AtomicUsize::new(0));
+                let r = build(&g, &cache(&reads), &opts, &|_| {}).unwrap();
+                let ring = r.nodes.iter().find(|n| n.id == "r").unwrap();
+                assert_eq!(
+                    ring.status,
+                    Status::Deferred,
+                    "round {round}, shard {index}"
+                );
+                let p = ring.patches.unwrap();
+                computed[index] += p.computed;
+                if round == 1 {
+                    // The first stage is found whole: its 8 patches count
+                    // as found, and none of them is read; the values read
+                    // are a, b and the stage.
+                    assert_eq!(p.computed + p.cached + p.deferred, 16);
+                    assert_eq!(reads.load(Ordering::Relaxed), 3, "shard {index}");
+                }
+            }
+        }
+        // Each shard made its 4 patches of each stage, once.
+        assert_eq!(computed, [8, 8]);
+        let reads = std::sync::Arc::new(AtomicUsize::new(0));
+        let r = build(&g, &cache(&reads), &t.opts(false), &|_| {}).unwrap();
+        let ring = r.nodes.iter().find(|n| n.id == "r").unwrap();
+        assert_eq!(ring.status, Status::Computed);
+        assert_eq!(ring.patches.map(|p| (p.computed, p.cached)), Some((0, 16)));
+        // a, b, the stage and the 8 second-stage patches.
+        assert_eq!(reads.load(Ordering::Relaxed), 11);
+        let out = std::fs::read_to_string(t.dir.path().join("out/r.txt")).unwrap();
+        assert_eq!(out, "5\n7\n9\n11\n13\n15\n17\n11\n");
     }
 
     #[test]

@@ -326,10 +326,15 @@ pub fn per_patch(
     else {
         return Ok(None);
     };
+    cached_heightfield(v, "patch").map(Some)
+}
+
+/// The heightfield a cache entry of one patch or stage (`what`) holds.
+pub fn cached_heightfield(v: std::sync::Arc<Value>, what: &str) -> Result<Heightfield> {
     match std::sync::Arc::try_unwrap(v).unwrap_or_else(|v| (*v).clone()) {
-        Value::Heightfield(hf) => Ok(Some(hf)),
+        Value::Heightfield(hf) => Ok(hf),
         other => Err(Error::parameter(format!(
-            "a patch's cache entry holds a {}, not a heightfield",
+            "a {what}'s cache entry holds a {}, not a heightfield",
             other.kind()
         ))),
     }

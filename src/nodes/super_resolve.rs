@@ -140,4 +140,22 @@ impl PatchCache for Patches<'_, '_> {
     ) -> Result<Option<Heightfield>> {
         super::per_patch(self.0, index, parts, key, whole, make)
     }
+
+    fn sharded(&self) -> bool {
+        self.0.sharded()
+    }
+
+    fn stage(
+        &self,
+        parts: &[&Heightfield],
+        key: &[Digest],
+        patches: &dyn Fn() -> Result<usize>,
+        make: &dyn Fn() -> Result<Heightfield>,
+    ) -> Result<Heightfield> {
+        let digests: Vec<Digest> = parts.iter().map(|p| super::heightfield_digest(p)).collect();
+        let v = self
+            .0
+            .stage(&digests, key, patches, || make().map(Value::Heightfield))?;
+        super::cached_heightfield(v, "stage")
+    }
 }

@@ -88,6 +88,28 @@ pub trait PatchCache: Sync {
         whole: bool,
         make: &dyn Fn() -> Result<Heightfield>,
     ) -> Result<Option<Heightfield>>;
+
+    /// Whether other processes share the patches out (a shard's cache may
+    /// lack theirs): a pipeline then makes its own patches first and looks
+    /// for the rest after, so that the shard that finishes last finds
+    /// every patch.
+    fn sharded(&self) -> bool {
+        false
+    }
+
+    /// The whole result of one stage (a cascade's coarse stage, stitched
+    /// and drained) from `parts` and the digests `key`, or `make()`'s,
+    /// kept so that later rounds take it whole (its `patches()` patches
+    /// then count as found); `make`'s errors pass through.
+    fn stage(
+        &self,
+        _parts: &[&Heightfield],
+        _key: &[Digest],
+        _patches: &dyn Fn() -> Result<usize>,
+        make: &dyn Fn() -> Result<Heightfield>,
+    ) -> Result<Heightfield> {
+        make()
+    }
 }
 
 /// No cache: every patch is made.
@@ -179,7 +201,15 @@ pub fn cascade(
                 assemble: true,
                 ..opts.clone()
             };
-            super_resolve(coarse, hf, &stage, cache)?
+            // Stitched and drained once, by the shard that finds every
+            // patch: the fine stage's shards and the final build take it
+            // whole.
+            cache.stage(
+                &[hf],
+                &stage.key,
+                &|| super_resolve::patch_count(coarse, hf),
+                &|| super_resolve(coarse, hf, &stage, cache),
+            )?
         }
     };
     let mut fine_opts = opts.clone();

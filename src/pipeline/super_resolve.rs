@@ -66,6 +66,14 @@ pub fn super_resolve(
     drain(back_project(out, hf)?, hf, opts.drainage)
 }
 
+/// How many patches [`super_resolve`] cuts `hf` into on `m`.
+pub fn patch_count(m: &dyn Networks, hf: &Heightfield) -> Result<usize> {
+    let card = m.card();
+    let enlarged = crate::terrain::to_square_cells(hf, Some(card.cell_size_m))?;
+    let layout = Layout::of(enlarged.width(), enlarged.height(), card.resolution)?;
+    Ok(layout.nx * layout.ny)
+}
+
 /// The drainage stage's strength where a node gives none.
 pub const DRAINAGE: f64 = 1.0;
 
@@ -340,47 +348,54 @@ pub fn stitched(
     };
     let mut main = stitcher(seams);
     let mut control = seams.then(|| stitcher(true).with_straight_cuts());
-    // Whether every patch so far was at hand (a shard's cache may lack
-    // other shards' patches: it then makes its own and defers the rest).
-    let mut whole = opts.assemble;
+    // Patch (i, j) from the cache or made; `whole`: every patch is needed
+    // (else another shard's is `None`, not even looked up).
+    let patch_at = |i: usize, j: usize, whole: bool| -> Result<Option<Heightfield>> {
+        let patch = cut_patch(&enlarged, &layout, i, j)?;
+        let (noise, place) = patch_noise(noise, i, j);
+        let mut shared = shared.clone();
+        shared.extend(place);
+        cache.patch(j * layout.nx + i, &[&patch], &shared, whole, &|| {
+            let m = m.model()?;
+            let mut lat = m
+                .encode_w_plus(&[&patch], crate::nets::Refine::NONE)?
+                .remove(0);
+            if let Some(s) = style {
+                lat = Latent::style_mix(&lat, s, level)?;
+                // Nor the style's correction: it would place the
+                // style terrain's large-scale shape in every patch.
+                lat.feature = None;
+            }
+            let generated = m.generate(&[&lat], noise)?.remove(0);
+            let mut out = match_histogram(&generated, &patch)?;
+            if let Some(r) = shape_radius {
+                keep_shape(&mut out, &patch, r);
+            }
+            out.set_georef(patch.georef().cloned());
+            Ok(out)
+        })
+    };
+    // A shard makes its own patches first, then (where it must assemble)
+    // looks for the others', so that the shard whose patches are written
+    // last finds every patch.
+    if cache.sharded() || !opts.assemble {
+        for j in 0..layout.ny {
+            (0..layout.nx)
+                .into_par_iter()
+                .try_for_each(|i| patch_at(i, j, false).map(drop))?;
+        }
+        if !opts.assemble {
+            return Err(Error::Deferred);
+        }
+    }
     for j in 0..layout.ny {
         let row = (0..layout.nx)
             .into_par_iter()
-            .map(|i| {
-                let patch = cut_patch(&enlarged, &layout, i, j)?;
-                let (noise, place) = patch_noise(noise, i, j);
-                let mut shared = shared.clone();
-                shared.extend(place);
-                cache.patch(
-                    j * layout.nx + i,
-                    &[&patch],
-                    &shared,
-                    opts.assemble,
-                    &|| {
-                        let m = m.model()?;
-                        let mut lat = m
-                            .encode_w_plus(&[&patch], crate::nets::Refine::NONE)?
-                            .remove(0);
-                        if let Some(s) = style {
-                            lat = Latent::style_mix(&lat, s, level)?;
-                            // Nor the style's correction: it would place the
-                            // style terrain's large-scale shape in every patch.
-                            lat.feature = None;
-                        }
-                        let generated = m.generate(&[&lat], noise)?.remove(0);
-                        let mut out = match_histogram(&generated, &patch)?;
-                        if let Some(r) = shape_radius {
-                            keep_shape(&mut out, &patch, r);
-                        }
-                        out.set_georef(patch.georef().cloned());
-                        Ok(out)
-                    },
-                )
-            })
+            .map(|i| patch_at(i, j, true))
             .collect::<Result<Vec<_>>>()?;
-        whole &= row.iter().all(Option::is_some);
-        if !whole {
-            continue;
+        // Another shard's patch is not in the cache yet: it assembles.
+        if !row.iter().all(Option::is_some) {
+            return Err(Error::Deferred);
         }
         for p in row.iter().flatten() {
             main.place(p)?;
@@ -388,9 +403,6 @@ pub fn stitched(
                 c.place(p)?;
             }
         }
-    }
-    if !whole {
-        return Err(Error::Deferred);
     }
     let (out, seams) = main.finish()?;
     let probe = match (seams, control) {
