@@ -10,7 +10,11 @@
 //! waiting. The world: whole SRTM tiles of `../shared/dem` (default
 //! N28E083, the Annapurna range; several make several worlds in one graph)
 //! at 90 m, each reduced to 3240 m and cascaded back through the shipped
-//! models; the outputs are checked identical.
+//! models; the outputs are checked identical. The machine's speed varies
+//! from run to run by more than the shards add, so the whole sequence (the
+//! single build, every shard of every round, the merge) runs
+//! `STYLEDEM_BENCH_REPEATS` times (default 3), each time on a fresh cache,
+//! and each process counts at its least CPU over the repeats.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -124,13 +128,10 @@ fn main() {
     let g = graph.to_str().unwrap();
     let path = |p: &str| d.join(p).to_string_lossy().into_owned();
     let (c1, o1, on) = (path("c1"), path("o1"), path("on"));
-    // The remote cache and the environment that reaches it.
-    let (url, env, server) = match std::env::var("STYLEDEM_TEST_S3_ENDPOINT") {
+    // The remote cache and the environment that reaches it (`run`: a fresh
+    // prefix or directory for each repeat).
+    let (env, server) = match std::env::var("STYLEDEM_TEST_S3_ENDPOINT") {
         Ok(endpoint) if !endpoint.is_empty() => {
-            let t = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .unwrap()
-                .as_nanos();
             let env = vec![
                 ("AWS_ACCESS_KEY_ID", "bench".to_string()),
                 ("AWS_SECRET_ACCESS_KEY", "bench".to_string()),
@@ -138,18 +139,24 @@ fn main() {
                 ("AWS_ENDPOINT_URL", endpoint.clone()),
                 ("AWS_ALLOW_HTTP", "true".to_string()),
             ];
-            (
-                format!("s3://styledem-test/bench-{t}"),
-                env,
-                format!("S3 at {endpoint}"),
-            )
+            (env, Some(endpoint))
         }
-        _ => {
-            let u = url::Url::from_directory_path(d.join("remote")).unwrap();
-            (u.to_string(), Vec::new(), "a file:// store".to_string())
-        }
+        _ => (Vec::new(), None),
     };
-    let single = cpu(&["build", g, "--cache", &c1, "--out", &o1, "-j", "1"], &env);
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    let remote = |run: usize| match &server {
+        Some(_) => format!("s3://styledem-test/bench-{stamp}-{run}"),
+        None => url::Url::from_directory_path(d.join(format!("remote-{run}")))
+            .unwrap()
+            .to_string(),
+    };
+    let server = match &server {
+        Some(endpoint) => format!("S3 at {endpoint}"),
+        None => "a file:// store".to_string(),
+    };
     let report = |name: &str| -> serde_json::Value {
         serde_json::from_slice(&std::fs::read(d.join(name)).unwrap()).unwrap()
     };
@@ -157,58 +164,84 @@ fn main() {
         let g = styledem::nodes::load(&graph).unwrap();
         styledem::graph::shards::shard_rounds(&g).unwrap()
     };
-    let mut per_shard = vec![0.0; shards];
+    let repeats: usize = std::env::var("STYLEDEM_BENCH_REPEATS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3)
+        .max(1);
+    // Each process's least CPU over the repeats: the single build, every
+    // (round, shard), the merge.
+    let least = |a: &mut f64, b: f64| *a = a.min(b);
+    let mut single = f64::INFINITY;
+    let mut per_run = vec![vec![f64::INFINITY; shards]; rounds];
+    let mut merge = f64::INFINITY;
     let mut reports = Vec::new();
-    for r in 0..rounds {
-        for (i, t) in per_shard.iter_mut().enumerate() {
-            let s = format!("{i}/{shards}");
-            let (tier, rep) = (path(&format!("tier-{i}")), format!("r{r}-{i}.json"));
-            *t += cpu(
-                &[
-                    "build",
-                    g,
-                    "--cache",
-                    &url,
-                    "--local-cache",
-                    &tier,
-                    "--out",
-                    &on,
-                    "-j",
-                    "1",
-                    "--shard",
-                    &s,
-                    "--report",
-                    &path(&rep),
-                ],
-                &env,
-            );
-            reports.push(report(&rep));
+    for run in 0..repeats {
+        let url = remote(run);
+        for p in [&c1, &o1, &on] {
+            let _ = std::fs::remove_dir_all(p);
         }
+        least(
+            &mut single,
+            cpu(&["build", g, "--cache", &c1, "--out", &o1, "-j", "1"], &env),
+        );
+        reports.clear();
+        for (r, round) in per_run.iter_mut().enumerate() {
+            for (i, t) in round.iter_mut().enumerate() {
+                let s = format!("{i}/{shards}");
+                let (tier, rep) = (path(&format!("tier-{run}-{i}")), format!("r{r}-{i}.json"));
+                let c = cpu(
+                    &[
+                        "build",
+                        g,
+                        "--cache",
+                        &url,
+                        "--local-cache",
+                        &tier,
+                        "--out",
+                        &on,
+                        "-j",
+                        "1",
+                        "--shard",
+                        &s,
+                        "--report",
+                        &path(&rep),
+                    ],
+                    &env,
+                );
+                least(t, c);
+                reports.push(report(&rep));
+            }
+        }
+        let m = cpu(
+            &[
+                "build",
+                g,
+                "--cache",
+                &url,
+                "--local-cache",
+                &path(&format!("tier-{run}-merge")),
+                "--out",
+                &on,
+                "-j",
+                "1",
+                "--report",
+                &path("merge.json"),
+            ],
+            &env,
+        );
+        least(&mut merge, m);
+        reports.push(report("merge.json"));
+        assert_eq!(
+            files(Path::new(&o1)),
+            files(Path::new(&on)),
+            "outputs differ"
+        );
     }
-    let merge = cpu(
-        &[
-            "build",
-            g,
-            "--cache",
-            &url,
-            "--local-cache",
-            &path("tier-merge"),
-            "--out",
-            &on,
-            "-j",
-            "1",
-            "--report",
-            &path("merge.json"),
-        ],
-        &env,
-    );
+    let per_shard: Vec<f64> = (0..shards)
+        .map(|i| per_run.iter().map(|round| round[i]).sum())
+        .collect();
     let merged = report("merge.json");
-    reports.push(merged.clone());
-    assert_eq!(
-        files(Path::new(&o1)),
-        files(Path::new(&on)),
-        "outputs differ"
-    );
     let total: f64 = per_shard.iter().sum::<f64>() + merge;
     let mean = per_shard.iter().sum::<f64>() / shards as f64;
     let max = per_shard.iter().cloned().fold(0.0, f64::max);
@@ -236,7 +269,7 @@ fn main() {
     };
     let (up, down) = (traffic("bytes_written"), traffic("bytes_read"));
     println!(
-        "{}: {rounds} rounds × {shards} shards through {server}; single build {single:.1} CPU-s; \
+        "{}: {rounds} rounds × {shards} shards through {server}, least of {repeats} runs; single build {single:.1} CPU-s; \
          shards + merge {total:.1} CPU-s (merge {merge:.1}): ratio {:.3} (goal ≤ 1.1); largest \
          shard / mean {:.3} (goal ≤ 1.1; shards {per_shard:.1?}); {patches} patches; through the \
          remote cache {:.1} MB written, {:.1} MB read, {} requests: {:.1} KB per patch; outputs \

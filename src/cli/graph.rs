@@ -329,6 +329,13 @@ pub fn build(a: BuildArgs) -> anyhow::Result<ExitCode> {
             t.bytes_written as f64 / 1e6,
             t.requests
         );
+        if t.writes_failed > 0 {
+            eprintln!(
+                "warning: cache {url}: {} background writes failed; what they held is made again by the \
+                 build that needs it",
+                t.writes_failed
+            );
+        }
     }
     if let Some(p) = &a.report {
         super::write_json(p, &r)?;

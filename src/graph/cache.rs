@@ -302,6 +302,34 @@ impl<V: EngineValue> Cache<V> {
         remote.and(local).map(|()| digest)
     }
 
+    /// [`Cache::put`], with the remote tier written in the background (the
+    /// caller goes on while it uploads; [`Cache::flush`] waits): for the
+    /// many small values, such as patches, whose writes a build need not
+    /// wait for. A failed write is counted in the traffic, not returned.
+    pub fn put_later(&self, key: &Digest, value: Arc<V>) -> crate::error::Result<Digest> {
+        let bytes = value.to_bytes();
+        let digest = *blake3::hash(&bytes).as_bytes();
+        let (ac, cas) = (ac_name(key), cas_name(&digest));
+        let entry = format!("{} {}", hex(key), hex(&digest));
+        let local = self.local.as_ref().map_or(Ok(()), |l| {
+            l.put_new(&cas, &bytes)?;
+            l.put(&ac, entry.as_bytes())
+        });
+        self.put_mem(*key, value, digest);
+        // The value, then its entry, so that no entry names a missing value.
+        let remote = self.remote.as_ref().map_or(Ok(()), |r| {
+            r.put_new_later(vec![(cas, bytes), (ac, entry.into_bytes())])
+        });
+        remote.and(local).map(|()| digest)
+    }
+
+    /// Waits for the remote tier's background writes ([`Cache::put_later`]).
+    pub fn flush(&self) {
+        if let Some(r) = &self.remote {
+            r.flush();
+        }
+    }
+
     /// Keeps a value in the memory tier only (when the disk tier cannot be
     /// written); returns its digest.
     pub fn put_memory_only(&self, key: &Digest, value: Arc<V>) -> Digest {

@@ -37,6 +37,10 @@ pub enum GraphErrorKind {
     Node,
     /// The build was cancelled by a newer change (watch mode).
     Superseded,
+    /// A value the build needs is another shard's and not in the cache yet
+    /// (a sharded build's final build run too early, or a stored value that
+    /// went bad since and whose patches are not all there).
+    Incomplete,
 }
 
 /// An error in a graph file.

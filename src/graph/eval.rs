@@ -419,6 +419,8 @@ pub fn build_cancellable<N: NodeKind>(
     nodes.sort_by(|a, b| a.id.cmp(&b.id));
     let count = |s: Status| nodes.iter().filter(|n| n.status == s).count();
     let (computed, cached) = (count(Status::Computed), count(Status::Cached));
+    // Every patch uploaded before the progress record says it is done.
+    cache.flush();
     if let Some(shard) = opts.shard {
         let name = progress_name(g, shard);
         let before = cache
@@ -577,8 +579,9 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
         let v = Arc::new(f()?);
         self.note(key, PatchOutcome::Computed);
         // A patch that cannot be cached is still a correct result (but in a
-        // sharded build, one the final build must compute again).
-        let _ = self.cache.put(&key, v.clone());
+        // sharded build, one the final build must compute again). Its
+        // upload to a remote tier goes on while the next patch is made.
+        let _ = self.cache.put_later(&key, v.clone());
         Ok(Some(v))
     }
 
@@ -832,7 +835,7 @@ impl<N: NodeKind> Run<'_, N> {
                     }
                     Computed::Deferred(_) => {
                         return Err(self.g.error(
-                            GraphErrorKind::Io,
+                            GraphErrorKind::Incomplete,
                             self.g.node_span(id),
                             format!(
                                 "node {id:?}: its cached value was corrupt, and some of the \

@@ -37,6 +37,14 @@ pub struct Traffic {
     pub bytes_read: u64,
     pub objects_written: u64,
     pub bytes_written: u64,
+    /// Writes in the background ([`Store::put_new_later`]) that failed: what
+    /// they held is made again by whichever build needs it.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub writes_failed: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl Traffic {
@@ -48,6 +56,7 @@ impl Traffic {
             bytes_read: self.bytes_read - before.bytes_read,
             objects_written: self.objects_written - before.objects_written,
             bytes_written: self.bytes_written - before.bytes_written,
+            writes_failed: self.writes_failed - before.writes_failed,
         }
     }
 }
@@ -61,6 +70,19 @@ pub trait Store: Send + Sync {
     fn put_new(&self, name: &str, bytes: &[u8]) -> Result<Put>;
     /// Writes the object, replacing any of that name.
     fn put(&self, name: &str, bytes: &[u8]) -> Result<()>;
+    /// Writes the objects in order, each only where none of that name is,
+    /// perhaps in the background (the caller goes on computing while they
+    /// upload); [`Store::flush`] waits for them. A failed write stops the
+    /// ones after it (an entry is not written without its value) and is
+    /// counted ([`Traffic::writes_failed`]). Here: at once.
+    fn put_new_later(&self, objects: Vec<(String, Vec<u8>)>) -> Result<()> {
+        for (name, bytes) in objects {
+            self.put_new(&name, &bytes)?;
+        }
+        Ok(())
+    }
+    /// Waits for the writes [`Store::put_new_later`] left in the background.
+    fn flush(&self) {}
     /// Removes the object (none of that name is no error).
     fn remove(&self, name: &str) -> Result<()>;
     /// The names in folder `dir` (such as `records`) that start with
@@ -217,8 +239,15 @@ pub struct RemoteStore {
     store: Arc<dyn ObjectStore>,
     prefix: String,
     runtime: tokio::runtime::Runtime,
-    traffic: [AtomicU64; 5],
+    traffic: Arc<[AtomicU64; 6]>,
+    /// The background writes not yet waited for ([`Store::put_new_later`]).
+    pending: std::sync::Mutex<Vec<tokio::task::JoinHandle<()>>>,
+    /// Bounds the background writes in flight (and the memory they hold).
+    in_flight: Arc<tokio::sync::Semaphore>,
 }
+
+/// Background writes in flight at most, per store.
+const WRITES_IN_FLIGHT: usize = 64;
 
 impl RemoteStore {
     /// Opens the store that `url` names (nothing is requested yet).
@@ -308,6 +337,8 @@ impl RemoteStore {
             prefix,
             runtime,
             traffic: Default::default(),
+            pending: Default::default(),
+            in_flight: Arc::new(tokio::sync::Semaphore::new(WRITES_IN_FLIGHT)),
         })
     }
 
@@ -395,6 +426,61 @@ impl Store for RemoteStore {
         self.write(name, bytes, PutMode::Overwrite).map(|_| ())
     }
 
+    fn put_new_later(&self, objects: Vec<(String, Vec<u8>)>) -> Result<()> {
+        let permit = self
+            .runtime
+            .block_on(self.in_flight.clone().acquire_owned())
+            .map_err(|e| Error::Store {
+                url: self.url.clone(),
+                what: "cannot queue a write".into(),
+                source: Box::new(e),
+            })?;
+        let objects: Vec<(ObjectPath, Vec<u8>)> = objects
+            .into_iter()
+            .map(|(name, bytes)| (self.location(&name), bytes))
+            .collect();
+        let (store, traffic) = (self.store.clone(), self.traffic.clone());
+        let task = self.runtime.spawn(async move {
+            let _permit = permit;
+            let count = |field: usize, n: u64| traffic[field].fetch_add(n, Ordering::Relaxed);
+            for (location, bytes) in objects {
+                let len = bytes.len() as u64;
+                let opts = PutOptions {
+                    mode: PutMode::Create,
+                    ..Default::default()
+                };
+                count(REQUESTS, 1);
+                match store
+                    .put_opts(&location, PutPayload::from(bytes), opts)
+                    .await
+                {
+                    Ok(_) => {
+                        count(OBJECTS_WRITTEN, 1);
+                        count(BYTES_WRITTEN, len);
+                    }
+                    Err(object_store::Error::AlreadyExists { .. }) => {}
+                    Err(_) => {
+                        count(WRITES_FAILED, 1);
+                        break;
+                    }
+                }
+            }
+        });
+        let mut pending = self.pending.lock().unwrap_or_else(|e| e.into_inner());
+        pending.retain(|t| !t.is_finished());
+        pending.push(task);
+        Ok(())
+    }
+
+    fn flush(&self) {
+        let tasks = std::mem::take(&mut *self.pending.lock().unwrap_or_else(|e| e.into_inner()));
+        self.runtime.block_on(async {
+            for t in tasks {
+                let _ = t.await;
+            }
+        });
+    }
+
     fn remove(&self, name: &str) -> Result<()> {
         let location = self.location(name);
         self.count(REQUESTS, 1);
@@ -429,6 +515,7 @@ impl Store for RemoteStore {
             bytes_read: t(BYTES_READ),
             objects_written: t(OBJECTS_WRITTEN),
             bytes_written: t(BYTES_WRITTEN),
+            writes_failed: t(WRITES_FAILED),
         }
     }
 }
@@ -439,6 +526,15 @@ const OBJECTS_READ: usize = 1;
 const BYTES_READ: usize = 2;
 const OBJECTS_WRITTEN: usize = 3;
 const BYTES_WRITTEN: usize = 4;
+const WRITES_FAILED: usize = 5;
+
+impl Drop for RemoteStore {
+    /// The writes still in the background finish before the runtime
+    /// stops (which would cancel them).
+    fn drop(&mut self) {
+        self.flush();
+    }
+}
 
 /// Whether `cache` names a remote store (a URL such as `s3://…` or
 /// `file://…`) rather than a local directory.
@@ -461,6 +557,39 @@ mod tests {
             Box::new(DirStore::open(dir.join("local"))),
             Box::new(RemoteStore::open(url.as_str()).unwrap()),
         ]
+    }
+
+    #[test]
+    fn writes_left_in_the_background_are_all_there_after_a_flush() {
+        let dir = tempfile::tempdir().unwrap();
+        for s in stores(dir.path()) {
+            assert_eq!(s.put_new("cas/00/kept", b"first").unwrap(), Put::Written);
+            // More writes than may be in flight at once, each a value and its
+            // entry; one value already there is left as it was.
+            for i in 0..2 * WRITES_IN_FLIGHT {
+                s.put_new_later(vec![
+                    (format!("cas/00/v{i}"), vec![i as u8; 3000]),
+                    (format!("ac/e{i}"), format!("entry {i}").into_bytes()),
+                ])
+                .unwrap();
+            }
+            s.put_new_later(vec![("cas/00/kept".into(), b"second".to_vec())])
+                .unwrap();
+            s.flush();
+            for i in 0..2 * WRITES_IN_FLIGHT {
+                assert_eq!(
+                    s.get(&format!("cas/00/v{i}")).unwrap(),
+                    Some(vec![i as u8; 3000])
+                );
+                let entry = s.get(&format!("ac/e{i}")).unwrap().unwrap();
+                assert_eq!(entry, format!("entry {i}").into_bytes());
+            }
+            assert_eq!(
+                s.get("cas/00/kept").unwrap().as_deref(),
+                Some(&b"first"[..])
+            );
+            assert_eq!(s.traffic().writes_failed, 0);
+        }
     }
 
     #[test]

@@ -2,8 +2,10 @@
 //! `encoder.safetensors` and, where the card says so,
 //! `encoder-wplus.safetensors` (an encoder for W+ alone), and
 //! `golden.safetensors` (the trainer's outputs for fixed inputs, which
-//! loading checks the networks against, as do the parity tests). Its digest covers every file the networks read, so
-//! latents and cache keys name the exact weights.
+//! each network is checked against as it loads, as the parity tests check
+//! them). The main encoder loads when first used: W+-only encodings take
+//! the encoder of W+ alone where there is one. The digest covers every file
+//! the networks read, so latents and cache keys name the exact weights.
 
 use std::path::{Path, PathBuf};
 
@@ -29,8 +31,8 @@ pub const MODEL_FILES: &[&str] = &[
     WPLUS_ENCODER_FILE,
 ];
 
-/// The trainer's outputs for fixed inputs, which loading checks the
-/// networks against ([`Model::load`]).
+/// The trainer's outputs for fixed inputs, which each network is checked
+/// against as it loads ([`Model::load`], [`Model::encoder`]).
 pub const GOLDEN_FILE: &str = "golden.safetensors";
 
 /// The largest difference from the golden outputs a model may show (on
@@ -50,7 +52,18 @@ pub struct Model {
     /// blake3 over the card and weight files (absent files hash as empty).
     pub digest: Digest,
     pub generator: Generator,
-    pub encoder: Option<Encoder>,
+    /// The main encoder (`encoder.safetensors`), loaded and checked the
+    /// first time it is used ([`Model::encoder`]): W+-only encodings (every
+    /// patch of SuperResolve and Cascade) use the encoder of W+ alone where
+    /// the model has one, and need not pay for it.
+    encoder: std::sync::OnceLock<Option<Encoder>>,
+    /// Held while the main encoder loads, so that it loads once.
+    encoder_loading: std::sync::Mutex<()>,
+    /// Whether the directory has `encoder.safetensors`.
+    has_encoder: bool,
+    /// The backend the networks run on ([`Model::set_backend`]), for the
+    /// encoder loaded later.
+    backend: Option<Backend>,
     /// The encoder of W+ alone (`encoder-wplus.safetensors`), if the model
     /// has one: W+-only encodings use it instead of `encoder`'s W+ path.
     pub wplus_encoder: Option<Encoder>,
@@ -109,25 +122,17 @@ impl Model {
         let generator = Generator::load(&card, &gw)?;
         gw.check_all_used()?;
         drop(gw);
-        let enc_path = dir.join("encoder.safetensors");
-        let encoder = if enc_path.exists() {
-            if card.encoder_channels.is_empty() {
-                return Err(Error::model(
-                    &card_path,
-                    "the directory has encoder.safetensors but the card lists no encoder_channels",
-                ));
-            }
-            let ew = Weights::load(&enc_path)?;
-            let e = Encoder::load(&card, &ew)?;
-            ew.check_all_used()?;
-            Some(e)
-        } else {
-            None
-        };
+        let has_encoder = dir.join("encoder.safetensors").exists();
+        if has_encoder && card.encoder_channels.is_empty() {
+            return Err(Error::model(
+                &card_path,
+                "the directory has encoder.safetensors but the card lists no encoder_channels",
+            ));
+        }
         let wplus_path = dir.join(WPLUS_ENCODER_FILE);
         let wplus_encoder = match (card.wplus_encoder, wplus_path.exists()) {
             (true, true) => {
-                if encoder.is_none() {
+                if !has_encoder {
                     return Err(Error::model(
                         dir,
                         "the directory has encoder-wplus.safetensors but no encoder.safetensors",
@@ -163,11 +168,48 @@ impl Model {
             card,
             digest: *hasher.finalize().as_bytes(),
             generator,
-            encoder,
+            encoder: std::sync::OnceLock::new(),
+            encoder_loading: std::sync::Mutex::new(()),
+            has_encoder,
+            backend: None,
             wplus_encoder,
         };
-        model.verify_golden()?;
+        model.verify_golden(None)?;
         Ok(model)
+    }
+
+    /// Whether the model has a main encoder (`encoder.safetensors`).
+    pub fn has_encoder(&self) -> bool {
+        self.has_encoder
+    }
+
+    /// The main encoder, loaded and checked against `golden.safetensors`
+    /// the first time it is asked for (a load that fails is tried again at
+    /// the next call); `None` where the model has none.
+    pub fn encoder(&self) -> Result<Option<&Encoder>> {
+        if let Some(e) = self.encoder.get() {
+            return Ok(e.as_ref());
+        }
+        let _loading = self
+            .encoder_loading
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        if let Some(e) = self.encoder.get() {
+            return Ok(e.as_ref());
+        }
+        let loaded = if self.has_encoder {
+            let ew = Weights::load(&self.dir.join("encoder.safetensors"))?;
+            let mut e = Encoder::load(&self.card, &ew)?;
+            ew.check_all_used()?;
+            if let Some(b) = self.backend {
+                e.set_backend(b);
+            }
+            self.verify_golden(Some(&e))?;
+            Some(e)
+        } else {
+            None
+        };
+        Ok(self.encoder.get_or_init(|| loaded).as_ref())
     }
 
     /// Checks the networks against `golden.safetensors`, where the model has
@@ -177,8 +219,11 @@ impl Model {
     /// they then compute something else, and are refused. Costs one forward
     /// pass of the golden batch's first item through each network (a
     /// damaged or foreign weight changes every item; `tests/integration/nets.rs`
-    /// checks whole batches), which every process that loads the model pays.
-    fn verify_golden(&self) -> Result<()> {
+    /// checks whole batches), which every process that loads the network
+    /// pays. `encoder`: the main encoder alone, as it is loaded; `None`:
+    /// the networks loaded with the model (the generator, the encoder of W+
+    /// alone).
+    fn verify_golden(&self, encoder: Option<&Encoder>) -> Result<()> {
         let path = self.dir.join(GOLDEN_FILE);
         if !path.exists() {
             return Ok(());
@@ -221,6 +266,14 @@ impl Model {
                 ))
             }
         };
+        if let Some(enc) = encoder {
+            if let (Some((x, shape)), Some((want, _))) = (all("encoder_in")?, all("encoder_out")?) {
+                let n = shape.first().copied().unwrap_or(0);
+                let (got, _) = self.run_encoder(enc, &x, n, true)?;
+                differs("encoder", &got, &want)?;
+            }
+            return Ok(());
+        }
         let g = &self.generator;
         if let (Some((z, zs)), Some((w, _))) = (all("z")?, all("w")?) {
             let c = all("c")?.map(|c| c.0);
@@ -237,30 +290,25 @@ impl Model {
             let got = self.synthesize(&ws, shape.first().copied().unwrap_or(0), Noise::Const)?;
             differs("generator's synthesis", &got, &img)?;
         }
-        if let Some((x, shape)) = all("encoder_in")? {
+        if let (Some(w), Some((x, shape)), Some((want, _))) = (
+            &self.wplus_encoder,
+            all("encoder_in")?,
+            all("wplus_encoder_out")?,
+        ) {
             let n = shape.first().copied().unwrap_or(0);
-            if let (Some(_), Some((want, _))) = (&self.encoder, all("encoder_out")?) {
-                let (got, _) = self.encode_normalised_full(&x, n)?;
-                differs("encoder", &got, &want)?;
-            }
-            if let (Some(_), Some((want, _))) = (&self.wplus_encoder, all("wplus_encoder_out")?) {
-                differs(
-                    "encoder of W+ alone",
-                    &self.encode_normalised(&x, n)?,
-                    &want,
-                )?;
-            }
+            let (got, _) = self.run_encoder(w, &x, n, false)?;
+            differs("encoder of W+ alone", &got, &want)?;
         }
         Ok(())
     }
 
-    /// Runs the hot layers of both networks on `backend`.
+    /// Runs the hot layers of every network on `backend` (the main encoder
+    /// too, when it is loaded later).
     pub fn set_backend(&mut self, backend: Backend) {
+        self.backend = Some(backend);
         self.generator.set_backend(backend);
-        for e in [&mut self.encoder, &mut self.wplus_encoder]
-            .into_iter()
-            .flatten()
-        {
+        let main = self.encoder.get_mut().and_then(Option::as_mut);
+        for e in [main, self.wplus_encoder.as_mut()].into_iter().flatten() {
             e.set_backend(backend);
         }
     }
@@ -344,13 +392,23 @@ impl Model {
         n: usize,
         head: bool,
     ) -> Result<(Vec<f32>, Option<Vec<Feature>>)> {
-        let enc = self.encoder.as_ref().ok_or_else(|| {
-            Error::model(&self.dir, "this model has no encoder (encoder.safetensors)")
-        })?;
         let enc = match &self.wplus_encoder {
             Some(w) if !head => w,
-            _ => enc,
+            _ => self.encoder()?.ok_or_else(|| {
+                Error::model(&self.dir, "this model has no encoder (encoder.safetensors)")
+            })?,
         };
+        self.run_encoder(enc, x, n, head)
+    }
+
+    /// Runs `enc` (one of the model's encoders) on normalised heights.
+    fn run_encoder(
+        &self,
+        enc: &Encoder,
+        x: &[f32],
+        n: usize,
+        head: bool,
+    ) -> Result<(Vec<f32>, Option<Vec<Feature>>)> {
         let r = self.card.resolution;
         let run = || -> candle_core::Result<(Vec<f32>, Option<Vec<Feature>>)> {
             let t = Tensor::from_vec(x.to_vec(), (n, 1, r, r), &Device::Cpu)?;

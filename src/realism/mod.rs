@@ -326,7 +326,7 @@ pub fn evaluate(model: &Model, reference: &[PathBuf], opts: &EvalOptions) -> Res
         feature_lr: opts.refine_feature_lr,
         ..refine
     };
-    let (encoded, rmse, rmse_raw) = if model.encoder.is_some() {
+    let (encoded, rmse, rmse_raw) = if model.has_encoder() {
         let mut out = Vec::with_capacity(real.len());
         let (mut rmse, mut rmse_raw) = (0.0, 0.0);
         for chunk in real.chunks(16) {

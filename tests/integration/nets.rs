@@ -494,6 +494,38 @@ fn an_encoder_of_w_plus_alone_is_declared_by_the_card_and_digested() {
     assert!(alone.feature.is_none() && full.feature.is_some());
     assert!(max_abs_diff(&alone.ws, &full.ws) > 1e-3);
 
+    // The main encoder loads when first used (W+-only encodings do not
+    // need it), and is checked against the golden outputs then: a nudged
+    // weight loads, encodes W+ alone, and is refused at the first full
+    // encoding, naming the golden file.
+    let enc_path = dir.join("encoder.safetensors");
+    let mut tensors = candle_core::safetensors::load(&enc_path, &Device::Cpu).unwrap();
+    let name = tensors
+        .keys()
+        .find(|k| k.ends_with("weight"))
+        .unwrap()
+        .clone();
+    let nudged = (&tensors[&name] + 0.05).unwrap();
+    tensors.insert(name, nudged);
+    candle_core::safetensors::save(&tensors, &enc_path).unwrap();
+    let damaged = Model::load(&dir).unwrap();
+    assert!(damaged.has_encoder());
+    let again = damaged
+        .encode_w_plus(&[&hf], Refine::NONE)
+        .unwrap()
+        .remove(0);
+    assert_eq!(again.ws, alone.ws);
+    let e = damaged
+        .encode(&[&hf], Refine::NONE)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("encoder does not reproduce golden.safetensors"),
+        "{e}"
+    );
+    std::fs::copy(src.join("encoder.safetensors"), &enc_path).unwrap();
+
     std::fs::remove_file(dir.join("encoder-wplus.safetensors")).unwrap();
     let e = Model::load(&dir).err().unwrap().to_string();
     assert!(
