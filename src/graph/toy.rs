@@ -582,7 +582,7 @@ mod tests {
         assert_eq!(crate::graph::shards::shard_rounds(&g).unwrap(), 2);
         let mut computed = [0; 2];
         for round in 0..2 {
-            for index in 0..2 {
+            for (index, made) in computed.iter_mut().enumerate() {
                 let opts = BuildOptions {
                     shard: Some(Shard { index, count: 2 }),
                     ..t.opts(false)
@@ -596,7 +596,7 @@ mod tests {
                     "round {round}, shard {index}"
                 );
                 let p = ring.patches.unwrap();
-                computed[index] += p.computed;
+                *made += p.computed;
                 if round == 1 {
                     // The first stage is found whole: its 8 patches count
                     // as found, and none of them is read; the values read
