@@ -283,23 +283,7 @@ impl<V: EngineValue> Cache<V> {
     /// its digest. In the remote tier the value and the entry are written only
     /// where none of that name is (a racing writer's equal one stands).
     pub fn put(&self, key: &Digest, value: Arc<V>) -> crate::error::Result<Digest> {
-        let bytes = value.to_bytes();
-        let digest = *blake3::hash(&bytes).as_bytes();
-        let (ac, cas) = (ac_name(key), cas_name(&digest));
-        let entry = format!("{} {}", hex(key), hex(&digest));
-        // A conditional write, with no look-up first: most values are new
-        // (each patch is made once), and a racing writer's equal value is
-        // refused by the store.
-        let remote = self.remote.as_ref().map_or(Ok(()), |r| {
-            r.put_new(&cas, &bytes)?;
-            r.put_new(&ac, entry.as_bytes()).map(|_| ())
-        });
-        let local = self.local.as_ref().map_or(Ok(()), |l| {
-            l.put_new(&cas, &bytes)?;
-            l.put(&ac, entry.as_bytes())
-        });
-        self.put_mem(*key, value, digest);
-        remote.and(local).map(|()| digest)
+        self.store(key, value, false)
     }
 
     /// [`Cache::put`], with the remote tier written in the background (the
@@ -307,6 +291,10 @@ impl<V: EngineValue> Cache<V> {
     /// many small values, such as patches, whose writes a build need not
     /// wait for. A failed write is counted in the traffic, not returned.
     pub fn put_later(&self, key: &Digest, value: Arc<V>) -> crate::error::Result<Digest> {
+        self.store(key, value, true)
+    }
+
+    fn store(&self, key: &Digest, value: Arc<V>, later: bool) -> crate::error::Result<Digest> {
         let bytes = value.to_bytes();
         let digest = *blake3::hash(&bytes).as_bytes();
         let (ac, cas) = (ac_name(key), cas_name(&digest));
@@ -315,11 +303,19 @@ impl<V: EngineValue> Cache<V> {
             l.put_new(&cas, &bytes)?;
             l.put(&ac, entry.as_bytes())
         });
-        self.put_mem(*key, value, digest);
-        // The value, then its entry, so that no entry names a missing value.
+        // A conditional write, with no look-up first: most values are new
+        // (each patch is made once), and a racing writer's equal value is
+        // refused by the store. The value before its entry, so that no
+        // entry names a missing value.
         let remote = self.remote.as_ref().map_or(Ok(()), |r| {
-            r.put_new_later(vec![(cas, bytes), (ac, entry.into_bytes())])
+            if later {
+                r.put_new_later(vec![(cas, bytes), (ac, entry.into_bytes())])
+            } else {
+                r.put_new(&cas, &bytes)?;
+                r.put_new(&ac, entry.as_bytes()).map(|_| ())
+            }
         });
+        self.put_mem(*key, value, digest);
         remote.and(local).map(|()| digest)
     }
 
