@@ -82,7 +82,7 @@ enum Tier<V> {
 
 /// The cache of one engine's values.
 pub struct Cache<V> {
-    local: Option<DirStore>,
+    local: Option<Arc<DirStore>>,
     remote: Option<Box<dyn Store>>,
     mem: Mutex<Mem<V>>,
     limit: usize,
@@ -106,7 +106,7 @@ impl<V: EngineValue> Cache<V> {
     /// tier of at most `memory_bytes`.
     pub fn new(dir: Option<PathBuf>, memory_bytes: usize) -> Cache<V> {
         Cache {
-            local: dir.map(DirStore::open),
+            local: dir.map(|d| Arc::new(DirStore::open(d))),
             remote: None,
             mem: Mutex::new(Mem::default()),
             limit: memory_bytes,
@@ -128,7 +128,7 @@ impl<V: EngineValue> Cache<V> {
 
     /// The local tier's directory.
     pub fn dir(&self) -> Option<&Path> {
-        self.local.as_ref().map(DirStore::root)
+        self.local.as_deref().map(DirStore::root)
     }
 
     /// What has moved to and from the remote tier (none without one).
@@ -186,7 +186,7 @@ impl<V: EngineValue> Cache<V> {
         let tiers = self
             .local
             .iter()
-            .map(|l| l as &dyn Store)
+            .map(|l| l.as_ref() as &dyn Store)
             .chain(self.remote.as_deref());
         for store in tiers {
             let ac = ac_name(key);
@@ -220,7 +220,7 @@ impl<V: EngineValue> Cache<V> {
         }
         let mut corrupt = false;
         if let Some(local) = &self.local {
-            match Self::read_tier(local, key) {
+            match Self::read_tier(local.as_ref(), key) {
                 Tier::Hit(v, digest, _, _) => {
                     let v = Arc::new(v);
                     self.put_mem(*key, v.clone(), digest);
@@ -299,24 +299,59 @@ impl<V: EngineValue> Cache<V> {
         let digest = *blake3::hash(&bytes).as_bytes();
         let (ac, cas) = (ac_name(key), cas_name(&digest));
         let entry = format!("{} {}", hex(key), hex(&digest));
-        let local = self.local.as_ref().map_or(Ok(()), |l| {
-            l.put_new(&cas, &bytes)?;
-            l.put(&ac, entry.as_bytes())
-        });
+        self.put_mem(*key, value, digest);
+        let Some(remote) = &self.remote else {
+            self.put_local(&cas, &bytes, &ac, &entry)?;
+            return Ok(digest);
+        };
+        // With a remote tier the local one is a copy of it: an object is
+        // written locally only once the remote store has it. Otherwise a
+        // process killed mid-upload would leave local entries that hide the
+        // missing uploads from its own re-run, and other machines would
+        // compute those values again.
+        //
         // A conditional write, with no look-up first: most values are new
         // (each patch is made once), and a racing writer's equal value is
         // refused by the store. The value before its entry, so that no
         // entry names a missing value.
-        let remote = self.remote.as_ref().map_or(Ok(()), |r| {
-            if later {
-                r.put_new_later(vec![(cas, bytes), (ac, entry.into_bytes())])
-            } else {
-                r.put_new(&cas, &bytes)?;
-                r.put_new(&ac, entry.as_bytes()).map(|_| ())
-            }
-        });
-        self.put_mem(*key, value, digest);
-        remote.and(local).map(|()| digest)
+        if later {
+            let objects = vec![
+                (cas.clone(), bytes.clone()),
+                (ac.clone(), entry.clone().into_bytes()),
+            ];
+            let local = self.local.clone();
+            remote.put_new_later(
+                objects,
+                Box::new(move || {
+                    // A local copy that cannot be written is read from the
+                    // remote tier again when it is needed.
+                    if let Some(l) = local {
+                        let _ = l
+                            .put_new(&cas, &bytes)
+                            .and_then(|_| l.put(&ac, entry.as_bytes()));
+                    }
+                }),
+            )?;
+        } else {
+            remote.put_new(&cas, &bytes)?;
+            remote.put_new(&ac, entry.as_bytes())?;
+            self.put_local(&cas, &bytes, &ac, &entry)?;
+        }
+        Ok(digest)
+    }
+
+    /// Writes a value and its entry in the local tier (when there is one),
+    /// the value first.
+    fn put_local(
+        &self,
+        cas: &str,
+        bytes: &[u8],
+        ac: &str,
+        entry: &str,
+    ) -> crate::error::Result<()> {
+        let Some(l) = &self.local else { return Ok(()) };
+        l.put_new(cas, bytes)?;
+        l.put(ac, entry.as_bytes())
     }
 
     /// Waits for the remote tier's background writes ([`Cache::put_later`]).
@@ -344,7 +379,7 @@ impl<V: EngineValue> Cache<V> {
     fn records_tier(&self) -> Option<&dyn Store> {
         match &self.remote {
             Some(r) => Some(r.as_ref()),
-            None => self.local.as_ref().map(|l| l as &dyn Store),
+            None => self.local.as_deref().map(|l| l as &dyn Store),
         }
     }
 
@@ -458,5 +493,36 @@ mod tests {
         // Records live in the remote tier, for every shard to read.
         a.write_record("progress-1.json", b"{}").unwrap();
         assert_eq!(d.records("progress-"), vec![b"{}".to_vec()]);
+    }
+
+    #[test]
+    fn the_local_tier_holds_only_what_the_remote_one_has() {
+        let dir = tempfile::tempdir().unwrap();
+        let remote_dir = dir.path().join("remote");
+        let url = url::Url::from_directory_path(&remote_dir).unwrap();
+        let remote = || Box::new(crate::io::store::RemoteStore::open(url.as_str()).unwrap());
+        let value = Arc::new(Val::Nums(vec![3.0; 16]));
+        let local = dir.path().join("local");
+        let (k1, k2, k3) = ([1u8; 32], [2u8; 32], [3u8; 32]);
+        // The remote refuses writes: `cas` is a file, not a folder.
+        std::fs::create_dir_all(&remote_dir).unwrap();
+        std::fs::write(remote_dir.join("cas"), b"in the way").unwrap();
+        let c = Cache::with_remote(Some(local.clone()), remote(), 1 << 20);
+        assert!(c.put(&k1, value.clone()).is_err());
+        c.put_later(&k2, value.clone()).unwrap();
+        c.flush();
+        assert!(c.traffic().unwrap().writes_failed >= 1);
+        // Neither is in the local tier, so a re-run (a new process on the
+        // same local tier) makes them again and uploads them.
+        assert!(!local.join(ac_name(&k1)).exists());
+        assert!(!local.join(ac_name(&k2)).exists());
+        let again = Cache::<Val>::with_remote(Some(local.clone()), remote(), 0);
+        assert!(matches!(again.get(&k2), Lookup::Miss { .. }));
+        // Once the remote has a background write, so has the local tier.
+        std::fs::remove_file(remote_dir.join("cas")).unwrap();
+        again.put_later(&k3, value).unwrap();
+        again.flush();
+        assert!(local.join(ac_name(&k3)).is_file());
+        assert!(remote_dir.join(ac_name(&k3)).is_file());
     }
 }

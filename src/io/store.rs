@@ -61,6 +61,9 @@ impl Traffic {
     }
 }
 
+/// What runs once a background write ([`Store::put_new_later`]) is done.
+pub type Then = Box<dyn FnOnce() + Send>;
+
 /// A store of named objects.
 pub trait Store: Send + Sync {
     /// The object's bytes; `None` when there is none of that name.
@@ -72,13 +75,15 @@ pub trait Store: Send + Sync {
     fn put(&self, name: &str, bytes: &[u8]) -> Result<()>;
     /// Writes the objects in order, each only where none of that name is,
     /// perhaps in the background (the caller goes on computing while they
-    /// upload); [`Store::flush`] waits for them. A failed write stops the
-    /// ones after it (an entry is not written without its value) and is
-    /// counted ([`Traffic::writes_failed`]). Here: at once.
-    fn put_new_later(&self, objects: Vec<(String, Vec<u8>)>) -> Result<()> {
+    /// upload); [`Store::flush`] waits for them. Once all of them are in the
+    /// store, `then` runs (on another thread). A failed write stops the
+    /// ones after it (an entry is not written without its value) and
+    /// `then`, and is counted ([`Traffic::writes_failed`]). Here: at once.
+    fn put_new_later(&self, objects: Vec<(String, Vec<u8>)>, then: Then) -> Result<()> {
         for (name, bytes) in objects {
             self.put_new(&name, &bytes)?;
         }
+        then();
         Ok(())
     }
     /// Waits for the writes [`Store::put_new_later`] left in the background.
@@ -426,7 +431,7 @@ impl Store for RemoteStore {
         self.write(name, bytes, PutMode::Overwrite).map(|_| ())
     }
 
-    fn put_new_later(&self, objects: Vec<(String, Vec<u8>)>) -> Result<()> {
+    fn put_new_later(&self, objects: Vec<(String, Vec<u8>)>, then: Then) -> Result<()> {
         let permit = self
             .runtime
             .block_on(self.in_flight.clone().acquire_owned())
@@ -461,10 +466,12 @@ impl Store for RemoteStore {
                     Err(object_store::Error::AlreadyExists { .. }) => {}
                     Err(_) => {
                         count(WRITES_FAILED, 1);
-                        break;
+                        return;
                     }
                 }
             }
+            // Local file writes: off the runtime's I/O threads.
+            let _ = tokio::task::spawn_blocking(then).await;
         });
         let mut pending = self.pending.lock().unwrap_or_else(|e| e.into_inner());
         pending.retain(|t| !t.is_finished());
@@ -566,16 +573,32 @@ mod tests {
             assert_eq!(s.put_new("cas/00/kept", b"first").unwrap(), Put::Written);
             // More writes than may be in flight at once, each a value and its
             // entry; one value already there is left as it was.
+            let done = Arc::new(AtomicU64::new(0));
+            let then = || -> Then {
+                let done = done.clone();
+                Box::new(move || {
+                    done.fetch_add(1, Ordering::Relaxed);
+                })
+            };
             for i in 0..2 * WRITES_IN_FLIGHT {
-                s.put_new_later(vec![
-                    (format!("cas/00/v{i}"), vec![i as u8; 3000]),
-                    (format!("ac/e{i}"), format!("entry {i}").into_bytes()),
-                ])
+                s.put_new_later(
+                    vec![
+                        (format!("cas/00/v{i}"), vec![i as u8; 3000]),
+                        (format!("ac/e{i}"), format!("entry {i}").into_bytes()),
+                    ],
+                    then(),
+                )
                 .unwrap();
             }
-            s.put_new_later(vec![("cas/00/kept".into(), b"second".to_vec())])
+            s.put_new_later(vec![("cas/00/kept".into(), b"second".to_vec())], then())
                 .unwrap();
             s.flush();
+            // Each batch's `then` ran once it was in the store (an object
+            // already there counts as written).
+            assert_eq!(
+                done.load(Ordering::Relaxed),
+                2 * WRITES_IN_FLIGHT as u64 + 1
+            );
             for i in 0..2 * WRITES_IN_FLIGHT {
                 assert_eq!(
                     s.get(&format!("cas/00/v{i}")).unwrap(),
