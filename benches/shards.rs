@@ -13,8 +13,11 @@
 //! models; the outputs are checked identical. The machine's speed varies
 //! from run to run by more than the shards add, so the whole sequence (the
 //! single build, every shard of every round, the merge) runs
-//! `STYLEDEM_BENCH_REPEATS` times (default 3), each time on a fresh cache,
-//! and each process counts at its least CPU over the repeats.
+//! `STYLEDEM_BENCH_REPEATS` times (default 3), each time on a fresh cache
+//! and between two single builds. The figures: the median over the repeats
+//! of the shards and merge over the mean of the single builds around them
+//! (a drift of the machine's speed cancels), and, for comparison, each
+//! process at its least CPU over the repeats.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -176,15 +179,23 @@ fn main() {
     let mut per_run = vec![vec![f64::INFINITY; shards]; rounds];
     let mut merge = f64::INFINITY;
     let mut reports = Vec::new();
-    for run in 0..repeats {
-        let url = remote(run);
-        for p in [&c1, &o1, &on] {
+    // Each repeat's ratio against the mean of a single build just before
+    // and one just after its shards (which cancels a drift of the machine's
+    // speed over the repeat), and its largest shard over the mean.
+    let mut ratios = Vec::new();
+    let mut spreads = Vec::new();
+    let single_build = || {
+        for p in [&c1, &o1] {
             let _ = std::fs::remove_dir_all(p);
         }
-        least(
-            &mut single,
-            cpu(&["build", g, "--cache", &c1, "--out", &o1, "-j", "1"], &env),
-        );
+        cpu(&["build", g, "--cache", &c1, "--out", &o1, "-j", "1"], &env)
+    };
+    for run in 0..repeats {
+        let url = remote(run);
+        let _ = std::fs::remove_dir_all(&on);
+        let before = single_build();
+        least(&mut single, before);
+        let mut this_run = vec![0.0; shards];
         reports.clear();
         for (r, round) in per_run.iter_mut().enumerate() {
             for (i, t) in round.iter_mut().enumerate() {
@@ -210,6 +221,7 @@ fn main() {
                     &env,
                 );
                 least(t, c);
+                this_run[i] += c;
                 reports.push(report(&rep));
             }
         }
@@ -232,12 +244,24 @@ fn main() {
         );
         least(&mut merge, m);
         reports.push(report("merge.json"));
+        let after = single_build();
+        least(&mut single, after);
         assert_eq!(
             files(Path::new(&o1)),
             files(Path::new(&on)),
             "outputs differ"
         );
+        let sum: f64 = this_run.iter().sum();
+        ratios.push((sum + m) / ((before + after) / 2.0));
+        spreads.push(this_run.iter().cloned().fold(0.0, f64::max) / (sum / shards as f64));
     }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        (v[(n - 1) / 2] + v[n / 2]) / 2.0
+    };
+    let range = |v: &[f64]| format!("{:.3}–{:.3}", v[0], v[v.len() - 1]);
+    let (ratio, spread) = (median(&mut ratios), median(&mut spreads));
     let per_shard: Vec<f64> = (0..shards)
         .map(|i| per_run.iter().map(|round| round[i]).sum())
         .collect();
@@ -269,16 +293,19 @@ fn main() {
     };
     let (up, down) = (traffic("bytes_written"), traffic("bytes_read"));
     println!(
-        "{}: {rounds} rounds × {shards} shards through {server}, least of {repeats} runs; single build {single:.1} CPU-s; \
-         shards + merge {total:.1} CPU-s (merge {merge:.1}): ratio {:.3} (goal ≤ 1.1); largest \
-         shard / mean {:.3} (goal ≤ 1.1; shards {per_shard:.1?}); {patches} patches; through the \
-         remote cache {:.1} MB written, {:.1} MB read, {} requests: {:.1} KB per patch; outputs \
-         identical",
+        "{}: {rounds} rounds × {shards} shards through {server}, {repeats} runs; shards + merge \
+         over the single builds around them: median {ratio:.3} ({}; goal ≤ 1.1); largest shard / \
+         mean: median {spread:.3} ({}; goal ≤ 1.1); each process at its least: single build \
+         {single:.1} CPU-s, shards + merge {total:.1} (merge {merge:.1}, shards {per_shard:.1?}), \
+         ratio {:.3}, largest / mean {:.3}; {patches} patches; through the remote cache {:.1} MB \
+         written, {:.1} MB read, {} requests: {:.1} KB per patch; outputs identical",
         tiles
             .iter()
             .map(|t| t.file_name().unwrap_or_default().to_string_lossy())
             .collect::<Vec<_>>()
             .join(" + "),
+        range(&ratios),
+        range(&spreads),
         total / single,
         max / mean,
         up as f64 / 1e6,

@@ -189,22 +189,78 @@ impl<V: EngineValue> Cache<V> {
             .map(|l| l.as_ref() as &dyn Store)
             .chain(self.remote.as_deref());
         for store in tiers {
-            let ac = ac_name(key);
-            let Ok(Some(text)) = store.get(&ac) else {
-                continue;
-            };
-            match entry_digest(key, &String::from_utf8_lossy(&text)) {
-                Some(d) if store.exists(&cas_name(&d)).unwrap_or(false) => {
-                    return Entry::Found(d, None);
-                }
-                // An entry of another key or format, or whose value is gone.
-                _ => {
-                    let _ = store.remove(&ac);
-                    corrupt = true;
-                }
+            match Self::entry_in(store, key) {
+                Some(Some(d)) => return Entry::Found(d, None),
+                Some(None) => corrupt = true,
+                None => {}
             }
         }
         Entry::Missing { corrupt }
+    }
+
+    /// Whether each key has an entry whose value exists ([`Cache::entry`]
+    /// of each), with the remote tier asked for all the keys the nearer
+    /// tiers lack at once: two waits in all, not two per key.
+    pub fn entries(&self, keys: &[Digest]) -> Vec<bool> {
+        let mut found: Vec<bool> = keys
+            .iter()
+            .map(|k| {
+                if let Ok(m) = self.mem.lock()
+                    && m.map.contains_key(k)
+                {
+                    return true;
+                }
+                self.local
+                    .as_deref()
+                    .is_some_and(|l| matches!(Self::entry_in(l, k), Some(Some(_))))
+            })
+            .collect();
+        let Some(remote) = self.remote.as_deref() else {
+            return found;
+        };
+        let missing: Vec<usize> = (0..keys.len()).filter(|&i| !found[i]).collect();
+        let names: Vec<String> = missing.iter().map(|&i| ac_name(&keys[i])).collect();
+        let texts = remote.get_many(&names);
+        // The values the entries name.
+        let mut named = Vec::new();
+        for ((&i, name), text) in missing.iter().zip(&names).zip(texts) {
+            let Ok(Some(text)) = text else { continue };
+            match entry_digest(&keys[i], &String::from_utf8_lossy(&text)) {
+                Some(d) => named.push((i, cas_name(&d))),
+                None => {
+                    let _ = remote.remove(name);
+                }
+            }
+        }
+        let cas: Vec<String> = named.iter().map(|(_, c)| c.clone()).collect();
+        for ((i, _), exists) in named.iter().zip(remote.exists_many(&cas)) {
+            match exists {
+                Ok(true) => found[*i] = true,
+                // An entry whose value is gone, dropped as `entry` does.
+                Ok(false) => {
+                    let _ = remote.remove(&ac_name(&keys[*i]));
+                }
+                Err(_) => {}
+            }
+        }
+        found
+    }
+
+    /// The digest that `store`'s entry of `key` names, where that value
+    /// exists (`None`: no entry; `Some(None)`: a bad one, removed).
+    fn entry_in(store: &dyn Store, key: &Digest) -> Option<Option<Digest>> {
+        let ac = ac_name(key);
+        let Ok(Some(text)) = store.get(&ac) else {
+            return None;
+        };
+        match entry_digest(key, &String::from_utf8_lossy(&text)) {
+            Some(d) if store.exists(&cas_name(&d)).unwrap_or(false) => Some(Some(d)),
+            // An entry of another key or format, or whose value is gone.
+            _ => {
+                let _ = store.remove(&ac);
+                Some(None)
+            }
+        }
     }
 
     /// Looks a cache key up: memory, then the local tier, then the remote
@@ -493,6 +549,39 @@ mod tests {
         // Records live in the remote tier, for every shard to read.
         a.write_record("progress-1.json", b"{}").unwrap();
         assert_eq!(d.records("progress-"), vec![b"{}".to_vec()]);
+    }
+
+    #[test]
+    fn entries_looked_up_at_once_agree_with_one_by_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let remote_dir = dir.path().join("remote");
+        let url = url::Url::from_directory_path(&remote_dir).unwrap();
+        let remote = || Box::new(crate::io::store::RemoteStore::open(url.as_str()).unwrap());
+        let value = |x: f64| Arc::new(Val::Nums(vec![x; 16]));
+        let keys: Vec<Digest> = (0..6u8).map(|i| [i; 32]).collect();
+        // Another machine stored keys 0 to 3; key 3's value is then lost.
+        let other = Cache::with_remote(Some(dir.path().join("other")), remote(), 0);
+        let mut lost: Digest = [0; 32];
+        for (i, k) in keys[..4].iter().enumerate() {
+            lost = other.put(k, value(i as f64)).unwrap();
+        }
+        std::fs::remove_file(remote_dir.join(cas_name(&lost))).unwrap();
+        // This one has key 4 itself, in its local tier (and so remotely).
+        let c = Cache::with_remote(Some(dir.path().join("this")), remote(), 0);
+        c.put(&keys[4], value(4.0)).unwrap();
+        let before = c.traffic().unwrap().requests;
+        let found = c.entries(&keys);
+        assert_eq!(found, vec![true, true, true, false, true, false]);
+        // Key 4 came from the local tier: 5 entries asked for remotely, then
+        // the 4 values those found name, and the entry whose value is lost
+        // removed.
+        assert_eq!(c.traffic().unwrap().requests - before, 5 + 4 + 1);
+        // The entry naming the lost value was dropped, as `entry` drops it.
+        assert!(!remote_dir.join(ac_name(&keys[3])).exists());
+        let fresh = Cache::<Val>::with_remote(None, remote(), 0);
+        for (k, f) in keys.iter().zip(&found) {
+            assert_eq!(matches!(fresh.entry(k), Entry::Found(..)), *f);
+        }
     }
 
     #[test]

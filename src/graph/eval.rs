@@ -482,6 +482,9 @@ pub struct PatchMemo<'a, V> {
     /// asks for twice (a shard's own patches, then every patch to stitch)
     /// counts once, as the most that was done for it.
     outcomes: std::sync::Mutex<HashMap<Digest, PatchOutcome>>,
+    /// Whether the cache held each of the shard's own patches looked up
+    /// ahead ([`PatchMemo::prefetch`]), by key.
+    known: std::sync::Mutex<HashMap<Digest, bool>>,
 }
 
 /// What became of one patch in one run, least first.
@@ -505,6 +508,7 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
             shard: shard.map(|s| (s, (offset % s.count as u64) as usize)),
             assemble: shard.is_none() || assemble,
             outcomes: Default::default(),
+            known: Default::default(),
         }
     }
 
@@ -557,18 +561,27 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
         f: impl FnOnce() -> crate::error::Result<V>,
     ) -> crate::error::Result<Option<Arc<V>>> {
         let key = self.key(b"styledem-tile-key", parts, shared);
-        let own = self.shard.is_none_or(|(s, offset)| s.owns(index + offset));
+        let own = self.owns(index);
+        // Looked up ahead: absent, it is made with no look-up of its own.
+        let known = self
+            .known
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(&key);
         if self.shard.is_some() && !whole {
             if !own {
                 self.note(key, PatchOutcome::Deferred);
                 return Ok(None);
             }
-            if let Entry::Found(..) = self.cache.entry(&key) {
+            let found = known.unwrap_or_else(|| matches!(self.cache.entry(&key), Entry::Found(..)));
+            if found {
                 self.note(key, PatchOutcome::Cached { own });
                 return Ok(None);
             }
         }
-        if let Lookup::Hit(v, _) = self.cache.get(&key) {
+        if known != Some(false)
+            && let Lookup::Hit(v, _) = self.cache.get(&key)
+        {
             self.note(key, PatchOutcome::Cached { own });
             return Ok(Some(v));
         }
@@ -583,6 +596,31 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
         // upload to a remote tier goes on while the next patch is made.
         let _ = self.cache.put_later(&key, v.clone());
         Ok(Some(v))
+    }
+
+    /// Whether this process makes patch `index` (every patch, unless this
+    /// is a shard).
+    fn owns(&self, index: usize) -> bool {
+        self.shard.is_none_or(|(s, offset)| s.owns(index + offset))
+    }
+
+    /// Looks up at once whether the cache holds each of the patches (by
+    /// index, the digests of its inputs, and the digests of what every patch
+    /// uses) that this shard makes, so that [`PatchMemo::get_or_compute`]
+    /// need not ask for them one by one: one wait for many on a remote
+    /// cache. Outside a shard, nothing.
+    pub fn prefetch(&self, patches: &[(usize, Vec<Digest>, Vec<Digest>)]) {
+        if self.shard.is_none() {
+            return;
+        }
+        let keys: Vec<Digest> = patches
+            .iter()
+            .filter(|(index, ..)| self.owns(*index))
+            .map(|(_, parts, shared)| self.key(b"styledem-tile-key", parts, shared))
+            .collect();
+        let found = self.cache.entries(&keys);
+        let mut known = self.known.lock().unwrap_or_else(|e| e.into_inner());
+        known.extend(keys.into_iter().zip(found));
     }
 
     /// The whole value of one stage of the node's work (a cascade's coarse
@@ -603,7 +641,7 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
         let key = self.key(b"styledem-stage-key", parts, shared);
         if let Lookup::Hit(v, _) = self.cache.get(&key) {
             for i in 0..patches()? {
-                let own = self.shard.is_none_or(|(s, offset)| s.owns(i + offset));
+                let own = self.owns(i);
                 let id = self.key(b"styledem-stage-patch", &[key], &[blake3_index(i)]);
                 self.note(id, PatchOutcome::Cached { own });
             }

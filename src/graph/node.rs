@@ -235,6 +235,16 @@ impl<V: EngineValue> RunContext<'_, V> {
         }
     }
 
+    /// Looks up at once which of the patches (index, the digests of its
+    /// inputs and of the whole values every patch uses) a shard's cache
+    /// holds, ahead of [`RunContext::per_patch`] for each (see
+    /// [`PatchMemo::prefetch`]).
+    pub fn prefetch(&self, patches: &[(usize, Vec<Digest>, Vec<Digest>)]) {
+        if let Some(m) = self.patches {
+            m.prefetch(patches);
+        }
+    }
+
     /// Patch `index`'s result (patches counted in a fixed order): from the
     /// per-patch cache when its inputs (the digests `parts`, and the digests
     /// `shared` of whole values every patch uses) were seen with the same

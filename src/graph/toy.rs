@@ -258,11 +258,17 @@ fn patches(
     parts: &dyn Fn(usize) -> [f64; 2],
     f: &dyn Fn(usize) -> f64,
 ) -> Result<Option<Vec<f64>>> {
+    let digests = |k: usize| parts(k).map(|x| Val::Nums(vec![x]).digest());
+    if !whole {
+        let ahead: Vec<_> = (0..n)
+            .map(|k| (k, digests(k).to_vec(), shared.to_vec()))
+            .collect();
+        ctx.prefetch(&ahead);
+    }
     let mut out = Vec::with_capacity(n);
     let mut complete = true;
     for k in 0..n {
-        let [x, y] = parts(k);
-        let parts = [Val::Nums(vec![x]).digest(), Val::Nums(vec![y]).digest()];
+        let parts = digests(k);
         match ctx.per_patch(k, &parts, shared, whole, || Ok(Val::Nums(vec![f(k)])))? {
             Some(v) => match v.as_ref() {
                 Val::Nums(v) => out.extend(v),
@@ -279,6 +285,7 @@ mod tests {
     use super::*;
     use crate::graph::eval::{BuildOptions, BuildReport, OutputStatus, Status, build};
     use crate::graph::{Cache, GraphErrorKind, parse};
+    use std::sync::Mutex;
 
     struct Bench {
         dir: tempfile::TempDir,
@@ -560,6 +567,85 @@ mod tests {
         }
         fn list(&self, dir: &str, prefix: &str) -> Result<Vec<String>> {
             self.0.list(dir, prefix)
+        }
+    }
+
+    /// The entries a store was asked for: one by one (`get` of `ac/…`),
+    /// and in batches (`get_many`).
+    #[derive(Default)]
+    struct Asked {
+        one_by_one: Vec<String>,
+        batches: Vec<Vec<String>>,
+    }
+
+    /// A shared store that notes the entries it is asked for.
+    struct Asking(crate::io::store::DirStore, std::sync::Arc<Mutex<Asked>>);
+
+    impl crate::io::store::Store for Asking {
+        fn get(&self, name: &str) -> Result<Option<Vec<u8>>> {
+            if name.starts_with("ac/") {
+                self.1.lock().unwrap().one_by_one.push(name.to_string());
+            }
+            self.0.get(name)
+        }
+        fn get_many(&self, names: &[String]) -> Vec<Result<Option<Vec<u8>>>> {
+            self.1.lock().unwrap().batches.push(names.to_vec());
+            self.0.get_many(names)
+        }
+        fn exists(&self, name: &str) -> Result<bool> {
+            self.0.exists(name)
+        }
+        fn put_new(&self, name: &str, bytes: &[u8]) -> Result<crate::io::store::Put> {
+            self.0.put_new(name, bytes)
+        }
+        fn put(&self, name: &str, bytes: &[u8]) -> Result<()> {
+            self.0.put(name, bytes)
+        }
+        fn remove(&self, name: &str) -> Result<()> {
+            self.0.remove(name)
+        }
+        fn list(&self, dir: &str, prefix: &str) -> Result<Vec<String>> {
+            self.0.list(dir, prefix)
+        }
+    }
+
+    #[test]
+    fn a_shard_asks_about_its_own_patches_at_once() {
+        use crate::graph::node::Shard;
+        let t = Bench::new();
+        let nodes = r#""a": Const(values: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]),
+            "b": Const(values: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]), "s": Sum(a: "a", b: "b"),
+            "out": Sink(input: "s", path: "s.txt")"#;
+        let path = t.dir.path().join("g.ron");
+        let g = parse::<Toy>(&path, &format!("Graph(format: 1, nodes: {{ {nodes} }})")).unwrap();
+        let opts = BuildOptions {
+            shard: Some(Shard { index: 0, count: 2 }),
+            ..t.opts(false)
+        };
+        // Each run a process of its own with no local tier.
+        let run = || {
+            let asked = std::sync::Arc::new(Mutex::new(Asked::default()));
+            let shared = crate::io::store::DirStore::open(t.dir.path().join("shared"));
+            let cache =
+                Cache::<Val>::with_remote(None, Box::new(Asking(shared, asked.clone())), 1 << 20);
+            let r = build(&g, &cache, &opts, &|_| {}).unwrap();
+            let s = r.nodes.iter().find(|n| n.id == "s").unwrap();
+            let p = s.patches.unwrap();
+            let asked = std::mem::take(&mut *asked.lock().unwrap());
+            (p.computed, p.cached_own, asked)
+        };
+        for (computed, found) in [(3, 0), (0, 3)] {
+            // The shard's 3 patches, asked about in one batch and not one by
+            // one (the entries asked for one by one are the whole values').
+            let (c, f, asked) = run();
+            assert_eq!((c, f), (computed, found));
+            assert_eq!(asked.batches.len(), 1);
+            assert_eq!(asked.batches[0].len(), 3);
+            assert!(
+                asked.batches[0]
+                    .iter()
+                    .all(|n| !asked.one_by_one.contains(n))
+            );
         }
     }
 

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use futures_util::StreamExt;
 use object_store::path::Path as ObjectPath;
 use object_store::{ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload};
 use serde::Serialize;
@@ -69,6 +70,15 @@ pub trait Store: Send + Sync {
     /// The object's bytes; `None` when there is none of that name.
     fn get(&self, name: &str) -> Result<Option<Vec<u8>>>;
     fn exists(&self, name: &str) -> Result<bool>;
+    /// [`Store::get`] of each name, perhaps concurrently (one wait for
+    /// them all on a remote store). Here: one after the other.
+    fn get_many(&self, names: &[String]) -> Vec<Result<Option<Vec<u8>>>> {
+        names.iter().map(|n| self.get(n)).collect()
+    }
+    /// [`Store::exists`] of each name, perhaps concurrently.
+    fn exists_many(&self, names: &[String]) -> Vec<Result<bool>> {
+        names.iter().map(|n| self.exists(n)).collect()
+    }
     /// Writes the object only where none of that name is.
     fn put_new(&self, name: &str, bytes: &[u8]) -> Result<Put>;
     /// Writes the object, replacing any of that name.
@@ -254,6 +264,10 @@ pub struct RemoteStore {
 /// Background writes in flight at most, per store.
 const WRITES_IN_FLIGHT: usize = 64;
 
+/// Requests of one [`Store::get_many`] or [`Store::exists_many`] in flight
+/// at most.
+const REQUESTS_AT_ONCE: usize = 32;
+
 impl RemoteStore {
     /// Opens the store that `url` names (nothing is requested yet).
     pub fn open(url: &str) -> Result<RemoteStore> {
@@ -421,6 +435,53 @@ impl Store for RemoteStore {
             Err(object_store::Error::NotFound { .. }) => Ok(false),
             Err(e) => Err(self.fail("cannot look up", name, e)),
         }
+    }
+
+    fn get_many(&self, names: &[String]) -> Vec<Result<Option<Vec<u8>>>> {
+        self.count(REQUESTS, names.len() as u64);
+        let got = self.runtime.block_on(async {
+            let requests = names.iter().map(|name| async move {
+                let got = self.store.get(&self.location(name)).await?;
+                got.bytes().await
+            });
+            futures_util::stream::iter(requests)
+                .buffered(REQUESTS_AT_ONCE)
+                .collect::<Vec<_>>()
+                .await
+        });
+        got.into_iter()
+            .zip(names)
+            .map(|(r, name)| match r {
+                Ok(b) => {
+                    self.count(OBJECTS_READ, 1);
+                    self.count(BYTES_READ, b.len() as u64);
+                    Ok(Some(b.to_vec()))
+                }
+                Err(object_store::Error::NotFound { .. }) => Ok(None),
+                Err(e) => Err(self.fail("cannot read", name, e)),
+            })
+            .collect()
+    }
+
+    fn exists_many(&self, names: &[String]) -> Vec<Result<bool>> {
+        self.count(REQUESTS, names.len() as u64);
+        let got = self.runtime.block_on(
+            futures_util::stream::iter(
+                names
+                    .iter()
+                    .map(|n| async move { self.store.head(&self.location(n)).await }),
+            )
+            .buffered(REQUESTS_AT_ONCE)
+            .collect::<Vec<_>>(),
+        );
+        got.into_iter()
+            .zip(names)
+            .map(|(r, name)| match r {
+                Ok(_) => Ok(true),
+                Err(object_store::Error::NotFound { .. }) => Ok(false),
+                Err(e) => Err(self.fail("cannot look up", name, e)),
+            })
+            .collect()
     }
 
     fn put_new(&self, name: &str, bytes: &[u8]) -> Result<Put> {

@@ -141,6 +141,17 @@ impl PatchCache for Patches<'_, '_> {
         super::per_patch(self.0, index, parts, key, whole, make)
     }
 
+    fn prefetch(&self, patches: &[(usize, Vec<&Heightfield>, Vec<Digest>)]) {
+        let patches: Vec<_> = patches
+            .iter()
+            .map(|(index, parts, key)| {
+                let digests = parts.iter().map(|p| super::heightfield_digest(p)).collect();
+                (*index, digests, key.clone())
+            })
+            .collect();
+        self.0.prefetch(&patches);
+    }
+
     fn sharded(&self) -> bool {
         self.0.sharded()
     }

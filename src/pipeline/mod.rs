@@ -89,6 +89,11 @@ pub trait PatchCache: Sync {
         make: &dyn Fn() -> Result<Heightfield>,
     ) -> Result<Option<Heightfield>>;
 
+    /// Says ahead which patches (index, inputs, the digests `key`) the
+    /// caller is about to ask for, one by one, with `whole` false, so that
+    /// a remote cache is asked about them all at once. By default nothing.
+    fn prefetch(&self, _patches: &[(usize, Vec<&Heightfield>, Vec<Digest>)]) {}
+
     /// Whether other processes share the patches out (a shard's cache may
     /// lack theirs): a pipeline then makes its own patches first and looks
     /// for the rest after, so that the shard that finishes last finds

@@ -348,17 +348,24 @@ pub fn stitched(
     };
     let mut main = stitcher(seams);
     let mut control = seams.then(|| stitcher(true).with_straight_cuts());
-    // Patch (i, j) from the cache or made; `whole`: every patch is needed
-    // (else another shard's is `None`, not even looked up).
-    let patch_at = |i: usize, j: usize, whole: bool| -> Result<Option<Heightfield>> {
+    // Patch (i, j)'s input and the digests of what it shares with others
+    // (the options, its place in the noise field).
+    let cut_at = |i: usize, j: usize| -> Result<(Heightfield, Vec<Digest>)> {
         let patch = cut_patch(&enlarged, &layout, i, j)?;
-        let (noise, place) = patch_noise(noise, i, j);
         let mut shared = shared.clone();
-        shared.extend(place);
-        cache.patch(j * layout.nx + i, &[&patch], &shared, whole, &|| {
+        shared.extend(patch_noise(noise, i, j).1);
+        Ok((patch, shared))
+    };
+    // Patch (i, j) (cut from the input) from the cache or made; `whole`:
+    // every patch is needed (else another shard's is `None`, not even
+    // looked up).
+    let patch_of = |i: usize, j: usize, cut: &(Heightfield, Vec<Digest>), whole: bool| {
+        let (patch, shared) = cut;
+        let noise = patch_noise(noise, i, j).0;
+        cache.patch(j * layout.nx + i, &[patch], shared, whole, &|| {
             let m = m.model()?;
             let mut lat = m
-                .encode_w_plus(&[&patch], crate::nets::Refine::NONE)?
+                .encode_w_plus(&[patch], crate::nets::Refine::NONE)?
                 .remove(0);
             if let Some(s) = style {
                 lat = Latent::style_mix(&lat, s, level)?;
@@ -367,22 +374,33 @@ pub fn stitched(
                 lat.feature = None;
             }
             let generated = m.generate(&[&lat], noise)?.remove(0);
-            let mut out = match_histogram(&generated, &patch)?;
+            let mut out = match_histogram(&generated, patch)?;
             if let Some(r) = shape_radius {
-                keep_shape(&mut out, &patch, r);
+                keep_shape(&mut out, patch, r);
             }
             out.set_georef(patch.georef().cloned());
             Ok(out)
         })
     };
+    let patch_at = |i: usize, j: usize, whole: bool| patch_of(i, j, &cut_at(i, j)?, whole);
     // A shard makes its own patches first, then (where it must assemble)
     // looks for the others', so that the shard whose patches are written
-    // last finds every patch.
+    // last finds every patch. It asks the cache about a row's patches at
+    // once, before making them.
     if cache.sharded() || !opts.assemble {
         for j in 0..layout.ny {
-            (0..layout.nx)
-                .into_par_iter()
-                .try_for_each(|i| patch_at(i, j, false).map(drop))?;
+            let row = (0..layout.nx)
+                .map(|i| cut_at(i, j))
+                .collect::<Result<Vec<_>>>()?;
+            let ahead: Vec<_> = row
+                .iter()
+                .enumerate()
+                .map(|(i, (patch, shared))| (j * layout.nx + i, vec![patch], shared.clone()))
+                .collect();
+            cache.prefetch(&ahead);
+            row.par_iter()
+                .enumerate()
+                .try_for_each(|(i, cut)| patch_of(i, j, cut, false).map(drop))?;
         }
         if !opts.assemble {
             return Err(Error::Deferred);
