@@ -138,23 +138,45 @@ impl<V: EngineValue> Cache<V> {
 
     /// What `store` holds for `key`, verified; a bad object is removed.
     fn read_tier(store: &dyn Store, key: &Digest) -> Tier<V> {
-        let ac = ac_name(key);
         // A store that cannot be read is a miss: the value is computed.
-        let Ok(Some(text)) = store.get(&ac) else {
+        let Ok(Some(text)) = store.get(&ac_name(key)) else {
             return Tier::Miss;
         };
-        let text = String::from_utf8_lossy(&text).trim().to_string();
-        let Some(digest) = entry_digest(key, &text) else {
-            let _ = store.remove(&ac);
+        let Some((digest, text)) = Self::read_entry(store, key, &text) else {
             return Tier::Corrupt;
         };
+        Self::read_value(store, key, digest, text, store.get(&cas_name(&digest)))
+    }
+
+    /// The digest an entry of `key` (its bytes `text`, read from `store`)
+    /// names, and the entry; `None` for a bad one, then removed.
+    fn read_entry(store: &dyn Store, key: &Digest, text: &[u8]) -> Option<(Digest, String)> {
+        let text = String::from_utf8_lossy(text).trim().to_string();
+        match entry_digest(key, &text) {
+            Some(digest) => Some((digest, text)),
+            None => {
+                let _ = store.remove(&ac_name(key));
+                None
+            }
+        }
+    }
+
+    /// The value `digest` of `key`'s entry `text` from what reading it
+    /// from `store` gave, verified; a bad object is removed.
+    fn read_value(
+        store: &dyn Store,
+        key: &Digest,
+        digest: Digest,
+        text: String,
+        read: crate::error::Result<Option<Vec<u8>>>,
+    ) -> Tier<V> {
         let cas = cas_name(&digest);
-        let bytes = match store.get(&cas) {
+        let bytes = match read {
             Ok(Some(b)) => b,
             // An entry whose value is gone is dropped too, so that a value
             // computed again can be entered (entries are written once).
             Ok(None) => {
-                let _ = store.remove(&ac);
+                let _ = store.remove(&ac_name(key));
                 return Tier::Corrupt;
             }
             Err(_) => return Tier::Miss,
@@ -266,43 +288,102 @@ impl<V: EngineValue> Cache<V> {
     /// Looks a cache key up: memory, then the local tier, then the remote
     /// one (whose objects are then copied into the local tier).
     pub fn get(&self, key: &Digest) -> Lookup<V> {
-        if let Ok(mut m) = self.mem.lock() {
-            m.tick += 1;
-            let tick = m.tick;
-            if let Some(e) = m.map.get_mut(key) {
-                e.tick = tick;
-                return Lookup::Hit(e.value.clone(), e.digest);
-            }
-        }
-        let mut corrupt = false;
-        if let Some(local) = &self.local {
-            match Self::read_tier(local.as_ref(), key) {
-                Tier::Hit(v, digest, _, _) => {
-                    let v = Arc::new(v);
-                    self.put_mem(*key, v.clone(), digest);
-                    return Lookup::Hit(v, digest);
-                }
-                Tier::Corrupt => corrupt = true,
-                Tier::Miss => {}
-            }
-        }
+        let mut corrupt = match self.get_near(key) {
+            Lookup::Miss { corrupt } => corrupt,
+            hit => return hit,
+        };
         if let Some(remote) = &self.remote {
             match Self::read_tier(remote.as_ref(), key) {
                 Tier::Hit(v, digest, entry, bytes) => {
-                    if let Some(local) = &self.local {
-                        let _ = local
-                            .put_new(&cas_name(&digest), &bytes)
-                            .and_then(|_| local.put(&ac_name(key), entry.as_bytes()));
-                    }
-                    let v = Arc::new(v);
-                    self.put_mem(*key, v.clone(), digest);
-                    return Lookup::Hit(v, digest);
+                    return self.keep_remote(key, v, digest, &entry, &bytes);
                 }
                 Tier::Corrupt => corrupt = true,
                 Tier::Miss => {}
             }
         }
         Lookup::Miss { corrupt }
+    }
+
+    /// [`Cache::get`] in the memory and local tiers only.
+    fn get_near(&self, key: &Digest) -> Lookup<V> {
+        if let Some(hit) = self.mem_get(key) {
+            return hit;
+        }
+        let Some(local) = &self.local else {
+            return Lookup::Miss { corrupt: false };
+        };
+        match Self::read_tier(local.as_ref(), key) {
+            Tier::Hit(v, digest, _, _) => {
+                let v = Arc::new(v);
+                self.put_mem(*key, v.clone(), digest);
+                Lookup::Hit(v, digest)
+            }
+            Tier::Corrupt => Lookup::Miss { corrupt: true },
+            Tier::Miss => Lookup::Miss { corrupt: false },
+        }
+    }
+
+    /// A value read from the remote tier, copied into the local and memory
+    /// tiers.
+    fn keep_remote(
+        &self,
+        key: &Digest,
+        v: V,
+        digest: Digest,
+        entry: &str,
+        bytes: &[u8],
+    ) -> Lookup<V> {
+        if let Some(local) = &self.local {
+            let _ = local
+                .put_new(&cas_name(&digest), bytes)
+                .and_then(|_| local.put(&ac_name(key), entry.as_bytes()));
+        }
+        let v = Arc::new(v);
+        self.put_mem(*key, v.clone(), digest);
+        Lookup::Hit(v, digest)
+    }
+
+    /// [`Cache::get`] of each key, with the remote tier asked for all the
+    /// keys the nearer tiers lack at once: their entries in one batch of
+    /// concurrent requests, then their values in another.
+    pub fn get_many(&self, keys: &[Digest]) -> Vec<Lookup<V>> {
+        let Some(remote) = self.remote.as_deref() else {
+            return keys.iter().map(|k| self.get(k)).collect();
+        };
+        let mut out: Vec<Lookup<V>> = keys.iter().map(|k| self.get_near(k)).collect();
+        let missing: Vec<usize> = (0..keys.len())
+            .filter(|&i| matches!(out[i], Lookup::Miss { .. }))
+            .collect();
+        let names: Vec<String> = missing.iter().map(|&i| ac_name(&keys[i])).collect();
+        let mut named = Vec::new();
+        for (&i, text) in missing.iter().zip(remote.get_many(&names)) {
+            let Ok(Some(text)) = text else { continue };
+            match Self::read_entry(remote, &keys[i], &text) {
+                Some((digest, entry)) => named.push((i, digest, entry)),
+                None => out[i] = Lookup::Miss { corrupt: true },
+            }
+        }
+        let cas: Vec<String> = named.iter().map(|(_, d, _)| cas_name(d)).collect();
+        for ((i, digest, entry), read) in named.into_iter().zip(remote.get_many(&cas)) {
+            out[i] = match Self::read_value(remote, &keys[i], digest, entry, read) {
+                Tier::Hit(v, digest, entry, bytes) => {
+                    self.keep_remote(&keys[i], v, digest, &entry, &bytes)
+                }
+                Tier::Corrupt => Lookup::Miss { corrupt: true },
+                Tier::Miss => Lookup::Miss { corrupt: false },
+            };
+        }
+        out
+    }
+
+    /// The memory tier's value of `key`, marked as just used.
+    fn mem_get(&self, key: &Digest) -> Option<Lookup<V>> {
+        let mut m = self.mem.lock().ok()?;
+        m.tick += 1;
+        let tick = m.tick;
+        let e = m.map.get_mut(key)?;
+        e.tick = tick;
+        Some(Lookup::Hit(e.value.clone(), e.digest))
     }
 
     fn put_mem(&self, key: Digest, value: Arc<V>, digest: Digest) {
@@ -552,7 +633,7 @@ mod tests {
     }
 
     #[test]
-    fn entries_looked_up_at_once_agree_with_one_by_one() {
+    fn entries_and_values_looked_up_at_once_agree_with_one_by_one() {
         let dir = tempfile::tempdir().unwrap();
         let remote_dir = dir.path().join("remote");
         let url = url::Url::from_directory_path(&remote_dir).unwrap();
@@ -582,6 +663,33 @@ mod tests {
         for (k, f) in keys.iter().zip(&found) {
             assert_eq!(matches!(fresh.entry(k), Entry::Found(..)), *f);
         }
+        // Values read at once: key 2's value corrupted remotely is found
+        // out and removed; the others are checked and kept locally.
+        let Lookup::Hit(_, d2) = fresh.get(&keys[2]) else {
+            panic!("key 2 is there")
+        };
+        let object = remote_dir.join(cas_name(&d2));
+        let mut bytes = std::fs::read(&object).unwrap();
+        bytes[5] ^= 1;
+        std::fs::write(&object, bytes).unwrap();
+        let d = Cache::<Val>::with_remote(Some(dir.path().join("d")), remote(), 0);
+        let before = d.traffic().unwrap().requests;
+        let got = d.get_many(&keys);
+        // 6 entries, then the 4 values those found name (and the bad one
+        // removed).
+        assert_eq!(d.traffic().unwrap().requests - before, 6 + 4 + 1);
+        for (i, g) in got.iter().enumerate() {
+            match (i, g) {
+                (0 | 1 | 4, Lookup::Hit(v, _)) => {
+                    assert_eq!(**v, *value(i as f64));
+                    assert!(dir.path().join("d").join(ac_name(&keys[i])).is_file());
+                }
+                (2, Lookup::Miss { corrupt: true }) | (3 | 5, Lookup::Miss { corrupt: false }) => {}
+                (i, Lookup::Hit(..)) => panic!("key {i} found"),
+                (i, Lookup::Miss { corrupt }) => panic!("key {i} missed, corrupt: {corrupt}"),
+            }
+        }
+        assert!(!object.exists());
     }
 
     #[test]

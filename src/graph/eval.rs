@@ -485,6 +485,9 @@ pub struct PatchMemo<'a, V> {
     /// Whether the cache held each of the shard's own patches looked up
     /// ahead ([`PatchMemo::prefetch`]), by key.
     known: std::sync::Mutex<HashMap<Digest, bool>>,
+    /// Patch values read ahead ([`PatchMemo::prefetch`] of a `whole` row),
+    /// by key, until they are asked for.
+    fetched: std::sync::Mutex<HashMap<Digest, Arc<V>>>,
 }
 
 /// What became of one patch in one run, least first.
@@ -509,6 +512,7 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
             assemble: shard.is_none() || assemble,
             outcomes: Default::default(),
             known: Default::default(),
+            fetched: Default::default(),
         }
     }
 
@@ -562,6 +566,15 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
     ) -> crate::error::Result<Option<Arc<V>>> {
         let key = self.key(b"styledem-tile-key", parts, shared);
         let own = self.owns(index);
+        let fetched = self
+            .fetched
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(&key);
+        if let Some(v) = fetched {
+            self.note(key, PatchOutcome::Cached { own });
+            return Ok(Some(v));
+        }
         // Looked up ahead: absent, it is made with no look-up of its own.
         let known = self
             .known
@@ -604,23 +617,40 @@ impl<'a, V: EngineValue> PatchMemo<'a, V> {
         self.shard.is_none_or(|(s, offset)| s.owns(index + offset))
     }
 
-    /// Looks up at once whether the cache holds each of the patches (by
-    /// index, the digests of its inputs, and the digests of what every patch
-    /// uses) that this shard makes, so that [`PatchMemo::get_or_compute`]
-    /// need not ask for them one by one: one wait for many on a remote
-    /// cache. Outside a shard, nothing.
-    pub fn prefetch(&self, patches: &[(usize, Vec<Digest>, Vec<Digest>)]) {
-        if self.shard.is_none() {
+    /// Asks the cache at once about patches (by index, the digests of its
+    /// inputs, and the digests of what every patch uses) that
+    /// [`PatchMemo::get_or_compute`] is about to be asked for one by one,
+    /// so that it need not ask for each: one wait for many on a remote
+    /// cache. `whole`: their values are read (all of the patches); else
+    /// only whether this shard's own are there (nothing outside a shard).
+    pub fn prefetch(&self, patches: &[(usize, Vec<Digest>, Vec<Digest>)], whole: bool) {
+        if !whole && self.shard.is_none() {
             return;
         }
         let keys: Vec<Digest> = patches
             .iter()
-            .filter(|(index, ..)| self.owns(*index))
+            .filter(|(index, ..)| whole || self.owns(*index))
             .map(|(_, parts, shared)| self.key(b"styledem-tile-key", parts, shared))
             .collect();
-        let found = self.cache.entries(&keys);
+        let found: Vec<bool> = if whole {
+            let mut fetched = Vec::new();
+            let found = (self.cache.get_many(&keys).into_iter().zip(&keys))
+                .map(|(lookup, key)| match lookup {
+                    Lookup::Hit(v, _) => {
+                        fetched.push((*key, v));
+                        true
+                    }
+                    Lookup::Miss { .. } => false,
+                })
+                .collect();
+            let mut f = self.fetched.lock().unwrap_or_else(|e| e.into_inner());
+            f.extend(fetched);
+            found
+        } else {
+            self.cache.entries(&keys)
+        };
         let mut known = self.known.lock().unwrap_or_else(|e| e.into_inner());
-        known.extend(keys.into_iter().zip(found));
+        known.extend(keys.into_iter().zip(found).filter(|(_, f)| !whole || !f));
     }
 
     /// The whole value of one stage of the node's work (a cascade's coarse

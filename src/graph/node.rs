@@ -235,13 +235,13 @@ impl<V: EngineValue> RunContext<'_, V> {
         }
     }
 
-    /// Looks up at once which of the patches (index, the digests of its
-    /// inputs and of the whole values every patch uses) a shard's cache
-    /// holds, ahead of [`RunContext::per_patch`] for each (see
+    /// Asks the cache at once about the patches (index, the digests of its
+    /// inputs and of the whole values every patch uses) about to be asked
+    /// for with [`RunContext::per_patch`] and the same `whole` (see
     /// [`PatchMemo::prefetch`]).
-    pub fn prefetch(&self, patches: &[(usize, Vec<Digest>, Vec<Digest>)]) {
+    pub fn prefetch(&self, patches: &[(usize, Vec<Digest>, Vec<Digest>)], whole: bool) {
         if let Some(m) = self.patches {
-            m.prefetch(patches);
+            m.prefetch(patches, whole);
         }
     }
 

@@ -259,12 +259,10 @@ fn patches(
     f: &dyn Fn(usize) -> f64,
 ) -> Result<Option<Vec<f64>>> {
     let digests = |k: usize| parts(k).map(|x| Val::Nums(vec![x]).digest());
-    if !whole {
-        let ahead: Vec<_> = (0..n)
-            .map(|k| (k, digests(k).to_vec(), shared.to_vec()))
-            .collect();
-        ctx.prefetch(&ahead);
-    }
+    let ahead: Vec<_> = (0..n)
+        .map(|k| (k, digests(k).to_vec(), shared.to_vec()))
+        .collect();
+    ctx.prefetch(&ahead, whole);
     let mut out = Vec::with_capacity(n);
     let mut complete = true;
     for k in 0..n {

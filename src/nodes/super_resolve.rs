@@ -141,7 +141,7 @@ impl PatchCache for Patches<'_, '_> {
         super::per_patch(self.0, index, parts, key, whole, make)
     }
 
-    fn prefetch(&self, patches: &[(usize, Vec<&Heightfield>, Vec<Digest>)]) {
+    fn prefetch(&self, patches: &[(usize, Vec<&Heightfield>, Vec<Digest>)], whole: bool) {
         let patches: Vec<_> = patches
             .iter()
             .map(|(index, parts, key)| {
@@ -149,7 +149,7 @@ impl PatchCache for Patches<'_, '_> {
                 (*index, digests, key.clone())
             })
             .collect();
-        self.0.prefetch(&patches);
+        self.0.prefetch(&patches, whole);
     }
 
     fn sharded(&self) -> bool {

@@ -90,9 +90,10 @@ pub trait PatchCache: Sync {
     ) -> Result<Option<Heightfield>>;
 
     /// Says ahead which patches (index, inputs, the digests `key`) the
-    /// caller is about to ask for, one by one, with `whole` false, so that
-    /// a remote cache is asked about them all at once. By default nothing.
-    fn prefetch(&self, _patches: &[(usize, Vec<&Heightfield>, Vec<Digest>)]) {}
+    /// caller is about to ask for, one by one and with the same `whole`, so
+    /// that a remote cache is asked about them all at once. By default
+    /// nothing.
+    fn prefetch(&self, _patches: &[(usize, Vec<&Heightfield>, Vec<Digest>)], _whole: bool) {}
 
     /// Whether other processes share the patches out (a shard's cache may
     /// lack theirs): a pipeline then makes its own patches first and looks

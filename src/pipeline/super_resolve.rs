@@ -382,23 +382,28 @@ pub fn stitched(
             Ok(out)
         })
     };
-    let patch_at = |i: usize, j: usize, whole: bool| patch_of(i, j, &cut_at(i, j)?, whole);
     // A shard makes its own patches first, then (where it must assemble)
     // looks for the others', so that the shard whose patches are written
     // last finds every patch. It asks the cache about a row's patches at
     // once, before making them.
+    // Row j's patch inputs, the cache told ahead that they are about to be
+    // asked for.
+    let cut_row = |j: usize, whole: bool| -> Result<Vec<(Heightfield, Vec<Digest>)>> {
+        let row = (0..layout.nx)
+            .map(|i| cut_at(i, j))
+            .collect::<Result<Vec<_>>>()?;
+        let ahead: Vec<_> = row
+            .iter()
+            .enumerate()
+            .map(|(i, (patch, shared))| (j * layout.nx + i, vec![patch], shared.clone()))
+            .collect();
+        cache.prefetch(&ahead, whole);
+        Ok(row)
+    };
     if cache.sharded() || !opts.assemble {
         for j in 0..layout.ny {
-            let row = (0..layout.nx)
-                .map(|i| cut_at(i, j))
-                .collect::<Result<Vec<_>>>()?;
-            let ahead: Vec<_> = row
-                .iter()
-                .enumerate()
-                .map(|(i, (patch, shared))| (j * layout.nx + i, vec![patch], shared.clone()))
-                .collect();
-            cache.prefetch(&ahead);
-            row.par_iter()
+            cut_row(j, false)?
+                .par_iter()
                 .enumerate()
                 .try_for_each(|(i, cut)| patch_of(i, j, cut, false).map(drop))?;
         }
@@ -407,9 +412,10 @@ pub fn stitched(
         }
     }
     for j in 0..layout.ny {
-        let row = (0..layout.nx)
-            .into_par_iter()
-            .map(|i| patch_at(i, j, true))
+        let row = cut_row(j, true)?
+            .par_iter()
+            .enumerate()
+            .map(|(i, cut)| patch_of(i, j, cut, true))
             .collect::<Result<Vec<_>>>()?;
         // Another shard's patch is not in the cache yet: it assembles.
         if !row.iter().all(Option::is_some) {
