@@ -242,16 +242,12 @@ impl<V: EngineValue> Cache<V> {
         };
         let missing: Vec<usize> = (0..keys.len()).filter(|&i| !found[i]).collect();
         let names: Vec<String> = missing.iter().map(|&i| ac_name(&keys[i])).collect();
-        let texts = remote.get_many(&names);
         // The values the entries name.
         let mut named = Vec::new();
-        for ((&i, name), text) in missing.iter().zip(&names).zip(texts) {
+        for (&i, text) in missing.iter().zip(remote.get_many(&names)) {
             let Ok(Some(text)) = text else { continue };
-            match entry_digest(&keys[i], &String::from_utf8_lossy(&text)) {
-                Some(d) => named.push((i, cas_name(&d))),
-                None => {
-                    let _ = remote.remove(name);
-                }
+            if let Some((d, _)) = Self::read_entry(remote, &keys[i], &text) {
+                named.push((i, cas_name(&d)));
             }
         }
         let cas: Vec<String> = named.iter().map(|(_, c)| c.clone()).collect();
@@ -438,7 +434,9 @@ impl<V: EngineValue> Cache<V> {
         let entry = format!("{} {}", hex(key), hex(&digest));
         self.put_mem(*key, value, digest);
         let Some(remote) = &self.remote else {
-            self.put_local(&cas, &bytes, &ac, &entry)?;
+            if let Some(l) = &self.local {
+                put_local(l, &cas, &bytes, &ac, &entry)?;
+            }
             return Ok(digest);
         };
         // With a remote tier the local one is a copy of it: an object is
@@ -463,32 +461,18 @@ impl<V: EngineValue> Cache<V> {
                     // A local copy that cannot be written is read from the
                     // remote tier again when it is needed.
                     if let Some(l) = local {
-                        let _ = l
-                            .put_new(&cas, &bytes)
-                            .and_then(|_| l.put(&ac, entry.as_bytes()));
+                        let _ = put_local(&l, &cas, &bytes, &ac, &entry);
                     }
                 }),
             )?;
         } else {
             remote.put_new(&cas, &bytes)?;
             remote.put_new(&ac, entry.as_bytes())?;
-            self.put_local(&cas, &bytes, &ac, &entry)?;
+            if let Some(l) = &self.local {
+                put_local(l, &cas, &bytes, &ac, &entry)?;
+            }
         }
         Ok(digest)
-    }
-
-    /// Writes a value and its entry in the local tier (when there is one),
-    /// the value first.
-    fn put_local(
-        &self,
-        cas: &str,
-        bytes: &[u8],
-        ac: &str,
-        entry: &str,
-    ) -> crate::error::Result<()> {
-        let Some(l) = &self.local else { return Ok(()) };
-        l.put_new(cas, bytes)?;
-        l.put(ac, entry.as_bytes())
     }
 
     /// Waits for the remote tier's background writes ([`Cache::put_later`]).
@@ -547,6 +531,19 @@ impl<V: EngineValue> Cache<V> {
     }
 }
 
+/// Writes a value (`cas`, `bytes`) and its entry (`ac`, `entry`) in the
+/// local tier `l`, the value first.
+fn put_local(
+    l: &DirStore,
+    cas: &str,
+    bytes: &[u8],
+    ac: &str,
+    entry: &str,
+) -> crate::error::Result<()> {
+    l.put_new(cas, bytes)?;
+    l.put(ac, entry.as_bytes())
+}
+
 /// The digest an entry (`"KEY DIGEST"`) names, if it is `key`'s; anything
 /// else (another key's entry, an entry of an older format, garbage) is none.
 fn entry_digest(key: &Digest, text: &str) -> Option<Digest> {
@@ -571,6 +568,15 @@ fn parse_hex(s: &str) -> Option<Digest> {
 mod tests {
     use super::super::toy::Val;
     use super::*;
+
+    /// A `file://` remote store in `dir/remote`: its directory, and a way
+    /// to open it (once per machine a test plays).
+    fn remote_in(dir: &Path) -> (PathBuf, impl Fn() -> Box<crate::io::store::RemoteStore>) {
+        let remote_dir = dir.join("remote");
+        let url = url::Url::from_directory_path(&remote_dir).unwrap();
+        let open = move || Box::new(crate::io::store::RemoteStore::open(url.as_str()).unwrap());
+        (remote_dir, open)
+    }
 
     #[test]
     fn an_entry_under_another_keys_name_is_a_miss() {
@@ -599,9 +605,7 @@ mod tests {
     #[test]
     fn a_remote_tier_shares_values_is_read_through_and_drops_corrupt_objects() {
         let dir = tempfile::tempdir().unwrap();
-        let remote_dir = dir.path().join("remote");
-        let url = url::Url::from_directory_path(&remote_dir).unwrap();
-        let remote = || Box::new(crate::io::store::RemoteStore::open(url.as_str()).unwrap());
+        let (remote_dir, remote) = remote_in(dir.path());
         let value = Arc::new(Val::Nums(vec![2.0; 16]));
         let key = [7u8; 32];
         let a = Cache::with_remote(Some(dir.path().join("a")), remote(), 0);
@@ -635,9 +639,7 @@ mod tests {
     #[test]
     fn entries_and_values_looked_up_at_once_agree_with_one_by_one() {
         let dir = tempfile::tempdir().unwrap();
-        let remote_dir = dir.path().join("remote");
-        let url = url::Url::from_directory_path(&remote_dir).unwrap();
-        let remote = || Box::new(crate::io::store::RemoteStore::open(url.as_str()).unwrap());
+        let (remote_dir, remote) = remote_in(dir.path());
         let value = |x: f64| Arc::new(Val::Nums(vec![x; 16]));
         let keys: Vec<Digest> = (0..6u8).map(|i| [i; 32]).collect();
         // Another machine stored keys 0 to 3; key 3's value is then lost.
@@ -695,9 +697,7 @@ mod tests {
     #[test]
     fn the_local_tier_holds_only_what_the_remote_one_has() {
         let dir = tempfile::tempdir().unwrap();
-        let remote_dir = dir.path().join("remote");
-        let url = url::Url::from_directory_path(&remote_dir).unwrap();
-        let remote = || Box::new(crate::io::store::RemoteStore::open(url.as_str()).unwrap());
+        let (remote_dir, remote) = remote_in(dir.path());
         let value = Arc::new(Val::Nums(vec![3.0; 16]));
         let local = dir.path().join("local");
         let (k1, k2, k3) = ([1u8; 32], [2u8; 32], [3u8; 32]);

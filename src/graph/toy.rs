@@ -283,6 +283,7 @@ mod tests {
     use super::*;
     use crate::graph::eval::{BuildOptions, BuildReport, OutputStatus, Status, build};
     use crate::graph::{Cache, GraphErrorKind, parse};
+    use crate::io::store::Store as _;
     use std::sync::Mutex;
 
     struct Bench {
@@ -537,58 +538,40 @@ mod tests {
         assert_eq!(progress.iter().map(|p| p.done).sum::<usize>(), 5);
     }
 
-    /// A shared store that counts the values (not entries) read from it.
-    struct Counting(
-        crate::io::store::DirStore,
-        std::sync::Arc<std::sync::atomic::AtomicUsize>,
-    );
-
-    impl crate::io::store::Store for Counting {
-        fn get(&self, name: &str) -> Result<Option<Vec<u8>>> {
-            let got = self.0.get(name)?;
-            if got.is_some() && name.starts_with("cas/") {
-                self.1.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            }
-            Ok(got)
-        }
-        fn exists(&self, name: &str) -> Result<bool> {
-            self.0.exists(name)
-        }
-        fn put_new(&self, name: &str, bytes: &[u8]) -> Result<crate::io::store::Put> {
-            self.0.put_new(name, bytes)
-        }
-        fn put(&self, name: &str, bytes: &[u8]) -> Result<()> {
-            self.0.put(name, bytes)
-        }
-        fn remove(&self, name: &str) -> Result<()> {
-            self.0.remove(name)
-        }
-        fn list(&self, dir: &str, prefix: &str) -> Result<Vec<String>> {
-            self.0.list(dir, prefix)
-        }
-    }
-
-    /// The entries a store was asked for: one by one (`get` of `ac/…`),
-    /// and in batches (`get_many`).
+    /// What a shared store was asked for: the values read (not entries),
+    /// the entries asked for one by one (`get` of `ac/…`), and the batches
+    /// (`get_many`).
     #[derive(Default)]
     struct Asked {
+        values_read: usize,
         one_by_one: Vec<String>,
         batches: Vec<Vec<String>>,
     }
 
-    /// A shared store that notes the entries it is asked for.
-    struct Asking(crate::io::store::DirStore, std::sync::Arc<Mutex<Asked>>);
+    /// A shared store that notes what it is asked for.
+    struct Watched(crate::io::store::DirStore, std::sync::Arc<Mutex<Asked>>);
 
-    impl crate::io::store::Store for Asking {
-        fn get(&self, name: &str) -> Result<Option<Vec<u8>>> {
-            if name.starts_with("ac/") {
-                self.1.lock().unwrap().one_by_one.push(name.to_string());
+    impl Watched {
+        fn read(&self, name: &str, alone: bool) -> Result<Option<Vec<u8>>> {
+            let got = self.0.get(name)?;
+            let mut asked = self.1.lock().unwrap();
+            if got.is_some() && name.starts_with("cas/") {
+                asked.values_read += 1;
             }
-            self.0.get(name)
+            if alone && name.starts_with("ac/") {
+                asked.one_by_one.push(name.to_string());
+            }
+            Ok(got)
+        }
+    }
+
+    impl crate::io::store::Store for Watched {
+        fn get(&self, name: &str) -> Result<Option<Vec<u8>>> {
+            self.read(name, true)
         }
         fn get_many(&self, names: &[String]) -> Vec<Result<Option<Vec<u8>>>> {
             self.1.lock().unwrap().batches.push(names.to_vec());
-            self.0.get_many(names)
+            names.iter().map(|n| self.read(n, false)).collect()
         }
         fn exists(&self, name: &str) -> Result<bool> {
             self.0.exists(name)
@@ -605,6 +588,15 @@ mod tests {
         fn list(&self, dir: &str, prefix: &str) -> Result<Vec<String>> {
             self.0.list(dir, prefix)
         }
+    }
+
+    /// A cache on the shared store in `dir/shared`, watched, with no local
+    /// tier (a process of its own: every value it reads is the store's).
+    fn watched(dir: &Path) -> (Cache<Val>, std::sync::Arc<Mutex<Asked>>) {
+        let asked = std::sync::Arc::new(Mutex::new(Asked::default()));
+        let shared = crate::io::store::DirStore::open(dir.join("shared"));
+        let cache = Cache::with_remote(None, Box::new(Watched(shared, asked.clone())), 1 << 20);
+        (cache, asked)
     }
 
     #[test]
@@ -622,10 +614,7 @@ mod tests {
         };
         // Each run a process of its own with no local tier.
         let run = || {
-            let asked = std::sync::Arc::new(Mutex::new(Asked::default()));
-            let shared = crate::io::store::DirStore::open(t.dir.path().join("shared"));
-            let cache =
-                Cache::<Val>::with_remote(None, Box::new(Asking(shared, asked.clone())), 1 << 20);
+            let (cache, asked) = watched(t.dir.path());
             let r = build(&g, &cache, &opts, &|_| {}).unwrap();
             let s = r.nodes.iter().find(|n| n.id == "s").unwrap();
             let p = s.patches.unwrap();
@@ -650,14 +639,10 @@ mod tests {
     #[test]
     fn a_stage_is_kept_whole_and_later_rounds_read_none_of_its_patches() {
         use crate::graph::node::Shard;
-        use std::sync::atomic::{AtomicUsize, Ordering};
         let t = Bench::new();
         // Each build a process of its own, with no local tier: every value
         // it reads comes from the shared store, and is counted.
-        let cache = |reads: &std::sync::Arc<AtomicUsize>| {
-            let shared = crate::io::store::DirStore::open(t.dir.path().join("shared"));
-            Cache::<Val>::with_remote(None, Box::new(Counting(shared, reads.clone())), 1 << 20)
-        };
+        let values_read = |asked: &Mutex<Asked>| asked.lock().unwrap().values_read;
         let nodes = r#""a": Const(values: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]),
             "b": Const(values: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]),
             "r": Ring(a: "a", b: "b"), "out": Sink(input: "r", path: "r.txt")"#;
@@ -671,8 +656,8 @@ mod tests {
                     shard: Some(Shard { index, count: 2 }),
                     ..t.opts(false)
                 };
-                let reads = std::sync::Arc::new(AtomicUsize::new(0));
-                let r = build(&g, &cache(&reads), &opts, &|_| {}).unwrap();
+                let (cache, asked) = watched(t.dir.path());
+                let r = build(&g, &cache, &opts, &|_| {}).unwrap();
                 let ring = r.nodes.iter().find(|n| n.id == "r").unwrap();
                 assert_eq!(
                     ring.status,
@@ -686,19 +671,19 @@ mod tests {
                     // as found, and none of them is read; the values read
                     // are a, b and the stage.
                     assert_eq!(p.computed + p.cached + p.deferred, 16);
-                    assert_eq!(reads.load(Ordering::Relaxed), 3, "shard {index}");
+                    assert_eq!(values_read(&asked), 3, "shard {index}");
                 }
             }
         }
         // Each shard made its 4 patches of each stage, once.
         assert_eq!(computed, [8, 8]);
-        let reads = std::sync::Arc::new(AtomicUsize::new(0));
-        let r = build(&g, &cache(&reads), &t.opts(false), &|_| {}).unwrap();
+        let (cache, asked) = watched(t.dir.path());
+        let r = build(&g, &cache, &t.opts(false), &|_| {}).unwrap();
         let ring = r.nodes.iter().find(|n| n.id == "r").unwrap();
         assert_eq!(ring.status, Status::Computed);
         assert_eq!(ring.patches.map(|p| (p.computed, p.cached)), Some((0, 16)));
         // a, b, the stage and the 8 second-stage patches.
-        assert_eq!(reads.load(Ordering::Relaxed), 11);
+        assert_eq!(values_read(&asked), 11);
         let out = std::fs::read_to_string(t.dir.path().join("out/r.txt")).unwrap();
         assert_eq!(out, "5\n7\n9\n11\n13\n15\n17\n11\n");
     }

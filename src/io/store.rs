@@ -385,6 +385,37 @@ impl RemoteStore {
         self.traffic[field].fetch_add(n, Ordering::Relaxed);
     }
 
+    /// What reading object `name` gave, counted.
+    fn read_answer(
+        &self,
+        name: &str,
+        r: object_store::Result<impl AsRef<[u8]>>,
+    ) -> Result<Option<Vec<u8>>> {
+        match r {
+            Ok(b) => {
+                let b = b.as_ref();
+                self.count(OBJECTS_READ, 1);
+                self.count(BYTES_READ, b.len() as u64);
+                Ok(Some(b.to_vec()))
+            }
+            Err(object_store::Error::NotFound { .. }) => Ok(None),
+            Err(e) => Err(self.fail("cannot read", name, e)),
+        }
+    }
+
+    /// What looking object `name` up gave.
+    fn head_answer(
+        &self,
+        name: &str,
+        r: object_store::Result<object_store::ObjectMeta>,
+    ) -> Result<bool> {
+        match r {
+            Ok(_) => Ok(true),
+            Err(object_store::Error::NotFound { .. }) => Ok(false),
+            Err(e) => Err(self.fail("cannot look up", name, e)),
+        }
+    }
+
     fn write(&self, name: &str, bytes: &[u8], mode: PutMode) -> Result<Put> {
         let location = self.location(name);
         let opts = PutOptions {
@@ -416,25 +447,14 @@ impl Store for RemoteStore {
             let got = self.store.get(&location).await?;
             got.bytes().await
         });
-        match r {
-            Ok(b) => {
-                self.count(OBJECTS_READ, 1);
-                self.count(BYTES_READ, b.len() as u64);
-                Ok(Some(b.to_vec()))
-            }
-            Err(object_store::Error::NotFound { .. }) => Ok(None),
-            Err(e) => Err(self.fail("cannot read", name, e)),
-        }
+        self.read_answer(name, r)
     }
 
     fn exists(&self, name: &str) -> Result<bool> {
         let location = self.location(name);
         self.count(REQUESTS, 1);
-        match self.runtime.block_on(self.store.head(&location)) {
-            Ok(_) => Ok(true),
-            Err(object_store::Error::NotFound { .. }) => Ok(false),
-            Err(e) => Err(self.fail("cannot look up", name, e)),
-        }
+        let r = self.runtime.block_on(self.store.head(&location));
+        self.head_answer(name, r)
     }
 
     fn get_many(&self, names: &[String]) -> Vec<Result<Option<Vec<u8>>>> {
@@ -451,15 +471,7 @@ impl Store for RemoteStore {
         });
         got.into_iter()
             .zip(names)
-            .map(|(r, name)| match r {
-                Ok(b) => {
-                    self.count(OBJECTS_READ, 1);
-                    self.count(BYTES_READ, b.len() as u64);
-                    Ok(Some(b.to_vec()))
-                }
-                Err(object_store::Error::NotFound { .. }) => Ok(None),
-                Err(e) => Err(self.fail("cannot read", name, e)),
-            })
+            .map(|(r, name)| self.read_answer(name, r))
             .collect()
     }
 
@@ -476,11 +488,7 @@ impl Store for RemoteStore {
         );
         got.into_iter()
             .zip(names)
-            .map(|(r, name)| match r {
-                Ok(_) => Ok(true),
-                Err(object_store::Error::NotFound { .. }) => Ok(false),
-                Err(e) => Err(self.fail("cannot look up", name, e)),
-            })
+            .map(|(r, name)| self.head_answer(name, r))
             .collect()
     }
 

@@ -384,10 +384,9 @@ pub fn stitched(
     };
     // A shard makes its own patches first, then (where it must assemble)
     // looks for the others', so that the shard whose patches are written
-    // last finds every patch. It asks the cache about a row's patches at
-    // once, before making them.
-    // Row j's patch inputs, the cache told ahead that they are about to be
-    // asked for.
+    // last finds every patch. Before each row, the cache is told which
+    // patches are about to be asked for, so that it asks a remote store
+    // about them at once.
     let cut_row = |j: usize, whole: bool| -> Result<Vec<(Heightfield, Vec<Digest>)>> {
         let row = (0..layout.nx)
             .map(|i| cut_at(i, j))
