@@ -500,13 +500,15 @@ fn an_encoder_of_w_plus_alone_is_declared_by_the_card_and_digested() {
     // encoding, naming the golden file.
     let enc_path = dir.join("encoder.safetensors");
     let mut tensors = candle_core::safetensors::load(&enc_path, &Device::Cpu).unwrap();
-    let name = tensors
-        .keys()
-        .find(|k| k.ends_with("weight"))
-        .unwrap()
-        .clone();
-    let nudged = (&tensors[&name] + 0.05).unwrap();
-    tensors.insert(name, nudged);
+    // Every weight, not one picked from a map's (random) order: some alone
+    // move the outputs by less than the golden tolerance.
+    for t in tensors
+        .iter_mut()
+        .filter(|(k, _)| k.ends_with("weight"))
+        .map(|(_, t)| t)
+    {
+        *t = (&*t + 0.05).unwrap();
+    }
     candle_core::safetensors::save(&tensors, &enc_path).unwrap();
     let damaged = Model::load(&dir).unwrap();
     assert!(damaged.has_encoder());
